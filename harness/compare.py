@@ -1,0 +1,123 @@
+"""The comparison: every method on the same (state, seed) list, results and reports in one folder."""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from harness.methods import MethodSpec, find_checkpoints, resolve_methods
+from harness.report import write_reports
+from harness.results import ResultStore, check_or_write_config
+from harness.runner import TrialTask, run_tasks, trial_seed
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class CompareConfig:
+    """A comparison run; saved as config.json in the output folder."""
+
+    states: tuple[int, ...]
+    methods: tuple[str, ...] | None = None  # None: every available method
+    trials: int = 10
+    seed: int = 100_000  # reported seeds; development uses seeds below 100000
+    cameras: str | None = None  # wrist_up | wrist_down | both | None (every checkpoint)
+    checkpoints: str | None = "checkpoints"
+    workers: int = 2
+    out: str = "results/compare"
+    image_width: int | None = None  # None: the simulator's default
+    image_height: int | None = None
+    hybrid_threshold: float | None = None  # None: HybridConfig's default
+    pictures: bool = True
+
+    def __post_init__(self) -> None:
+        if not self.states:
+            raise ValueError("no states to run")
+        if self.trials < 1:
+            raise ValueError(f"trials must be at least 1, got {self.trials}")
+        if self.workers < 1:
+            raise ValueError(f"workers must be at least 1, got {self.workers}")
+
+
+def _sim_config(cfg: CompareConfig) -> dict[str, Any]:
+    from sim.config import SimConfig
+
+    base = SimConfig()
+    changes = {}
+    if cfg.image_width is not None:
+        changes["image_width"] = cfg.image_width
+    if cfg.image_height is not None:
+        changes["image_height"] = cfg.image_height
+    sim = dataclasses.replace(base, **changes)
+    return {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(sim).items()}
+
+
+def _hybrid_config(cfg: CompareConfig) -> dict[str, Any]:
+    from harness.hybrid import HybridConfig
+
+    hc = HybridConfig() if cfg.hybrid_threshold is None else HybridConfig(threshold=cfg.hybrid_threshold)
+    return dataclasses.asdict(hc)
+
+
+def _fingerprint(path: str | None) -> str | None:
+    """A short hash of a checkpoint's saved config and weights file sizes (cheap, detects retraining)."""
+    if path is None:
+        return None
+    p = Path(path)
+    h = hashlib.sha1()
+    for f in sorted(p.rglob("*") if p.is_dir() else [p]):
+        if f.is_file() and f.suffix in (".json", ".pt", ".pth"):
+            st = f.stat()
+            h.update(f"{f.relative_to(p) if p.is_dir() else f.name}:{st.st_size}:{int(st.st_mtime)}".encode())
+    return h.hexdigest()[:16]
+
+
+def plan_comparison(cfg: CompareConfig) -> tuple[list[MethodSpec], list[TrialTask], dict[str, Any]]:
+    """Resolve methods and build the task list; raises ``ValueError`` on bad input before running."""
+    from sim.states import STATES
+
+    for s in cfg.states:
+        if s not in STATES:
+            raise ValueError(f"unknown state {s}; states are {sorted(STATES)}")
+    checkpoints = find_checkpoints(Path(cfg.checkpoints)) if cfg.checkpoints else []
+    methods = resolve_methods(list(cfg.methods) if cfg.methods else None, checkpoints, cfg.cameras)
+    if not methods:
+        raise ValueError("no method to run")
+    sim_config = _sim_config(cfg)
+    needs_hybrid = any(m.kind == "hybrid" for m in methods)
+    hybrid = _hybrid_config(cfg) if needs_hybrid else None
+    out = Path(cfg.out)
+    pictures = str(out / "pictures") if cfg.pictures else None
+    tasks = []
+    for m in methods:
+        for s in cfg.states:
+            for i in range(cfg.trials):
+                # Only the first trial per (method, state) keeps pictures, to bound disk and time.
+                pic = pictures if (i == 0 and m.kind in ("learned", "hybrid")) else None
+                tasks.append(TrialTask(m, s, trial_seed(cfg.seed, s, i), i, sim_config, hybrid, pic))
+    identity = {"fixed": {"seed": cfg.seed, "sim": sim_config},
+                "extendable": {m.name: {"checkpoint": m.checkpoint, "fingerprint": _fingerprint(m.checkpoint),
+                                        "hybrid": hybrid if m.kind == "hybrid" else None} for m in methods}}
+    return methods, tasks, identity
+
+
+def run_comparison(cfg: CompareConfig, progress: bool = True) -> dict[str, Path]:
+    """Run (or resume) the comparison and write the reports; returns the report paths."""
+    methods, tasks, identity = plan_comparison(cfg)
+    out = Path(cfg.out)
+    full = {**dataclasses.asdict(cfg), "resolved_methods": [m.to_dict() for m in methods]}
+    check_or_write_config(out, identity["fixed"], identity["extendable"], full)
+    store = ResultStore(out)
+    log.info("%d methods x %d states x %d trials -> %s", len(methods), len(cfg.states), cfg.trials, out)
+    run_tasks(tasks, store, workers=cfg.workers, progress=progress)
+    wanted = {(t.method.name, t.state, t.seed) for t in tasks}
+    results = [r for r in store.load() if (r.method, r.state, r.seed) in wanted]
+    summary_cfg = {"states": list(cfg.states), "trials": cfg.trials, "seed": cfg.seed, "cameras": cfg.cameras,
+                   "methods": [m.name for m in methods], "sim": identity["fixed"]["sim"],
+                   "hybrid": next((e["hybrid"] for e in identity["extendable"].values() if e["hybrid"]), None)}
+    return write_reports(results, summary_cfg, out)

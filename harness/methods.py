@@ -1,0 +1,143 @@
+"""The methods the harness can run, how to find them and how to build their policies.
+
+Method names: ``scripted``, ``classical``, ``act``, ``epact-l``, ``epact-ee``, ``hybrid``;
+a learned method trained on a camera subset other than both cameras carries a suffix,
+e.g. ``epact-ee@wrist_up``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+log = logging.getLogger(__name__)
+
+LEARNED_VARIANTS = ("act", "epact-l", "epact-ee")
+ALL_METHODS = ("scripted", "classical", *LEARNED_VARIANTS, "hybrid")
+BOTH_CAMERAS = ("wrist_up", "wrist_down")
+CAMERA_CHOICES = {"wrist_up": ("wrist_up",), "wrist_down": ("wrist_down",), "both": BOTH_CAMERAS}
+
+
+@dataclass(frozen=True)
+class MethodSpec:
+    """A runnable method: its report name, kind and (for learned ones) checkpoint."""
+
+    name: str
+    kind: str  # "scripted" | "classical" | "learned" | "hybrid"
+    checkpoint: str | None = None
+    variant: str | None = None
+    cameras: tuple[str, ...] = ()
+    options: tuple[tuple[str, Any], ...] = field(default_factory=tuple)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"name": self.name, "kind": self.kind, "checkpoint": self.checkpoint, "variant": self.variant,
+                "cameras": list(self.cameras), "options": dict(self.options)}
+
+
+def method_name(variant: str, cameras: tuple[str, ...]) -> str:
+    return variant if tuple(cameras) == BOTH_CAMERAS else f"{variant}@{'+'.join(cameras)}"
+
+
+@dataclass(frozen=True)
+class CheckpointInfo:
+    path: Path
+    variant: str
+    cameras: tuple[str, ...]
+
+
+def read_checkpoint_info(path: Path) -> CheckpointInfo:
+    """Variant and cameras of a checkpoint folder or file, from the config saved beside it."""
+    from learned.epact.policy import checkpoint_summary
+
+    info = checkpoint_summary(path)
+    return CheckpointInfo(Path(path), info["variant"], tuple(info["cameras"]))
+
+
+def find_checkpoints(root: Path | None) -> list[CheckpointInfo]:
+    """Every learned checkpoint under ``root`` (each training output folder counts once)."""
+    if root is None or not Path(root).exists():
+        return []
+    found: list[CheckpointInfo] = []
+    for cfg in sorted(Path(root).rglob("config.json")):
+        try:
+            info = read_checkpoint_info(cfg.parent)
+        except (ValueError, FileNotFoundError, KeyError, json.JSONDecodeError, ImportError) as exc:
+            log.debug("skipping %s: %s", cfg.parent, exc)
+            continue
+        found.append(info)
+    return found
+
+
+def resolve_methods(requested: list[str] | None, checkpoints: list[CheckpointInfo],
+                    cameras: str | None) -> list[MethodSpec]:
+    """The methods to run: requested ones (or all available), with their checkpoints.
+
+    ``cameras`` (``wrist_up``, ``wrist_down``, ``both`` or None for any) filters learned
+    checkpoints by their camera set. Raises ``ValueError`` for an unknown method or a
+    requested learned method with no matching checkpoint.
+    """
+    names = list(ALL_METHODS) if not requested else requested
+    for n in names:
+        if n not in ALL_METHODS:
+            raise ValueError(f"unknown method {n!r}; choose from {', '.join(ALL_METHODS)}")
+    if cameras is not None and cameras not in CAMERA_CHOICES:
+        raise ValueError(f"unknown --cameras {cameras!r}; choose from {', '.join(CAMERA_CHOICES)}")
+    wanted_cams = CAMERA_CHOICES.get(cameras) if cameras else None
+    usable = [c for c in checkpoints if wanted_cams is None or c.cameras == wanted_cams]
+    specs: list[MethodSpec] = []
+    for n in names:
+        if n in ("scripted", "classical"):
+            specs.append(MethodSpec(n, n))
+        elif n in LEARNED_VARIANTS:
+            matches = [c for c in usable if c.variant == n]
+            if not matches and requested:
+                raise ValueError(f"method {n!r} needs a checkpoint (variant {n}"
+                                 + (f", cameras {cameras}" if cameras else "") + ") and none was found")
+            seen: set[str] = set()
+            for c in matches:
+                name = method_name(n, c.cameras)
+                if name in seen:
+                    log.warning("several %s checkpoints; using %s", name, [m.checkpoint for m in specs if m.name == name])
+                    continue
+                seen.add(name)
+                specs.append(MethodSpec(name, "learned", str(c.path), n, c.cameras))
+        elif n == "hybrid":
+            learned = ([c for c in usable if c.variant == "epact-ee" and c.cameras == BOTH_CAMERAS]
+                       or [c for c in usable if c.variant == "epact-ee"]
+                       or [c for c in usable if c.variant in LEARNED_VARIANTS])
+            if not learned:
+                if requested:
+                    raise ValueError("method 'hybrid' needs a learned checkpoint (EPACT-EE preferred); none was found")
+                continue
+            c = learned[0]
+            specs.append(MethodSpec("hybrid", "hybrid", str(c.path), c.variant, c.cameras))
+    return specs
+
+
+def build_policy(spec: MethodSpec, world: Any, seed: int, hybrid_config: Any = None) -> Any:
+    """Construct the policy for one episode in ``world`` (privileged access only for scripted)."""
+    if spec.kind == "scripted":
+        from sim.expert import ScriptedExpert
+
+        return ScriptedExpert(world.privileged, world.spec, seed=seed, control_hz=world.control_hz)
+    if spec.kind == "classical":
+        from baselines.perceive_plan_pick.policy import PerceivePlanPickPolicy
+
+        return PerceivePlanPickPolicy(spec=world.spec, control_hz=world.control_hz, seed=seed)
+    if spec.kind == "learned":
+        from learned.epact.policy import EpactPolicy
+
+        return EpactPolicy.from_checkpoint(spec.checkpoint)
+    if spec.kind == "hybrid":
+        from baselines.perceive_plan_pick.policy import PerceivePlanPickPolicy
+        from harness.hybrid import HybridConfig, HybridPolicy
+        from learned.epact.policy import EpactPolicy
+
+        return HybridPolicy(
+            classical=PerceivePlanPickPolicy(spec=world.spec, control_hz=world.control_hz, seed=seed),
+            learned=EpactPolicy.from_checkpoint(spec.checkpoint),
+            config=hybrid_config or HybridConfig())
+    raise ValueError(f"unknown method kind {spec.kind!r}")

@@ -1,0 +1,177 @@
+"""Summaries and reports from trial results: summary.json, report.md and PNG plots."""
+
+from __future__ import annotations
+
+import json
+import os
+from collections import Counter, defaultdict
+from pathlib import Path
+from typing import Any
+
+from harness.results import TrialResult
+from harness.stats import wilson_interval
+
+SUCCESS = "success"
+METHOD_ORDER = ("scripted", "classical", "act", "epact-l", "epact-ee", "hybrid")
+
+
+def _method_sort_key(name: str) -> tuple[int, str]:
+    base = name.split("@")[0]
+    return (METHOD_ORDER.index(base) if base in METHOD_ORDER else len(METHOD_ORDER), name)
+
+
+def summarize(results: list[TrialResult], config: dict[str, Any]) -> dict[str, Any]:
+    """The summary.json structure: per method and state, trials, successes, rate, CI, failures."""
+    by: dict[str, dict[int, list[TrialResult]]] = defaultdict(lambda: defaultdict(list))
+    for r in results:
+        by[r.method][r.state].append(r)
+    methods: dict[str, Any] = {}
+    for method in sorted(by, key=_method_sort_key):
+        states: dict[str, Any] = {}
+        for state in sorted(by[method]):
+            rs = by[method][state]
+            n = len(rs)
+            k = sum(r.outcome == SUCCESS for r in rs)
+            lo, hi = wilson_interval(k, n)
+            failures = Counter(r.outcome for r in rs if r.outcome != SUCCESS)
+            entry: dict[str, Any] = {"trials": n, "successes": k, "rate": k / n if n else 0.0,
+                                     "ci95": [lo, hi], "failures": dict(sorted(failures.items()))}
+            times = [r.cycle_time_s for r in rs if r.outcome == SUCCESS and r.cycle_time_s is not None]
+            if times:
+                entry["mean_cycle_time_s"] = sum(times) / len(times)
+            dispatch = Counter(r.dispatch.get("chosen") for r in rs if r.dispatch)
+            if dispatch:
+                entry["dispatch"] = dict(sorted(dispatch.items()))
+            states[str(state)] = entry
+        rates = [s["rate"] for s in states.values()]
+        methods[method] = {"states": states, "avg_rate": sum(rates) / len(rates) if rates else 0.0}
+    return {"config": config, "methods": methods}
+
+
+def _pct(x: float) -> str:
+    return f"{100 * x:.0f}%"
+
+
+def _cell(entry: dict[str, Any] | None) -> str:
+    if entry is None:
+        return "–"
+    lo, hi = entry["ci95"]
+    return f"{_pct(entry['rate'])} ({entry['successes']}/{entry['trials']}; {_pct(lo)}–{_pct(hi)})"
+
+
+def report_markdown(summary: dict[str, Any]) -> str:
+    """A Markdown report in the layout of the paper's Table II, plus failures and dispatch."""
+    methods = summary["methods"]
+    states = sorted({int(s) for m in methods.values() for s in m["states"]})
+    cfg = summary.get("config", {})
+    lines = ["# Clustered strawberry picking: comparison report", ""]
+    if cfg:
+        lines.append("Configuration: " + ", ".join(f"`{k}={v}`" for k, v in sorted(cfg.items())
+                                                     if not isinstance(v, (dict, list))))
+        lines.append("")
+    lines += ["## Success rate by state (Wilson 95% CI)", "",
+              "| Method | " + " | ".join(f"State{s}" for s in states) + " | Avg. |",
+              "|---|" + "---|" * (len(states) + 1)]
+    for name, m in methods.items():
+        cells = [_cell(m["states"].get(str(s))) for s in states]
+        lines.append(f"| {name} | " + " | ".join(cells) + f" | {_pct(m['avg_rate'])} |")
+    lines += ["", "Cells: rate (successes/trials; 95% interval). Avg. is the mean of the per-state rates.", ""]
+
+    lines += ["## Failures by category", "", "| Method | State | " + "trials | successes | failures |", "|---|---|---|---|---|"]
+    for name, m in methods.items():
+        for s, e in m["states"].items():
+            fails = ", ".join(f"{k}: {v}" for k, v in e["failures"].items()) or "none"
+            lines.append(f"| {name} | {s} | {e['trials']} | {e['successes']} | {fails} |")
+    lines.append("")
+
+    dispatch_rows = [(name, s, e["dispatch"]) for name, m in methods.items() for s, e in m["states"].items()
+                     if e.get("dispatch")]
+    if dispatch_rows:
+        lines += ["## Hybrid dispatch decisions", "", "| Method | State | decisions |", "|---|---|---|"]
+        for name, s, d in dispatch_rows:
+            lines.append(f"| {name} | {s} | " + ", ".join(f"{k}: {v}" for k, v in d.items()) + " |")
+        lines.append("")
+
+    ablation = defaultdict(dict)
+    for name, m in methods.items():
+        if "@" in name:
+            base, cams = name.split("@", 1)
+            ablation[base][cams] = m["avg_rate"]
+    if ablation:
+        cam_sets = sorted({c for v in ablation.values() for c in v})
+        lines += ["## Camera-view ablation (average success over the states run)", "",
+                  "| Method | " + " | ".join(cam_sets) + " |", "|---|" + "---|" * len(cam_sets)]
+        for base, row in sorted(ablation.items(), key=lambda kv: _method_sort_key(kv[0])):
+            lines.append(f"| {base} | " + " | ".join(_pct(row[c]) if c in row else "–" for c in cam_sets) + " |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def plot_summary(summary: dict[str, Any], out_dir: Path) -> list[Path]:
+    """success_by_state.png (bars with CI whiskers) and failures.png (stacked categories)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    methods = summary["methods"]
+    if not methods:
+        return []
+    states = sorted({int(s) for m in methods.values() for s in m["states"]})
+    names = list(methods)
+    width = 0.8 / len(names)
+    fig, ax = plt.subplots(figsize=(max(6, 1.2 * len(states) + 2), 4))
+    for i, name in enumerate(names):
+        x = np.arange(len(states)) + (i - (len(names) - 1) / 2) * width
+        entries = [methods[name]["states"].get(str(s)) for s in states]
+        rate = np.array([e["rate"] if e else np.nan for e in entries])
+        lo = np.array([e["rate"] - e["ci95"][0] if e else 0 for e in entries])
+        hi = np.array([e["ci95"][1] - e["rate"] if e else 0 for e in entries])
+        ax.bar(x, rate, width, label=name, yerr=[lo, hi], capsize=2)
+    ax.set_xticks(np.arange(len(states)), [f"State {s}" for s in states])
+    ax.set_ylim(0, 1.05)
+    ax.set_ylabel("success rate (95% Wilson CI)")
+    ax.legend(fontsize=8, ncol=min(3, len(names)))
+    ax.set_title("Success by state and method")
+    fig.tight_layout()
+    paths = [out_dir / "success_by_state.png"]
+    fig.savefig(paths[0], dpi=100)
+    plt.close(fig)
+
+    categories = sorted({c for m in methods.values() for e in m["states"].values() for c in e["failures"]})
+    fig, ax = plt.subplots(figsize=(max(5, 1.0 * len(names) + 2), 4))
+    bottom = np.zeros(len(names))
+    for cat in ["success", *categories]:
+        vals = []
+        for name in names:
+            es = methods[name]["states"].values()
+            n = sum(e["trials"] for e in es)
+            k = sum(e["successes"] if cat == "success" else e["failures"].get(cat, 0) for e in es)
+            vals.append(k / n if n else 0.0)
+        ax.bar(names, vals, bottom=bottom, label=cat)
+        bottom += np.array(vals)
+    ax.set_ylabel("fraction of trials (all states)")
+    ax.set_title("Outcomes by method")
+    ax.legend(fontsize=8)
+    plt.setp(ax.get_xticklabels(), rotation=20)
+    fig.tight_layout()
+    paths.append(out_dir / "failures.png")
+    fig.savefig(paths[1], dpi=100)
+    plt.close(fig)
+    return paths
+
+
+def write_reports(results: list[TrialResult], config: dict[str, Any], out_dir: Path) -> dict[str, Path]:
+    """Write summary.json, report.md and the plots into ``out_dir``; return their paths."""
+    out_dir = Path(out_dir)
+    summary = summarize(results, config)
+    paths = {"summary": out_dir / "summary.json", "report": out_dir / "report.md"}
+    for key, text in (("summary", json.dumps(summary, indent=1, sort_keys=False)),
+                      ("report", report_markdown(summary))):
+        tmp = paths[key].with_name(f".{paths[key].name}.tmp")
+        tmp.write_text(text)
+        os.replace(tmp, paths[key])
+    for p in plot_summary(summary, out_dir):
+        paths[p.stem] = p
+    return paths

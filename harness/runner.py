@@ -1,0 +1,196 @@
+"""Run trials: one episode of one method in one (state, seed), in parallel worker processes."""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing as mp
+import time
+import traceback
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from harness.methods import MethodSpec, build_policy
+from harness.results import ResultStore, TrialResult
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class TrialTask:
+    """Everything a worker needs to run one trial (picklable)."""
+
+    method: MethodSpec
+    state: int
+    seed: int
+    trial: int
+    sim_config: dict[str, Any]
+    hybrid_config: dict[str, Any] | None = None
+    picture_dir: str | None = None
+
+
+def trial_seed(base_seed: int, state: int, trial: int) -> int:
+    """Every method sees the same (state, seed) list: seed = base + 1000·state + trial."""
+    return int(base_seed) + 1000 * int(state) + int(trial)
+
+
+def _policy_info(policy: Any) -> dict[str, Any]:
+    info = getattr(policy, "info", None)
+    return dict(info) if isinstance(info, dict) else {}
+
+
+def run_trial(task: TrialTask) -> TrialResult:
+    """Run one episode; any exception becomes an ``error`` outcome instead of escaping."""
+    t_wall = time.perf_counter()
+    try:
+        return _run_trial(task, t_wall)
+    except Exception as exc:  # noqa: BLE001 - a crashing episode is recorded, the run goes on
+        log.exception("trial %s state %d seed %d crashed", task.method.name, task.state, task.seed)
+        return TrialResult(method=task.method.name, state=task.state, seed=task.seed, trial=task.trial,
+                           outcome="error", wall_time_s=time.perf_counter() - t_wall,
+                           error=f"{type(exc).__name__}: {exc}",
+                           details={"traceback": traceback.format_exc(limit=6)})
+
+
+def _run_trial(task: TrialTask, t_wall: float) -> TrialResult:
+    from sim.config import SimConfig
+    from sim.world import StrawberryWorld
+
+    hybrid_config = None
+    if task.hybrid_config is not None:
+        from harness.hybrid import HybridConfig
+
+        hybrid_config = HybridConfig(**task.hybrid_config)
+    sim_fields = dict(task.sim_config)
+    if "cameras" in sim_fields:
+        sim_fields["cameras"] = tuple(sim_fields["cameras"])
+    with StrawberryWorld(SimConfig(**sim_fields)) as world:
+        obs = world.reset(seed=task.seed, state=task.state)
+        policy = build_policy(task.method, world, seed=task.seed, hybrid_config=hybrid_config)
+        policy.reset()
+        recorder = _PictureRecorder(task, policy) if task.picture_dir else None
+        policy_s = 0.0
+        gave_up = False
+        steps = 0
+        while not world.done:
+            t0 = time.perf_counter()
+            action = policy.act(obs)
+            policy_s += time.perf_counter() - t0
+            world.act(action)
+            obs = world.observe()
+            steps += 1
+            if recorder is not None:
+                recorder.maybe_record(steps, obs)
+            if getattr(policy, "done", False) and not world.done:
+                gave_up = True
+                break
+        outcome = world.outcome()
+    info = _policy_info(policy)
+    category = outcome.category if outcome.done else "trajectory_error"
+    timings = {k: float(v) for k, v in (info.get("timings") or {}).items()}
+    timings["policy_total_s"] = policy_s
+    timings["policy_per_step_ms"] = 1000.0 * policy_s / max(steps, 1)
+    details = {"outcome": outcome.to_dict(), "steps": steps, "gave_up": gave_up,
+               "reason": info.get("reason")}
+    if recorder is not None:
+        details["pictures"] = recorder.save()
+    return TrialResult(method=task.method.name, state=task.state, seed=task.seed, trial=task.trial,
+                       outcome=category, cycle_time_s=float(outcome.time_s),
+                       wall_time_s=time.perf_counter() - t_wall, timings=timings,
+                       dispatch=info.get("dispatch"), details=details)
+
+
+class _PictureRecorder:
+    """Keeps a few wrist frames with the policy's predicted future end poses drawn in."""
+
+    def __init__(self, task: TrialTask, policy: Any, every: int = 45, keep: int = 4) -> None:
+        self.task, self.policy, self.every, self.keep = task, policy, every, keep
+        self.frames: list[np.ndarray] = []
+
+    def maybe_record(self, step: int, obs: Any) -> None:
+        predicted = getattr(self.policy, "predicted_end_poses", None)
+        if predicted is None or step % self.every or len(self.frames) >= self.keep:
+            return
+        from harness.visualize import draw_trajectory
+
+        panels = [draw_trajectory(obs.images[cam], np.asarray(predicted)[:, :3]) for cam in sorted(obs.images)]
+        self.frames.append(np.concatenate(panels, axis=0))
+
+    def save(self) -> str | None:
+        if not self.frames:
+            return None
+        import cv2
+
+        out = Path(self.task.picture_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        path = out / f"trajectory_{self.task.method.name}_state{self.task.state}_seed{self.task.seed}.png"
+        strip = np.concatenate(self.frames, axis=1)
+        cv2.imwrite(str(path), cv2.cvtColor(strip, cv2.COLOR_RGB2BGR))
+        return str(path)
+
+
+def _init_worker() -> None:
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:
+        pass
+
+
+def run_tasks(tasks: list[TrialTask], store: ResultStore, workers: int = 1,
+              progress: bool = True, on_result: Callable[[TrialResult], None] | None = None) -> list[TrialResult]:
+    """Run ``tasks`` (skipping finished ones), append each result to ``store`` as it lands."""
+    from tqdm import tqdm
+
+    done = {(k.method, k.state, k.seed) for k in store.finished()}
+    todo = [t for t in tasks if (t.method.name, t.state, t.seed) not in done]
+    skipped = len(tasks) - len(todo)
+    if skipped:
+        log.info("resuming: %d of %d trials already finished", skipped, len(tasks))
+    results: list[TrialResult] = []
+    bar = tqdm(total=len(todo), desc="trials", disable=not progress, unit="ep")
+
+    def _record(r: TrialResult) -> None:
+        store.append(r)
+        results.append(r)
+        bar.update(1)
+        bar.set_postfix_str(f"{r.method} s{r.state} {r.outcome}")
+        if on_result:
+            on_result(r)
+
+    if workers <= 1:
+        _init_worker()
+        for t in todo:
+            _record(run_trial(t))
+    else:
+        pending = list(todo)
+        breaks: dict[tuple[str, int, int], int] = {}
+        while pending:
+            ctx = mp.get_context("spawn")
+            with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker) as pool:
+                futures = {pool.submit(run_trial, t): t for t in pending}
+                pending = []
+                for fut in as_completed(futures):
+                    t = futures[fut]
+                    try:
+                        _record(fut.result())
+                    except BrokenProcessPool:
+                        # A worker died (e.g. a segfault); which trial killed it is unknown, so retry
+                        # each unfinished trial once more and record it as an error after two deaths.
+                        key = (t.method.name, t.state, t.seed)
+                        breaks[key] = breaks.get(key, 0) + 1
+                        if breaks[key] >= 2:
+                            _record(TrialResult(method=t.method.name, state=t.state, seed=t.seed, trial=t.trial,
+                                                outcome="error", error="worker process died"))
+                        else:
+                            pending.append(t)
+                    except Exception as exc:  # noqa: BLE001
+                        _record(TrialResult(method=t.method.name, state=t.state, seed=t.seed, trial=t.trial,
+                                            outcome="error", error=f"{type(exc).__name__}: {exc}"))
+    bar.close()
+    return results

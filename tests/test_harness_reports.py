@@ -1,0 +1,75 @@
+"""Harness pieces that need no simulator: Wilson intervals, the result store, summaries, reports."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from harness.report import summarize, write_reports
+from harness.results import ConfigMismatch, ResultStore, TrialResult, check_or_write_config
+from harness.stats import wilson_interval
+
+
+@pytest.mark.parametrize("k,n,lo,hi", [
+    (7, 10, 0.3968, 0.8922),   # standard tables (Wilson 1927; Newcombe 1998)
+    (0, 10, 0.0, 0.2775),
+    (10, 10, 0.7225, 1.0),
+    (50, 100, 0.4038, 0.5962),
+    (1, 20, 0.0089, 0.2361),
+])
+def test_wilson_known_values(k, n, lo, hi):
+    a, b = wilson_interval(k, n)
+    assert a == pytest.approx(lo, abs=5e-4) and b == pytest.approx(hi, abs=5e-4)
+
+
+def test_wilson_bad_input():
+    with pytest.raises(ValueError):
+        wilson_interval(3, 2)
+    with pytest.raises(ValueError):
+        wilson_interval(-1, 2)
+    assert wilson_interval(0, 0) == (0.0, 1.0)
+
+
+def _r(method, state, seed, outcome, **kw):
+    return TrialResult(method=method, state=state, seed=seed, trial=seed % 1000, outcome=outcome, **kw)
+
+
+def test_store_resumes_and_ignores_torn_line(tmp_path):
+    store = ResultStore(tmp_path)
+    store.append(_r("classical", 0, 1, "success"))
+    with open(store.path, "a") as f:
+        f.write('{"method": "classical", "sta')  # a run died mid-write
+    store.append(_r("classical", 0, 2, "trajectory_error"))
+    keys = {(k.method, k.state, k.seed) for k in store.finished()}
+    assert keys == {("classical", 0, 1), ("classical", 0, 2)}
+
+
+def test_summary_counts_are_consistent(tmp_path):
+    results = [_r("classical", 0, 1, "success", cycle_time_s=5.0), _r("classical", 0, 2, "multi_pick"),
+               _r("classical", 1, 3, "error"), _r("hybrid", 1, 3, "success", dispatch={"chosen": "learned"}),
+               _r("epact-ee@wrist_up", 1, 3, "misidentified")]
+    s = summarize(results, {"trials": 2})
+    for m in s["methods"].values():
+        for e in m["states"].values():
+            assert e["successes"] + sum(e["failures"].values()) == e["trials"]
+            assert e["ci95"][0] <= e["rate"] <= e["ci95"][1]
+    c = s["methods"]["classical"]
+    assert c["states"]["0"]["rate"] == 0.5 and c["states"]["1"]["failures"] == {"error": 1}
+    assert c["avg_rate"] == pytest.approx(0.25)
+    assert list(s["methods"]) == ["classical", "epact-ee@wrist_up", "hybrid"]
+    paths = write_reports(results, {"trials": 2}, tmp_path)
+    for key in ("summary", "report", "success_by_state", "failures"):
+        assert paths[key].exists() and paths[key].stat().st_size > 0
+    report = paths["report"].read_text()
+    assert "| classical | 50% (1/2;" in report and "Camera-view ablation" in report and "learned: 1" in report
+    assert json.loads(paths["summary"].read_text())["methods"]["hybrid"]["states"]["1"]["dispatch"] == {"learned": 1}
+
+
+def test_config_mismatch_is_refused(tmp_path):
+    check_or_write_config(tmp_path, {"seed": 1}, {"act": {"ckpt": "a"}}, {})
+    check_or_write_config(tmp_path, {"seed": 1}, {"epact-ee": {"ckpt": "b"}}, {})  # a method may be added
+    with pytest.raises(ConfigMismatch, match="seed"):
+        check_or_write_config(tmp_path, {"seed": 2}, {}, {})
+    with pytest.raises(ConfigMismatch, match="act"):
+        check_or_write_config(tmp_path, {"seed": 1}, {"act": {"ckpt": "retrained"}}, {})
