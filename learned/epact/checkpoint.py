@@ -1,0 +1,88 @@
+"""Checkpoints: atomic writes, validation on load, and rebuilding the model from one file.
+
+A checkpoint is a ``torch.save`` dict holding the run config (model + training), the model
+``state_dict`` (which includes the normaliser's statistics), the optimiser state, the step,
+the best validation loss and the data it was trained on (cameras and their frame sizes).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from learned.epact.config import RunConfig, parse_cameras
+from learned.epact.model import EpactModel
+from learned.epact.normalizer import KEYS
+
+FORMAT = "epact-checkpoint/1"
+LAST, BEST = "last.pt", "best.pt"
+
+
+def save_checkpoint(path: Path | str, payload: dict[str, Any]) -> Path:
+    """Write ``payload`` to ``path`` via a temporary file and ``os.replace``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    try:
+        torch.save({"format": FORMAT, **payload}, tmp)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return path
+
+
+def resolve_checkpoint(path: Path | str) -> Path:
+    """A checkpoint file, or a run folder (its ``best.pt``, else ``last.pt``)."""
+    p = Path(path)
+    if p.is_dir():
+        for name in (BEST, LAST):
+            if (p / name).is_file():
+                return p / name
+        raise ValueError(f"checkpoint folder {p} holds neither {BEST} nor {LAST}")
+    if not p.is_file():
+        raise ValueError(f"checkpoint {p} does not exist")
+    return p
+
+
+def load_checkpoint(path: Path | str, map_location: str | torch.device = "cpu") -> dict[str, Any]:
+    """Load and check a checkpoint's layout; raise ``ValueError`` naming what is wrong."""
+    p = resolve_checkpoint(path)
+    try:
+        ckpt = torch.load(p, map_location=map_location, weights_only=True)
+    except Exception as exc:  # torch raises several types for truncated/corrupt files
+        raise ValueError(f"{p}: unreadable checkpoint ({exc})") from None
+    if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
+        raise ValueError(f"{p}: not an EPACT checkpoint (format {ckpt.get('format') if isinstance(ckpt, dict) else None!r})")
+    for key in ("run", "model", "step", "data"):
+        if key not in ckpt:
+            raise ValueError(f"{p}: checkpoint lacks {key!r}")
+    state = ckpt["model"]
+    missing = [f"normalizer.{k}_{s}" for k in KEYS for s in ("mean", "std") if f"normalizer.{k}_{s}" not in state]
+    if missing or "normalizer.fitted" not in state or not bool(state["normalizer.fitted"]):
+        raise ValueError(f"{p}: checkpoint lacks normalisation statistics ({missing or ['normalizer.fitted']})")
+    ckpt["path"] = str(p)
+    return ckpt
+
+
+def model_from_checkpoint(ckpt: dict[str, Any], variant: str | None = None,
+                          cameras: str | tuple[str, ...] | None = None) -> tuple[EpactModel, RunConfig]:
+    """Rebuild the model; ``variant``/``cameras``, when given, must match the checkpoint's."""
+    run = RunConfig.from_dict(ckpt["run"])
+    where = ckpt.get("path", "checkpoint")
+    if variant is not None and variant != run.model.variant:
+        raise ValueError(f"{where} holds a {run.model.variant!r} policy, not the requested {variant!r}")
+    if cameras is not None and parse_cameras(cameras) != run.model.cameras:
+        raise ValueError(f"{where} was trained on cameras {list(run.model.cameras)}, "
+                         f"not the requested {list(parse_cameras(cameras))}")
+    # The weights come from the checkpoint: do not look for the pretrained backbone file again.
+    model = EpactModel(dataclasses.replace(run.model, pretrained_backbone=None))
+    try:
+        model.load_state_dict(ckpt["model"])
+    except RuntimeError as exc:
+        raise ValueError(f"{where}: weights do not fit its config ({str(exc).splitlines()[0]})") from None
+    return model, run

@@ -1,0 +1,211 @@
+"""Configurations of the ACT / EPACT models and their training, with named presets.
+
+One :class:`ModelConfig` describes every variant: ``variant`` only selects the action head
+(``act``: linear joint+gripper head; ``epact-l``: end pose -> [end pose, decoder state] -> 5-D;
+``epact-ee``: end pose -> 4 joints, decoder state -> gripper). Presets:
+
+* ``paper``: the paper's setting (480x640 input, one ResNet18 per camera, d_model 512,
+  4 encoder layers, 7 decoder layers, ff 3200, 8 heads, chunk 100, beta 10). The original ACT
+  code builds 7 decoder layers but, through a bug, feeds only the first layer's output to the
+  head; the parameter counts of the paper's Table III include all 7. We build 7 and *use* all
+  7 (the architecture's evident intent), which reproduces the Table III counts; set
+  ``dec_layers=1`` for the bug's effective model.
+* ``cpu``: small enough to train a useful policy on a 2-core CPU in about 45 minutes (see
+  ``docs`` in ``learned/epact/README.md`` for the measurements behind it).
+* ``tiny``: for tests (tiny images, two-layer transformer).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from robot.model import CAMERA_NAMES
+
+VARIANTS: tuple[str, ...] = ("act", "epact-l", "epact-ee")
+BACKBONES: tuple[str, ...] = ("resnet18", "resnet18-l3", "resnet18-l2")
+NORMS: tuple[str, ...] = ("group", "frozen_bn")
+PRESETS: tuple[str, ...] = ("paper", "cpu", "tiny")
+
+
+def parse_cameras(text: str | tuple[str, ...] | list[str]) -> tuple[str, ...]:
+    """``"wrist_up,wrist_down"`` (or ``both``/``up``/``down``) -> a validated camera tuple."""
+    if isinstance(text, str):
+        aliases = {"both": CAMERA_NAMES, "up": ("wrist_up",), "down": ("wrist_down",)}
+        names = aliases.get(text.strip(), tuple(t.strip() for t in text.split(",") if t.strip()))
+    else:
+        names = tuple(text)
+    if not names:
+        raise ValueError("at least one camera is needed")
+    for n in names:
+        if n not in CAMERA_NAMES:
+            raise ValueError(f"unknown camera {n!r}; known: {list(CAMERA_NAMES)}")
+    if len(set(names)) != len(names):
+        raise ValueError(f"camera listed twice: {list(names)}")
+    return tuple(names)
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Architecture of one policy network (all variants share everything but the head)."""
+
+    variant: str = "epact-ee"
+    cameras: tuple[str, ...] = CAMERA_NAMES
+    image_hw: tuple[int, int] = (96, 128)      # network input (H, W); frames are resized to it
+    backbone: str = "resnet18"                 # resnet18 | resnet18-l3 / -l2 (truncated after layer3/2)
+    backbone_norm: str = "group"               # group (from scratch) | frozen_bn (ImageNet weights, as ACT)
+    pretrained_backbone: str | None = None     # local torchvision resnet18 state_dict file; never downloaded
+    hidden: int = 512
+    heads: int = 8
+    ff: int = 3200
+    enc_layers: int = 4
+    dec_layers: int = 7
+    cvae_layers: int = 4
+    dropout: float = 0.1
+    latent_dim: int = 32
+    chunk: int = 100
+    beta: float = 10.0                         # KL weight
+    gamma: float = 1.0                         # end-pose L1 weight (EPACT only)
+    ik_hidden: int = 256                       # the MLP "inverse kinematics" module
+    ik_layers: int = 2                         # hidden layers of that MLP
+
+    def __post_init__(self) -> None:
+        if self.variant not in VARIANTS:
+            raise ValueError(f"unknown variant {self.variant!r}; choose from {list(VARIANTS)}")
+        object.__setattr__(self, "cameras", parse_cameras(self.cameras))
+        object.__setattr__(self, "image_hw", tuple(int(v) for v in self.image_hw))
+        if len(self.image_hw) != 2 or min(self.image_hw) < 16:
+            raise ValueError(f"image_hw must be (H, W) with both >= 16, got {self.image_hw}")
+        if self.backbone not in BACKBONES:
+            raise ValueError(f"unknown backbone {self.backbone!r}; choose from {list(BACKBONES)}")
+        if self.backbone_norm not in NORMS:
+            raise ValueError(f"unknown backbone_norm {self.backbone_norm!r}; choose from {list(NORMS)}")
+        for name in ("hidden", "heads", "ff", "enc_layers", "dec_layers", "cvae_layers", "latent_dim",
+                     "chunk", "ik_hidden"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+        if self.hidden % self.heads:
+            raise ValueError(f"hidden ({self.hidden}) must be divisible by heads ({self.heads})")
+        if self.ik_layers < 1:
+            raise ValueError("ik_layers must be at least 1")
+        if not 0.0 <= self.dropout < 1.0:
+            raise ValueError(f"dropout must lie in [0, 1), got {self.dropout}")
+        if self.beta < 0 or self.gamma < 0:
+            raise ValueError("beta and gamma must be non-negative")
+
+    @property
+    def uses_end_pose(self) -> bool:
+        return self.variant != "act"
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["cameras"] = list(self.cameras)
+        d["image_hw"] = list(self.image_hw)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "ModelConfig":
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise ValueError(f"unknown model config keys {sorted(unknown)}")
+        return cls(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items()})
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Optimisation and bookkeeping of one training run."""
+
+    steps: int = 2000
+    batch_size: int = 8
+    lr: float = 1e-5
+    lr_backbone: float = 1e-5
+    weight_decay: float = 1e-4
+    grad_clip: float = 10.0
+    seed: int = 0
+    val_episodes: int = 6                 # the paper keeps 6 demonstrations for validation
+    val_every: int = 200
+    val_batches: int = 8
+    ckpt_every: int = 500
+    num_workers: int = 0
+    cache_mb: int = 1024                  # decoded-frame cache budget (resized uint8 frames)
+    augment: bool = False                 # small random shifts of the images
+
+    def __post_init__(self) -> None:
+        for name in ("steps", "batch_size", "val_every", "val_batches", "ckpt_every"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+        if self.lr <= 0 or self.lr_backbone < 0 or self.weight_decay < 0:
+            raise ValueError("lr must be positive; lr_backbone and weight_decay non-negative")
+        if self.val_episodes < 0 or self.num_workers < 0 or self.cache_mb < 0:
+            raise ValueError("val_episodes, num_workers and cache_mb must be non-negative")
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "TrainConfig":
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise ValueError(f"unknown train config keys {sorted(unknown)}")
+        return cls(**d)
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """A model and its training, as written to ``config.json`` beside the checkpoints."""
+
+    model: ModelConfig = field(default_factory=ModelConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    preset: str = "custom"
+    data: str = ""
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"preset": self.preset, "data": self.data, "model": self.model.to_dict(),
+                "train": self.train.to_dict()}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "RunConfig":
+        return cls(model=ModelConfig.from_dict(d["model"]), train=TrainConfig.from_dict(d["train"]),
+                   preset=d.get("preset", "custom"), data=d.get("data", ""))
+
+    def write(self, path: Path) -> None:
+        Path(path).write_text(json.dumps(self.to_dict(), indent=1))
+
+
+def preset(name: str, variant: str = "epact-ee", cameras: str | tuple[str, ...] = CAMERA_NAMES,
+           **overrides: Any) -> RunConfig:
+    """The named preset for ``variant`` and ``cameras``; ``overrides`` replace model or train fields."""
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; choose from {list(PRESETS)}")
+    cams = parse_cameras(cameras)
+    if name == "paper":
+        model = ModelConfig(variant=variant, cameras=cams, image_hw=(480, 640), backbone="resnet18",
+                            hidden=512, heads=8, ff=3200, enc_layers=4, dec_layers=7, cvae_layers=4,
+                            chunk=100, beta=10.0, gamma=1.0, ik_hidden=256, ik_layers=2)
+        train = TrainConfig(steps=100_000, batch_size=8, lr=1e-5, lr_backbone=1e-5)
+    elif name == "cpu":
+        model = ModelConfig(variant=variant, cameras=cams, image_hw=(72, 96), backbone="resnet18-l3",
+                            hidden=192, heads=4, ff=768, enc_layers=2, dec_layers=2, cvae_layers=2,
+                            chunk=50, beta=10.0, gamma=1.0, ik_hidden=128, ik_layers=2, dropout=0.1)
+        train = TrainConfig(steps=6000, batch_size=16, lr=3e-4, lr_backbone=3e-4, val_every=500,
+                            ckpt_every=500, cache_mb=3072, augment=True)
+    else:  # tiny
+        model = ModelConfig(variant=variant, cameras=cams, image_hw=(32, 40), backbone="resnet18-l2",
+                            hidden=32, heads=2, ff=64, enc_layers=1, dec_layers=1, cvae_layers=1,
+                            chunk=8, beta=1.0, gamma=1.0, ik_hidden=32, ik_layers=1, dropout=0.0)
+        train = TrainConfig(steps=20, batch_size=4, lr=1e-3, lr_backbone=1e-3, val_every=10,
+                            val_batches=2, ckpt_every=10)
+    model_fields = {f.name for f in dataclasses.fields(ModelConfig)}
+    train_fields = {f.name for f in dataclasses.fields(TrainConfig)}
+    m_over = {k: v for k, v in overrides.items() if k in model_fields}
+    t_over = {k: v for k, v in overrides.items() if k in train_fields}
+    bad = set(overrides) - set(m_over) - set(t_over)
+    if bad:
+        raise ValueError(f"unknown config fields {sorted(bad)}")
+    return RunConfig(model=dataclasses.replace(model, **m_over), train=dataclasses.replace(train, **t_over),
+                     preset=name)

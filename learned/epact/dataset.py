@@ -1,0 +1,371 @@
+"""Demonstration datasets for ACT/EPACT: index, split, statistics, chunk samples and tools.
+
+Samples are (episode, t) pairs: the joint state ``qpos[t]``, the camera frames at t, the
+action chunk ``action[t:t+k]`` (padded past the end with the last action and masked by
+``is_pad``) and its end-pose labels.
+
+End-pose labels are the forward kinematics of the chunk's *joint targets*
+(``action[:, :4]``), computed with :class:`robot.torch_fk.TorchFK`. The paper computes e_{t:t+k}
+"from joint states by FK"; we take the commanded joint states the chunk predicts rather
+than the measured ``qpos`` (whose FK is the file's ``/observations/end_pose``), because the
+measured joints lag the commands by the servo tracking delay: with target labels the MLP
+"IK" module learns an exact function e -> a[:4] instead of also having to model that lag.
+
+Frames are resized once to the network's input size (``cv2.INTER_AREA``, the same function
+the policy uses at run time) and cached in RAM as uint8 when they fit ``cache_mb``;
+otherwise they are read lazily per sample from the HDF5 files (one handle per file and
+process). The command line::
+
+    python -m learned.epact.dataset info DIR
+    python -m learned.epact.dataset split DIR [--val 6] [--seed 0]
+    python -m learned.epact.dataset export DIR --episode I --out sheet.png|video.mp4
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+from tqdm import tqdm
+
+from robot.episodes import EpisodeError, list_episodes, read_episode
+
+log = logging.getLogger(__name__)
+
+
+def resize_frame(rgb: np.ndarray, hw: tuple[int, int]) -> np.ndarray:
+    """Resize an H×W×3 uint8 frame to ``hw`` (area interpolation); identity when it fits."""
+    h, w = hw
+    if rgb.shape[:2] == (h, w):
+        return rgb
+    return cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA)
+
+
+def end_pose_labels(action: np.ndarray) -> np.ndarray:
+    """FK of the joint targets of ``action`` (T, 5) -> end poses (T, 6), float64."""
+    from robot.torch_fk import TorchFK
+
+    action = np.asarray(action, dtype=np.float64)
+    if action.ndim != 2 or action.shape[1] < 4:
+        raise ValueError(f"action must be (T, >=4), got {action.shape}")
+    with torch.no_grad():
+        return TorchFK()(torch.as_tensor(action[:, :4])).numpy()
+
+
+@dataclass
+class EpisodeRecord:
+    """One episode's small arrays (kept in RAM) and where its frames live."""
+
+    path: Path
+    qpos: np.ndarray
+    action: np.ndarray
+    end_pose: np.ndarray          # labels: FK of action joint targets
+    frame_hw: dict[str, tuple[int, int]]
+    attrs: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def length(self) -> int:
+        return int(self.qpos.shape[0])
+
+
+@dataclass
+class DatasetIndex:
+    """The readable episodes of a folder (unreadable ones are listed in ``skipped``)."""
+
+    root: Path
+    records: list[EpisodeRecord]
+    skipped: list[str]
+
+    @classmethod
+    def scan(cls, root: Path | str, cameras: tuple[str, ...] | None = None,
+             progress: bool = False) -> "DatasetIndex":
+        """Read every episode's arrays (not its images). Raise ``ValueError`` if none is usable."""
+        import h5py
+
+        root = Path(root)
+        try:
+            paths = list_episodes(root)
+        except FileNotFoundError:
+            raise ValueError(f"dataset folder {root} does not exist") from None
+        if not paths:
+            raise ValueError(f"dataset folder {root} holds no episode_*.hdf5 files")
+        records: list[EpisodeRecord] = []
+        skipped: list[str] = []
+        for p in tqdm(paths, desc="index", disable=not progress, leave=False):
+            try:
+                ep = read_episode(p, load_images=False)
+                with h5py.File(p, "r") as f:
+                    hw = {cam: tuple(int(v) for v in ds.shape[1:3]) for cam, ds in f["observations/images"].items()}
+            except EpisodeError as exc:
+                log.warning("skipping %s", exc)
+                skipped.append(str(exc))
+                continue
+            if cameras is not None:
+                missing = [c for c in cameras if c not in hw]
+                if missing:
+                    msg = f"{p}: lacks camera(s) {missing} (has {sorted(hw)})"
+                    log.warning("skipping %s", msg)
+                    skipped.append(msg)
+                    continue
+            records.append(EpisodeRecord(path=p, qpos=ep.qpos.astype(np.float32), action=ep.action.astype(np.float32),
+                                         end_pose=end_pose_labels(ep.action).astype(np.float32), frame_hw=hw,
+                                         attrs=ep.attrs))
+        if not records:
+            raise ValueError(f"dataset folder {root}: no usable episodes ({len(skipped)} skipped: "
+                             f"{skipped[:2]})")
+        if cameras is not None:
+            for cam in cameras:
+                sizes = {r.frame_hw[cam] for r in records}
+                if len(sizes) > 1:
+                    raise ValueError(f"dataset {root}: camera {cam} has mixed frame sizes {sorted(sizes)}")
+        return cls(root=root, records=records, skipped=skipped)
+
+    def frame_hw(self, camera: str) -> tuple[int, int]:
+        return self.records[0].frame_hw[camera]
+
+    def stats(self, indices: list[int] | None = None) -> dict[str, dict[str, np.ndarray]]:
+        """Mean/std of qpos, action and end-pose labels over the chosen episodes."""
+        recs = [self.records[i] for i in (indices if indices is not None else range(len(self.records)))]
+        if not recs:
+            raise ValueError("no episodes to compute statistics from")
+        out = {}
+        for key in ("qpos", "action", "end_pose"):
+            allv = np.concatenate([getattr(r, key) for r in recs]).astype(np.float64)
+            out[key] = {"mean": allv.mean(0), "std": allv.std(0), "min": allv.min(0), "max": allv.max(0)}
+        return out
+
+
+def split_episodes(n: int, val_episodes: int, seed: int) -> tuple[list[int], list[int]]:
+    """Train/validation episode indices, fixed by ``seed``.
+
+    Small datasets keep most episodes for training: at most a fifth of them (but one when
+    there are two or more, none for a single episode) go to validation, with a warning.
+    """
+    if n <= 0:
+        raise ValueError("cannot split an empty dataset")
+    if val_episodes < 0:
+        raise ValueError("val_episodes must be non-negative")
+    n_val = min(val_episodes, max(1, n // 5) if n >= 2 else 0)
+    if n_val < val_episodes:
+        log.warning("only %d episode(s): keeping %d for validation instead of %d", n, n_val, val_episodes)
+    perm = np.random.default_rng(seed).permutation(n)
+    return sorted(perm[n_val:].tolist()), sorted(perm[:n_val].tolist())
+
+
+class _FileCache:
+    """Open HDF5 handles per process (opened lazily, so a Dataset pickles into workers)."""
+
+    def __init__(self, limit: int = 64) -> None:
+        self.limit = limit
+        self.files: dict[Path, Any] = {}
+
+    def get(self, path: Path) -> Any:
+        import h5py
+
+        f = self.files.get(path)
+        if f is None:
+            if len(self.files) >= self.limit:
+                old = next(iter(self.files))
+                self.files.pop(old).close()
+            f = self.files[path] = h5py.File(path, "r")
+        return f
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {"limit": self.limit, "files": {}}
+
+
+class ChunkDataset(Dataset):
+    """(episode, t) samples of selected episodes as uint8 frames plus float32 arrays."""
+
+    def __init__(self, index: DatasetIndex, episodes: list[int], cameras: tuple[str, ...], chunk: int,
+                 image_hw: tuple[int, int], cache_mb: int = 0, progress: bool = False) -> None:
+        if not episodes:
+            raise ValueError("ChunkDataset needs at least one episode")
+        self.index = index
+        self.episodes = list(episodes)
+        self.cameras = tuple(cameras)
+        self.chunk = int(chunk)
+        self.image_hw = tuple(image_hw)
+        self.items = np.array([(e, t) for e in self.episodes for t in range(index.records[e].length)], dtype=np.int64)
+        self._files = _FileCache()
+        frame_bytes = self.image_hw[0] * self.image_hw[1] * 3 * len(self.cameras)
+        need_mb = len(self.items) * frame_bytes / 2**20
+        self.cache: dict[int, np.ndarray] | None = None
+        if need_mb <= cache_mb:
+            self.cache = {}
+            for e in tqdm(self.episodes, desc=f"cache frames ({need_mb:.0f} MB)", disable=not progress, leave=False):
+                self.cache[e] = self._read_episode_frames(e)
+        else:
+            log.info("frames need %.0f MB > cache budget %d MB: reading lazily from HDF5", need_mb, cache_mb)
+
+    def _read_episode_frames(self, e: int) -> np.ndarray:
+        rec = self.index.records[e]
+        f = self._files.get(rec.path)
+        frames = np.empty((rec.length, len(self.cameras), *self.image_hw, 3), np.uint8)
+        for c, cam in enumerate(self.cameras):
+            ds = f["observations/images"][cam]
+            for t in range(rec.length):
+                frames[t, c] = resize_frame(ds[t], self.image_hw)
+        self._files.files.pop(rec.path).close()
+        return frames
+
+    def frames(self, e: int, t: int) -> np.ndarray:
+        if self.cache is not None:
+            return self.cache[e][t]
+        f = self._files.get(self.index.records[e].path)
+        return np.stack([resize_frame(f["observations/images"][cam][t], self.image_hw) for cam in self.cameras])
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        e, t = (int(v) for v in self.items[i])
+        rec = self.index.records[e]
+        T, k = rec.length, self.chunk
+        idx = np.minimum(np.arange(t, t + k), T - 1)
+        is_pad = np.arange(t, t + k) >= T
+        return {"qpos": torch.from_numpy(rec.qpos[t].copy()),
+                "images": torch.from_numpy(np.ascontiguousarray(self.frames(e, t))),
+                "action": torch.from_numpy(rec.action[idx]),
+                "end_pose": torch.from_numpy(rec.end_pose[idx]),
+                "is_pad": torch.from_numpy(is_pad)}
+
+
+def images_to_float(images: torch.Tensor) -> torch.Tensor:
+    """uint8 (B, ncam, H, W, 3) -> float (B, ncam, 3, H, W) in [0, 1]."""
+    return images.permute(0, 1, 4, 2, 3).float().div_(255.0)
+
+
+# ---- tools ----------------------------------------------------------------------------------
+def dataset_info(root: Path | str) -> dict[str, Any]:
+    """A JSON-able summary: episodes per state, lengths, cameras, outcomes, statistics."""
+    index = DatasetIndex.scan(root)
+    lengths = np.array([r.length for r in index.records])
+    by_state = Counter(str(r.attrs.get("state", "?")) for r in index.records)
+    outcomes = Counter(str(r.attrs.get("outcome", "?")) for r in index.records)
+    cams = Counter(f"{c} {h}x{w}" for r in index.records for c, (h, w) in r.frame_hw.items())
+    stats = index.stats()
+    hz = index.records[0].attrs.get("control_hz")
+    return {
+        "root": str(index.root), "episodes": len(index.records), "skipped": index.skipped,
+        "episodes_per_state": dict(sorted(by_state.items())), "outcomes": dict(outcomes),
+        "cameras": dict(cams), "control_hz": hz,
+        "length": {"min": int(lengths.min()), "mean": float(lengths.mean()), "max": int(lengths.max()),
+                   "total_steps": int(lengths.sum())},
+        "stats": {k: {s: np.round(v, 5).tolist() for s, v in d.items()} for k, d in stats.items()},
+    }
+
+
+def _format_info(info: dict[str, Any]) -> str:
+    lines = [f"dataset {info['root']}: {info['episodes']} episodes"
+             + (f", {len(info['skipped'])} skipped" if info["skipped"] else "")]
+    lines.append("episodes per state: " + ", ".join(f"{k}: {v}" for k, v in info["episodes_per_state"].items()))
+    lines.append("outcomes: " + ", ".join(f"{k}: {v}" for k, v in info["outcomes"].items()))
+    L = info["length"]
+    lines.append(f"length (steps): min {L['min']}, mean {L['mean']:.1f}, max {L['max']}, total {L['total_steps']}"
+                 + (f" at {info['control_hz']} Hz" if info["control_hz"] else ""))
+    lines.append("cameras: " + ", ".join(f"{k} ({v} eps)" for k, v in info["cameras"].items()))
+    for key in ("qpos", "action", "end_pose"):
+        s = info["stats"][key]
+        lines.append(f"{key}:")
+        for name in ("mean", "std", "min", "max"):
+            lines.append(f"  {name:>4}: " + " ".join(f"{v:9.4f}" for v in s[name]))
+    for msg in info["skipped"]:
+        lines.append(f"skipped: {msg}")
+    return "\n".join(lines)
+
+
+def export_episode(root: Path | str, episode: int, out: Path | str, every: int = 10,
+                   cameras: tuple[str, ...] | None = None, fps: float | None = None) -> Path:
+    """Write episode ``episode`` as a contact sheet (.png/.jpg, every ``every``-th frame) or video (.mp4/.avi)."""
+    from robot.episodes import episode_path
+
+    path = episode_path(root, episode)
+    if not path.exists():
+        raise ValueError(f"no episode {episode} in {root} ({path.name} missing)")
+    ep = read_episode(path)
+    cams = tuple(cameras) if cameras else tuple(sorted(ep.images))
+    for c in cams:
+        if c not in ep.images:
+            raise ValueError(f"{path}: no camera {c!r} (has {sorted(ep.images)})")
+    h = max(ep.images[c].shape[1] for c in cams)
+    rows = [np.concatenate([cv2.resize(ep.images[c][t], (ep.images[c].shape[2] * h // ep.images[c].shape[1], h))
+                            for c in cams], axis=1) for t in range(ep.length)]
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    suffix = out.suffix.lower()
+    if suffix in (".mp4", ".avi"):
+        rate = fps or float(ep.attrs.get("control_hz", 30.0))
+        fourcc = cv2.VideoWriter_fourcc(*("mp4v" if suffix == ".mp4" else "MJPG"))
+        writer = cv2.VideoWriter(str(out), fourcc, rate, (rows[0].shape[1], rows[0].shape[0]))
+        if not writer.isOpened():
+            raise ValueError(f"cannot open a video writer for {out}")
+        for r in rows:
+            writer.write(cv2.cvtColor(r, cv2.COLOR_RGB2BGR))
+        writer.release()
+    elif suffix in (".png", ".jpg", ".jpeg"):
+        if every <= 0:
+            raise ValueError("every must be positive")
+        picks = list(range(0, ep.length, every))
+        tiles = []
+        for t in picks:
+            tile = cv2.cvtColor(rows[t], cv2.COLOR_RGB2BGR).copy()
+            cv2.putText(tile, f"t={t}", (2, 12), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1)
+            tiles.append(tile)
+        ncol = max(1, min(len(tiles), 1600 // tiles[0].shape[1]))
+        while len(tiles) % ncol:
+            tiles.append(np.zeros_like(tiles[0]))
+        sheet = np.concatenate([np.concatenate(tiles[i:i + ncol], axis=1) for i in range(0, len(tiles), ncol)], axis=0)
+        if not cv2.imwrite(str(out), sheet):
+            raise ValueError(f"cannot write {out}")
+    else:
+        raise ValueError(f"unknown export format {suffix!r}: use .png, .jpg, .mp4 or .avi")
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m learned.epact.dataset", description=__doc__.split("\n")[0])
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    p_info = sub.add_parser("info", help="episodes per state, lengths, qpos/action statistics")
+    p_info.add_argument("dir")
+    p_info.add_argument("--json", action="store_true", help="print JSON instead of text")
+    p_split = sub.add_parser("split", help="the validation split fixed by a seed")
+    p_split.add_argument("dir")
+    p_split.add_argument("--val", type=int, default=6)
+    p_split.add_argument("--seed", type=int, default=0)
+    p_exp = sub.add_parser("export", help="one episode as a contact sheet (png/jpg) or video (mp4/avi)")
+    p_exp.add_argument("dir")
+    p_exp.add_argument("--episode", type=int, required=True)
+    p_exp.add_argument("--out", required=True)
+    p_exp.add_argument("--every", type=int, default=10, help="contact sheet: every N-th frame")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        if args.cmd == "info":
+            info = dataset_info(args.dir)
+            print(json.dumps(info, indent=1) if args.json else _format_info(info))
+        elif args.cmd == "split":
+            index = DatasetIndex.scan(args.dir)
+            train, val = split_episodes(len(index.records), args.val, args.seed)
+            print(json.dumps({"train": [index.records[i].path.name for i in train],
+                              "val": [index.records[i].path.name for i in val]}, indent=1))
+        else:
+            print(export_episode(args.dir, args.episode, args.out, every=args.every))
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,142 @@
+"""Evaluate a trained policy in the simulated world, per state, with Wilson 95% intervals.
+
+    python -m learned.epact.eval --checkpoint checkpoints/epact-ee --states all --trials 10
+
+Seeds are ``--seed + 1000*state + trial`` (default base 900000, far from the seeds used for
+collection and development). The world renders the checkpoint's cameras at the frame size
+the policy was trained on. The episode loop here is deliberately small; the comparison
+harness has its own runner.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+from typing import Any, Callable
+
+from tqdm import tqdm
+
+from robot.interface import Policy, Robot
+
+log = logging.getLogger(__name__)
+
+DEFAULT_SEED = 900_000
+
+
+def wilson_interval(successes: int, trials: int, z: float = 1.959963984540054) -> tuple[float, float]:
+    """Wilson score interval for a binomial proportion (95% by default)."""
+    if trials <= 0:
+        raise ValueError("trials must be positive")
+    if not 0 <= successes <= trials:
+        raise ValueError(f"successes must lie in [0, {trials}], got {successes}")
+    p = successes / trials
+    den = 1 + z * z / trials
+    centre = (p + z * z / (2 * trials)) / den
+    half = z * math.sqrt(p * (1 - p) / trials + z * z / (4 * trials * trials)) / den
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def run_episode(world: Robot, policy: Policy, max_steps: int, **reset_options: Any) -> dict[str, Any]:
+    """Reset, then step ``policy`` until the world is done or ``max_steps``; return the outcome dict."""
+    obs = world.reset(**reset_options)
+    policy.reset()
+    steps = 0
+    t0 = time.monotonic()
+    policy_s = 0.0
+    while steps < max_steps and not getattr(world, "done", False):
+        tp = time.monotonic()
+        action = policy.act(obs)
+        policy_s += time.monotonic() - tp
+        world.act(action)
+        obs = world.observe()
+        steps += 1
+    outcome = world.outcome().to_dict() if hasattr(world, "outcome") else {"category": "unknown"}
+    return {**outcome, "steps": steps, "wall_s": time.monotonic() - t0,
+            "policy_ms_per_step": 1000 * policy_s / max(steps, 1)}
+
+
+def evaluate(policy: Policy, make_world: Callable[[], Robot], states: list[int], trials: int,
+             seed: int = DEFAULT_SEED, max_steps: int = 100_000, progress: bool = True) -> dict[str, Any]:
+    """Run ``trials`` episodes per state; return per-episode records and a per-state summary."""
+    if trials <= 0:
+        raise ValueError("trials must be positive")
+    records = []
+    with make_world() as world:
+        pairs = [(s, i) for s in states for i in range(trials)]
+        for state, trial in tqdm(pairs, desc="eval", disable=not progress):
+            ep_seed = seed + 1000 * state + trial
+            rec = run_episode(world, policy, max_steps, seed=ep_seed, state=state)
+            records.append({"state": state, "trial": trial, "seed": ep_seed, **rec})
+    summary: dict[str, Any] = {}
+    for state in states:
+        rs = [r for r in records if r["state"] == state]
+        wins = sum(r["category"] == "success" for r in rs)
+        lo, hi = wilson_interval(wins, len(rs))
+        summary[str(state)] = {"trials": len(rs), "successes": wins, "rate": wins / len(rs), "ci95": [lo, hi],
+                               "failures": dict(Counter(r["category"] for r in rs if r["category"] != "success"))}
+    rates = [v["rate"] for v in summary.values()]
+    return {"states": summary, "avg_rate": sum(rates) / len(rates), "episodes": records}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m learned.epact.eval", description=__doc__.split("\n")[0])
+    ap.add_argument("--checkpoint", required=True, help="run folder (best.pt, else last.pt) or a .pt file")
+    ap.add_argument("--states", default="all", help='"all", "0,2,5" or "1-5"')
+    ap.add_argument("--trials", type=int, default=10)
+    ap.add_argument("--seed", type=int, default=DEFAULT_SEED)
+    ap.add_argument("--variant", help="refuse a checkpoint of another variant")
+    ap.add_argument("--cameras", help="refuse a checkpoint trained on other cameras")
+    ap.add_argument("--no-ensemble", action="store_true", help="plain chunk execution instead of temporal ensembling")
+    ap.add_argument("--query-every", type=int, help="with --no-ensemble: steps between queries (default: chunk)")
+    ap.add_argument("--device")
+    ap.add_argument("--out", help="write the results JSON here")
+    ap.add_argument("-q", "--quiet", action="store_true")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        from sim.config import SimConfig
+        from sim.states import parse_states
+        from sim.world import StrawberryWorld
+
+        from learned.epact.policy import EpactPolicy
+
+        states = parse_states(args.states)
+        policy = EpactPolicy.from_checkpoint(args.checkpoint, device=args.device, variant=args.variant,
+                                             cameras=args.cameras, temporal_ensemble=not args.no_ensemble,
+                                             query_every=args.query_every)
+        sizes = set(policy.frame_hw.values())
+        if len(sizes) != 1:
+            raise ValueError(f"the sim renders every camera at one size; the policy wants {policy.frame_hw}")
+        (h, w), = sizes
+        cfg_kwargs: dict[str, Any] = {"cameras": policy.cameras, "image_width": w, "image_height": h}
+        if policy.control_hz:
+            cfg_kwargs["control_hz"] = float(policy.control_hz)  # run at the demonstrations' rate
+        cfg = SimConfig(**cfg_kwargs)
+        result = evaluate(policy, lambda: StrawberryWorld(cfg), states, args.trials, args.seed,
+                          progress=not args.quiet)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    result["checkpoint"] = str(args.checkpoint)
+    result["variant"] = policy.variant
+    result["cameras"] = list(policy.cameras)
+    print(f"{policy.variant} ({'+'.join(policy.cameras)}), {args.trials} trials per state:")
+    for s, v in result["states"].items():
+        lo, hi = v["ci95"]
+        print(f"  state {s}: {v['successes']}/{v['trials']} = {100 * v['rate']:.0f}% "
+              f"(95% CI {100 * lo:.0f}-{100 * hi:.0f}%) failures {v['failures']}")
+    print(f"  average: {100 * result['avg_rate']:.1f}%")
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(json.dumps(result, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

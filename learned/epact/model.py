@@ -1,0 +1,305 @@
+"""ACT, EPACT-L and EPACT-EE: one network class whose ``variant`` selects the action head.
+
+The shared core follows ACT (Zhao et al., 2023): a ResNet18 backbone per camera, a DETR-style
+transformer encoder over [latent token, joint-state token, image feature tokens] and a
+decoder with one learned query per chunk step; a CVAE encoder over [CLS, qpos, action chunk]
+gives the style latent z during training (z = 0 at inference).
+
+Heads on the decoder's hidden states ``h`` (B, k, d):
+
+* ``act``: ``a = Linear(h)`` (5-D).
+* ``epact-l``: ``e = Linear(h)`` (6-D end pose), ``a = IK([e, h])`` (5-D): the MLP
+  "inverse kinematics" module sees the end pose and the decoder's latent context, which it
+  needs for the gripper.
+* ``epact-ee``: ``e = Linear(h)``, ``a[:4] = IK(e)`` (arm joints from the end pose only),
+  ``a[4] = Linear(h)`` (the gripper in a parallel branch).
+
+Everything is in normalised units (see :mod:`learned.epact.normalizer`, a sub-module here so
+its statistics travel in ``state_dict``). Deviations from ACT, on purpose: no ``is_pad`` head
+(ACT computes it but never trains it); a learned per-camera embedding added to each camera's
+tokens (ACT tells cameras apart only through content); the padded-step mask divides by the
+number of real steps (ACT divides by all steps, padded included).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+import torchvision
+from torch import nn
+
+from learned.epact.config import ModelConfig
+from learned.epact.normalizer import Normalizer
+from robot.model import ACTION_DIM, END_POSE_DIM, JOINT_DIM
+
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+
+
+# ---- image backbone ----------------------------------------------------------------------
+def _replace_batchnorm(module: nn.Module, norm: str) -> None:
+    """Swap every BatchNorm2d for a frozen BN (keeping its statistics) or a GroupNorm."""
+    for name, child in module.named_children():
+        if isinstance(child, nn.BatchNorm2d):
+            c = child.num_features
+            if norm == "frozen_bn":
+                new = torchvision.ops.FrozenBatchNorm2d(c)
+                for key in ("weight", "bias", "running_mean", "running_var"):
+                    getattr(new, key).copy_(getattr(child, key).detach())
+            else:
+                new = nn.GroupNorm(max(1, c // 16), c)
+                with torch.no_grad():
+                    new.weight.copy_(child.weight)
+                    new.bias.copy_(child.bias)
+            setattr(module, name, new)
+        else:
+            _replace_batchnorm(child, norm)
+
+
+class ImageBackbone(nn.Module):
+    """torchvision ResNet18 (optionally truncated) -> feature map (B, C, h, w)."""
+
+    def __init__(self, kind: str, norm: str, pretrained: str | None = None) -> None:
+        super().__init__()
+        net = torchvision.models.resnet18(weights=None)
+        if pretrained:
+            path = Path(pretrained)
+            if not path.is_file():
+                raise ValueError(f"pretrained backbone weights file {path} does not exist")
+            state = torch.load(path, map_location="cpu", weights_only=True)
+            state = {k: v for k, v in state.items() if not k.startswith("fc.")}
+            missing, unexpected = net.load_state_dict(state, strict=False)
+            if [k for k in missing if not k.startswith("fc.")] or unexpected:
+                raise ValueError(f"{path} is not a torchvision resnet18 state_dict "
+                                 f"(missing {missing[:3]}, unexpected {unexpected[:3]})")
+        layers = [net.conv1, net.bn1, net.relu, net.maxpool, net.layer1, net.layer2]
+        channels = 128
+        if kind in ("resnet18", "resnet18-l3"):
+            layers.append(net.layer3)
+            channels = 256
+        if kind == "resnet18":
+            layers.append(net.layer4)
+            channels = 512
+        self.body = nn.Sequential(*layers)
+        _replace_batchnorm(self.body, norm)
+        self.channels = channels
+        self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
+
+    def forward(self, image: torch.Tensor) -> torch.Tensor:
+        """``image``: (B, 3, H, W) floats in [0, 1]."""
+        return self.body((image - self.mean) / self.std)
+
+
+def sine_position_2d(h: int, w: int, dim: int, device: torch.device, dtype: torch.dtype) -> torch.Tensor:
+    """DETR's normalised sine position embedding, (h*w, dim)."""
+    n = dim // 2
+    ys = (torch.arange(1, h + 1, device=device, dtype=torch.float32) / h) * 2 * math.pi
+    xs = (torch.arange(1, w + 1, device=device, dtype=torch.float32) / w) * 2 * math.pi
+    t = 10000 ** (2 * (torch.arange(n, device=device) // 2) / n)
+    py = ys[:, None] / t  # (h, n)
+    px = xs[:, None] / t  # (w, n)
+    py = torch.stack([py[:, 0::2].sin(), py[:, 1::2].cos()], dim=2).flatten(1)
+    px = torch.stack([px[:, 0::2].sin(), px[:, 1::2].cos()], dim=2).flatten(1)
+    pos = torch.cat([py[:, None, :].expand(h, w, n), px[None, :, :].expand(h, w, n)], dim=-1)
+    if pos.shape[-1] < dim:  # odd dim: pad
+        pos = F.pad(pos, (0, dim - pos.shape[-1]))
+    return pos.reshape(h * w, dim).to(dtype)
+
+
+def sinusoid_table(n: int, dim: int) -> torch.Tensor:
+    """The 1-D sinusoid table of the CVAE encoder's positions, (n, dim)."""
+    pos = np.arange(n)[:, None] / np.power(10000, 2 * (np.arange(dim) // 2) / dim)[None, :]
+    pos[:, 0::2] = np.sin(pos[:, 0::2])
+    pos[:, 1::2] = np.cos(pos[:, 1::2])
+    return torch.tensor(pos, dtype=torch.float32)
+
+
+# ---- DETR-style transformer layers (positions added to queries/keys in every layer) -------
+class EncoderLayer(nn.Module):
+    def __init__(self, d: int, heads: int, ff: int, dropout: float) -> None:
+        super().__init__()
+        self.attn = nn.MultiheadAttention(d, heads, dropout=dropout, batch_first=True)
+        self.ff = nn.Sequential(nn.Linear(d, ff), nn.ReLU(), nn.Dropout(dropout), nn.Linear(ff, d))
+        self.norm1, self.norm2 = nn.LayerNorm(d), nn.LayerNorm(d)
+        self.drop1, self.drop2 = nn.Dropout(dropout), nn.Dropout(dropout)
+
+    def forward(self, x: torch.Tensor, pos: torch.Tensor, pad: torch.Tensor | None = None) -> torch.Tensor:
+        q = x + pos
+        x = self.norm1(x + self.drop1(self.attn(q, q, x, key_padding_mask=pad, need_weights=False)[0]))
+        return self.norm2(x + self.drop2(self.ff(x)))
+
+
+class DecoderLayer(nn.Module):
+    def __init__(self, d: int, heads: int, ff: int, dropout: float) -> None:
+        super().__init__()
+        self.self_attn = nn.MultiheadAttention(d, heads, dropout=dropout, batch_first=True)
+        self.cross_attn = nn.MultiheadAttention(d, heads, dropout=dropout, batch_first=True)
+        self.ff = nn.Sequential(nn.Linear(d, ff), nn.ReLU(), nn.Dropout(dropout), nn.Linear(ff, d))
+        self.norm1, self.norm2, self.norm3 = nn.LayerNorm(d), nn.LayerNorm(d), nn.LayerNorm(d)
+        self.drop1, self.drop2, self.drop3 = nn.Dropout(dropout), nn.Dropout(dropout), nn.Dropout(dropout)
+
+    def forward(self, x: torch.Tensor, query_pos: torch.Tensor, memory: torch.Tensor,
+                memory_pos: torch.Tensor) -> torch.Tensor:
+        q = x + query_pos
+        x = self.norm1(x + self.drop1(self.self_attn(q, q, x, need_weights=False)[0]))
+        x = self.norm2(x + self.drop2(self.cross_attn(x + query_pos, memory + memory_pos, memory,
+                                                       need_weights=False)[0]))
+        return self.norm3(x + self.drop3(self.ff(x)))
+
+
+def mlp(n_in: int, hidden: int, n_out: int, layers: int) -> nn.Sequential:
+    mods: list[nn.Module] = []
+    d = n_in
+    for _ in range(layers):
+        mods += [nn.Linear(d, hidden), nn.ReLU()]
+        d = hidden
+    mods.append(nn.Linear(d, n_out))
+    return nn.Sequential(*mods)
+
+
+# ---- the policy network -------------------------------------------------------------------
+class EpactModel(nn.Module):
+    """The CVAE transformer policy; ``config.variant`` picks the head (see module docstring)."""
+
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__()
+        self.config = config
+        c = config
+        d = c.hidden
+        self.normalizer = Normalizer({"qpos": JOINT_DIM, "action": ACTION_DIM, "end_pose": END_POSE_DIM})
+        self.backbones = nn.ModuleList(ImageBackbone(c.backbone, c.backbone_norm, c.pretrained_backbone)
+                                       for _ in c.cameras)
+        self.input_proj = nn.Conv2d(self.backbones[0].channels, d, kernel_size=1)
+        self.camera_embed = nn.Embedding(len(c.cameras), d)
+        self.state_proj = nn.Linear(JOINT_DIM, d)
+        self.latent_out_proj = nn.Linear(c.latent_dim, d)
+        self.extra_pos = nn.Embedding(2, d)  # positions of the latent and joint-state tokens
+        self.encoder = nn.ModuleList(EncoderLayer(d, c.heads, c.ff, c.dropout) for _ in range(c.enc_layers))
+        self.decoder = nn.ModuleList(DecoderLayer(d, c.heads, c.ff, c.dropout) for _ in range(c.dec_layers))
+        self.decoder_norm = nn.LayerNorm(d)
+        self.query_embed = nn.Embedding(c.chunk, d)
+        # CVAE encoder
+        self.cls_embed = nn.Embedding(1, d)
+        self.cvae_action_proj = nn.Linear(ACTION_DIM, d)
+        self.cvae_joint_proj = nn.Linear(JOINT_DIM, d)
+        self.cvae = nn.ModuleList(EncoderLayer(d, c.heads, c.ff, c.dropout) for _ in range(c.cvae_layers))
+        self.latent_proj = nn.Linear(d, 2 * c.latent_dim)
+        self.register_buffer("cvae_pos", sinusoid_table(2 + c.chunk, d), persistent=False)
+        # heads
+        if c.variant == "act":
+            self.action_head = nn.Linear(d, ACTION_DIM)
+        else:
+            self.end_pose_head = nn.Linear(d, END_POSE_DIM)
+            if c.variant == "epact-l":
+                self.ik = mlp(END_POSE_DIM + d, c.ik_hidden, ACTION_DIM, c.ik_layers)
+            else:
+                self.ik = mlp(END_POSE_DIM, c.ik_hidden, JOINT_DIM, c.ik_layers)
+                self.gripper_head = nn.Linear(d, 1)
+
+    # -- pieces -----------------------------------------------------------------------------
+    def encode_latent(self, qpos_n: torch.Tensor, actions_n: torch.Tensor,
+                      is_pad: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """CVAE encoder: (mu, logvar), each (B, latent_dim)."""
+        B = qpos_n.shape[0]
+        tokens = torch.cat([self.cls_embed.weight.expand(B, 1, -1), self.cvae_joint_proj(qpos_n)[:, None],
+                            self.cvae_action_proj(actions_n)], dim=1)
+        pad = torch.cat([torch.zeros(B, 2, dtype=torch.bool, device=is_pad.device), is_pad], dim=1)
+        pos = self.cvae_pos[None, : tokens.shape[1]].to(tokens.dtype)
+        x = tokens
+        for layer in self.cvae:
+            x = layer(x, pos, pad)
+        stats = self.latent_proj(x[:, 0])
+        return stats[:, : self.config.latent_dim], stats[:, self.config.latent_dim:]
+
+    def decode(self, qpos_n: torch.Tensor, images: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        """Transformer encoder + decoder -> hidden states (B, k, d)."""
+        B = qpos_n.shape[0]
+        if images.ndim != 5 or images.shape[1] != len(self.backbones):
+            raise ValueError(f"images must be (B, {len(self.backbones)}, 3, H, W), got {tuple(images.shape)}")
+        feats, poss = [], []
+        for i, backbone in enumerate(self.backbones):
+            f = self.input_proj(backbone(images[:, i]))  # (B, d, h, w)
+            h, w = f.shape[-2:]
+            feats.append(f.flatten(2).transpose(1, 2))
+            poss.append(sine_position_2d(h, w, self.config.hidden, f.device, f.dtype) + self.camera_embed.weight[i])
+        tokens = torch.cat([self.latent_out_proj(z)[:, None], self.state_proj(qpos_n)[:, None], *feats], dim=1)
+        pos = torch.cat([self.extra_pos.weight, *poss], dim=0)[None]
+        memory = tokens
+        for layer in self.encoder:
+            memory = layer(memory, pos)
+        query_pos = self.query_embed.weight[None].expand(B, -1, -1)
+        x = torch.zeros_like(query_pos)
+        for layer in self.decoder:
+            x = layer(x, query_pos, memory, pos)
+        return self.decoder_norm(x)
+
+    def heads(self, hs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Normalised (action (B, k, 5), end pose (B, k, 6) or None for ACT)."""
+        v = self.config.variant
+        if v == "act":
+            return self.action_head(hs), None
+        e = self.end_pose_head(hs)
+        if v == "epact-l":
+            return self.ik(torch.cat([e, hs], dim=-1)), e
+        return torch.cat([self.ik(e), self.gripper_head(hs)], dim=-1), e
+
+    def forward(self, qpos_n: torch.Tensor, images: torch.Tensor, actions_n: torch.Tensor | None = None,
+                is_pad: torch.Tensor | None = None) -> dict[str, torch.Tensor | None]:
+        """Normalised outputs. With ``actions_n`` (training) z comes from the CVAE encoder."""
+        B = qpos_n.shape[0]
+        mu = logvar = None
+        if actions_n is not None:
+            if is_pad is None:
+                is_pad = torch.zeros(actions_n.shape[:2], dtype=torch.bool, device=actions_n.device)
+            mu, logvar = self.encode_latent(qpos_n, actions_n, is_pad)
+            z = mu + torch.exp(0.5 * logvar) * torch.randn_like(mu)
+        else:
+            z = torch.zeros(B, self.config.latent_dim, device=qpos_n.device, dtype=qpos_n.dtype)
+        action, end_pose = self.heads(self.decode(qpos_n, images, z))
+        return {"action": action, "end_pose": end_pose, "mu": mu, "logvar": logvar}
+
+    # -- training objective and inference --------------------------------------------------
+    def loss(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """L = L1(action) + beta*KL + gamma*L1(end pose); padded steps are masked out.
+
+        ``batch``: qpos (B, 4), images (B, ncam, 3, H, W) in [0, 1], action (B, k, 5),
+        end_pose (B, k, 6) (FK labels of the action's joint targets), is_pad (B, k) bool.
+        """
+        nz = self.normalizer
+        qpos_n = nz.normalize("qpos", batch["qpos"])
+        act_n = nz.normalize("action", batch["action"])
+        is_pad = batch["is_pad"]
+        out = self(qpos_n, batch["images"], act_n, is_pad)
+        keep = (~is_pad).unsqueeze(-1).to(act_n.dtype)
+        n_real = keep.sum().clamp(min=1.0)
+        l1 = ((out["action"] - act_n).abs() * keep).sum() / (n_real * act_n.shape[-1])
+        mu, logvar = out["mu"], out["logvar"]
+        kl = (-0.5 * (1 + logvar - mu.pow(2) - logvar.exp())).sum(dim=1).mean()
+        total = l1 + self.config.beta * kl
+        result = {"l1": l1, "kl": kl}
+        if self.config.uses_end_pose:
+            ep_n = nz.normalize("end_pose", batch["end_pose"])
+            l_ep = ((out["end_pose"] - ep_n).abs() * keep).sum() / (n_real * ep_n.shape[-1])
+            total = total + self.config.gamma * l_ep
+            result["end_pose"] = l_ep
+        result["loss"] = total
+        return result
+
+    @torch.no_grad()
+    def predict(self, qpos: torch.Tensor, images: torch.Tensor) -> dict[str, torch.Tensor | None]:
+        """Physical-unit chunks: action (B, k, 5) and, for EPACT, end_pose (B, k, 6)."""
+        nz = self.normalizer
+        out = self(nz.normalize("qpos", qpos), images)
+        action = nz.unnormalize("action", out["action"])
+        end_pose = nz.unnormalize("end_pose", out["end_pose"]) if out["end_pose"] is not None else None
+        return {"action": action, "end_pose": end_pose}
+
+
+def count_parameters(model: nn.Module) -> int:
+    """Trainable parameters (as ACT reports them)."""
+    return sum(p.numel() for p in model.parameters() if p.requires_grad)

@@ -1,0 +1,191 @@
+"""The trained network as a :class:`robot.interface.Policy`: chunks, temporal ensembling, end poses.
+
+``EpactPolicy.from_checkpoint(path)`` rebuilds everything from the checkpoint alone. Each
+``act(obs)`` returns one 5-D action at the control rate:
+
+* temporal ensembling (default, as ACT): the network is queried every step; the action for
+  step t is the weighted mean of every stored chunk's prediction for t, with weights
+  ``exp(-m*i)`` (m = 0.01) where i = 0 is the *oldest* prediction (ACT's convention);
+* plain chunk execution (``temporal_ensemble=False``): query every ``query_every`` steps
+  (default: the chunk size) and play the chunk open-loop in between.
+
+After each query, :attr:`future_end_poses` holds the predicted end poses for the chunk's
+steps (base frame, ``{x, y, z, roll, pitch, yaw}``): the EPACT end-pose head's output, or,
+for ACT, the forward kinematics of its predicted joints. Draw them with :func:`project_end_poses`.
+
+Observations must carry the checkpoint's cameras at the frame size seen in training
+(they are then resized exactly as in training); ``allow_resize=True`` accepts any size and
+resizes it to the network input, which changes the image statistics the network saw.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from learned.epact.checkpoint import load_checkpoint, model_from_checkpoint
+from learned.epact.config import RunConfig
+from learned.epact.dataset import images_to_float, resize_frame
+from learned.epact.model import EpactModel
+from robot.interface import Observation
+
+log = logging.getLogger(__name__)
+
+
+class TemporalEnsembler:
+    """ACT's temporal ensemble over overlapping chunk predictions."""
+
+    def __init__(self, chunk: int, m: float = 0.01) -> None:
+        if chunk <= 0 or m < 0:
+            raise ValueError("chunk must be positive and m non-negative")
+        self.chunk, self.m = chunk, m
+        self.chunks: list[tuple[int, np.ndarray]] = []  # (start step, (k, D) predictions), oldest first
+
+    def reset(self) -> None:
+        self.chunks.clear()
+
+    def add(self, t: int, chunk: np.ndarray) -> None:
+        self.chunks.append((t, np.asarray(chunk, dtype=np.float64)))
+
+    def step(self, t: int) -> np.ndarray:
+        """The ensembled action for step ``t`` (drops chunks that end before t)."""
+        self.chunks = [(t0, c) for t0, c in self.chunks if t0 + len(c) > t]
+        preds = [c[t - t0] for t0, c in self.chunks if t0 <= t]
+        if not preds:
+            raise RuntimeError(f"no chunk covers step {t}")
+        w = np.exp(-self.m * np.arange(len(preds)))
+        return (np.stack(preds) * (w / w.sum())[:, None]).sum(axis=0)
+
+
+class EpactPolicy:
+    """ACT / EPACT-L / EPACT-EE policy (implements :class:`robot.interface.Policy`)."""
+
+    def __init__(self, model: EpactModel, frame_hw: dict[str, tuple[int, int]], temporal_ensemble: bool = True,
+                 m: float = 0.01, query_every: int | None = None, allow_resize: bool = False,
+                 device: torch.device | str | None = None, run: RunConfig | None = None,
+                 control_hz: float | None = None) -> None:
+        self.device = torch.device(device) if device is not None else torch.device(
+            "cuda" if torch.cuda.is_available() else "cpu")
+        self.model = model.to(self.device).eval()
+        self.config = model.config
+        self.run = run
+        self.control_hz = control_hz  # the demonstrations' control rate, when known
+        self.cameras = self.config.cameras
+        self.frame_hw = {c: tuple(frame_hw[c]) for c in self.cameras}
+        self.temporal_ensemble = temporal_ensemble
+        k = self.config.chunk
+        self.query_every = k if query_every is None else int(query_every)
+        if not 1 <= self.query_every <= k:
+            raise ValueError(f"query_every must lie in [1, {k}], got {query_every}")
+        self.allow_resize = allow_resize
+        self.ensembler = TemporalEnsembler(k, m)
+        self._fk = None
+        self.reset()
+
+    @classmethod
+    def from_checkpoint(cls, path: Path | str, device: torch.device | str | None = None, variant: str | None = None,
+                        cameras: str | tuple[str, ...] | None = None, **options: object) -> "EpactPolicy":
+        """Load a checkpoint file or run folder; ``variant``/``cameras`` must match it when given."""
+        ckpt = load_checkpoint(path)
+        model, run = model_from_checkpoint(ckpt, variant=variant, cameras=cameras)
+        frame_hw = {c: tuple(v) for c, v in ckpt["data"]["frame_hw"].items()}
+        return cls(model, frame_hw, device=device, run=run, control_hz=ckpt["data"].get("control_hz"),
+                   **options)  # type: ignore[arg-type]
+
+    @property
+    def variant(self) -> str:
+        return self.config.variant
+
+    def reset(self) -> None:
+        self.t = 0
+        self.ensembler.reset()
+        self._chunk: np.ndarray | None = None
+        self._chunk_t0 = 0
+        self.future_end_poses: np.ndarray | None = None   # (k, 6) from the latest query
+        self.future_actions: np.ndarray | None = None     # (k, 5) from the latest query
+
+    # -- observation checks and preprocessing ----------------------------------------------
+    def _images(self, obs: Observation) -> torch.Tensor:
+        frames = []
+        for cam in self.cameras:
+            if cam not in obs.images:
+                raise ValueError(f"observation lacks camera {cam!r} (has {sorted(obs.images)}); "
+                                 f"this policy was trained on {list(self.cameras)}")
+            rgb = obs.images[cam].rgb
+            if rgb.shape[:2] != self.frame_hw[cam] and not self.allow_resize:
+                raise ValueError(f"camera {cam}: image is {rgb.shape[0]}x{rgb.shape[1]} but the policy was trained "
+                                 f"on {self.frame_hw[cam][0]}x{self.frame_hw[cam][1]} frames "
+                                 "(render at that size, or pass allow_resize=True)")
+            frames.append(resize_frame(rgb, self.config.image_hw))
+        return images_to_float(torch.from_numpy(np.stack(frames)[None]).to(self.device))
+
+    def predict_chunk(self, obs: Observation) -> dict[str, np.ndarray]:
+        """One network query: action chunk (k, 5) and end poses (k, 6) in physical units."""
+        images = self._images(obs)
+        qpos = torch.as_tensor(obs.qpos, dtype=torch.float32, device=self.device)[None]
+        out = self.model.predict(qpos, images)
+        action = out["action"][0].double().cpu().numpy()
+        if out["end_pose"] is not None:
+            end_pose = out["end_pose"][0].double().cpu().numpy()
+        else:
+            end_pose = self._fk_of(action[:, :4])
+        return {"action": action, "end_pose": end_pose}
+
+    def _fk_of(self, joints: np.ndarray) -> np.ndarray:
+        if self._fk is None:
+            from robot.torch_fk import TorchFK
+
+            self._fk = TorchFK()
+        with torch.no_grad():
+            return self._fk(torch.as_tensor(joints, dtype=torch.float64)).numpy()
+
+    def act(self, obs: Observation) -> np.ndarray:
+        t = self.t
+        if self.temporal_ensemble:
+            pred = self.predict_chunk(obs)
+            self.ensembler.add(t, pred["action"])
+            action = self.ensembler.step(t)
+            self.future_end_poses, self.future_actions = pred["end_pose"], pred["action"]
+        else:
+            if self._chunk is None or t - self._chunk_t0 >= self.query_every:
+                pred = self.predict_chunk(obs)
+                self._chunk, self._chunk_t0 = pred["action"], t
+                self.future_end_poses, self.future_actions = pred["end_pose"], pred["action"]
+            action = self._chunk[t - self._chunk_t0].copy()
+        self.t += 1
+        return action
+
+
+def project_end_poses(end_poses: np.ndarray, K: np.ndarray, camera_pose: np.ndarray) -> np.ndarray:
+    """Pixel coordinates (N, 2) of end-pose positions in a camera (NaN behind the camera)."""
+    p = np.asarray(end_poses, dtype=np.float64)[:, :3]
+    T_cb = np.linalg.inv(np.asarray(camera_pose, dtype=np.float64))
+    pc = p @ T_cb[:3, :3].T + T_cb[:3, 3]
+    uv = np.full((len(p), 2), np.nan)
+    front = pc[:, 2] > 1e-6
+    proj = pc[front] @ np.asarray(K, dtype=np.float64).T
+    uv[front] = proj[:, :2] / proj[:, 2:3]
+    return uv
+
+
+def draw_end_poses(rgb: np.ndarray, end_poses: np.ndarray, K: np.ndarray, camera_pose: np.ndarray) -> np.ndarray:
+    """A copy of ``rgb`` with the predicted end-pose trajectory drawn (the paper's Fig. 6)."""
+    import cv2
+
+    img = np.ascontiguousarray(rgb).copy()
+    uv = project_end_poses(end_poses, K, camera_pose)
+    n = len(uv)
+    prev = None
+    for i, (u, v) in enumerate(uv):
+        if not (np.isfinite(u) and np.isfinite(v)):
+            prev = None
+            continue
+        colour = (int(255 * (1 - i / max(n - 1, 1))), int(255 * i / max(n - 1, 1)), 255)
+        pt = (int(round(u)), int(round(v)))
+        if prev is not None:
+            cv2.line(img, prev, pt, colour, 1)
+        prev = pt
+    return img

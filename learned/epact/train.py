@@ -1,0 +1,325 @@
+"""Train ACT / EPACT-L / EPACT-EE on a folder of demonstrations.
+
+    python -m learned.epact.train --variant epact-ee --cameras wrist_up,wrist_down \\
+        --data data/demos --preset cpu --out checkpoints/epact-ee
+
+Writes into ``--out``: ``config.json`` (the resolved run config), ``last.pt`` (every
+``ckpt_every`` steps and at the end), ``best.pt`` (lowest validation loss), ``losses.csv``
+and ``losses.png``. Checkpoints are written atomically. Re-running the same command resumes
+from ``last.pt`` at its step (a larger ``--steps`` extends a finished run); a folder holding
+a run of a different model config is refused. CUDA is used when available.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import logging
+import math
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch.utils.data import DataLoader, RandomSampler
+from tqdm import tqdm
+
+from learned.epact.checkpoint import BEST, LAST, load_checkpoint, save_checkpoint
+from learned.epact.config import PRESETS, VARIANTS, RunConfig, preset
+from learned.epact.dataset import ChunkDataset, DatasetIndex, images_to_float, split_episodes
+from learned.epact.model import EpactModel, count_parameters
+
+log = logging.getLogger(__name__)
+
+CSV_FIELDS = ("step", "train_loss", "train_l1", "train_kl", "train_end_pose", "val_loss", "val_l1", "val_kl",
+              "val_end_pose", "samples_per_s", "elapsed_s")
+
+
+def default_device() -> torch.device:
+    return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+
+
+def random_shift(images: torch.Tensor, pad: int, gen: torch.Generator) -> torch.Tensor:
+    """Shift each (B, ncam, 3, H, W) image by up to ``pad`` pixels (replicate padding)."""
+    if pad <= 0:
+        return images
+    B, C = images.shape[:2]
+    H, W = images.shape[-2:]
+    flat = images.reshape(B * C, 3, H, W)
+    padded = torch.nn.functional.pad(flat, (pad, pad, pad, pad), mode="replicate")
+    dx = torch.randint(0, 2 * pad + 1, (B * C,), generator=gen).tolist()
+    dy = torch.randint(0, 2 * pad + 1, (B * C,), generator=gen).tolist()
+    out = torch.stack([padded[i, :, y:y + H, x:x + W] for i, (x, y) in enumerate(zip(dx, dy))])
+    return out.reshape(B, C, 3, H, W)
+
+
+def _to_device(batch: dict[str, torch.Tensor], device: torch.device) -> dict[str, torch.Tensor]:
+    out = {k: v.to(device, non_blocking=True) for k, v in batch.items()}
+    out["images"] = images_to_float(out["images"])
+    return out
+
+
+class _Batches:
+    """An endless stream of shuffled batches (seeded; reseeded on resume by the step)."""
+
+    def __init__(self, ds: ChunkDataset, batch_size: int, seed: int, workers: int) -> None:
+        gen = torch.Generator().manual_seed(seed)
+        sampler = RandomSampler(ds, replacement=True, num_samples=10**9, generator=gen)
+        self.loader = DataLoader(ds, batch_size=batch_size, sampler=sampler, num_workers=workers,
+                                 persistent_workers=workers > 0, drop_last=True)
+        self.it = iter(self.loader)
+
+    def __next__(self) -> dict[str, torch.Tensor]:
+        return next(self.it)
+
+
+@torch.no_grad()
+def evaluate_loss(model: EpactModel, ds: ChunkDataset, batch_size: int, batches: int, seed: int,
+                  device: torch.device) -> dict[str, float]:
+    """Mean losses over a fixed subset of ``ds`` with fixed CVAE noise (comparable across steps)."""
+    model.eval()
+    order = np.random.default_rng(seed).permutation(len(ds))[: batch_size * batches]
+    sums: dict[str, float] = {}
+    n = 0
+    with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
+        torch.manual_seed(seed)
+        for i in range(0, len(order), batch_size):
+            items = [ds[int(j)] for j in order[i:i + batch_size]]
+            batch = _to_device({k: torch.stack([it[k] for it in items]) for k in items[0]}, device)
+            out = model.loss(batch)
+            for k, v in out.items():
+                sums[k] = sums.get(k, 0.0) + float(v) * len(items)
+            n += len(items)
+    model.train()
+    return {k: v / n for k, v in sums.items()}
+
+
+def _write_plot(rows: list[dict[str, Any]], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    tr = [(r["step"], r["train_loss"]) for r in rows if r.get("train_loss") not in ("", None)]
+    va = [(r["step"], r["val_loss"]) for r in rows if r.get("val_loss") not in ("", None)]
+    if tr:
+        ax.plot(*zip(*tr), label="train")
+    if va:
+        ax.plot(*zip(*va), "o-", label="validation")
+    ax.set_xlabel("step")
+    ax.set_ylabel("loss (L1 + beta KL + gamma L_ep)")
+    ax.set_yscale("log")
+    ax.grid(True, alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    fig.savefig(tmp, dpi=100)
+    plt.close(fig)
+    tmp.replace(path)
+
+
+def _read_csv(path: Path, upto: int) -> list[dict[str, Any]]:
+    if not path.exists():
+        return []
+    with path.open() as f:
+        rows = [{k: (float(v) if v not in ("", None) and k != "step" else (int(v) if k == "step" else "")) for k, v in r.items()}
+                for r in csv.DictReader(f)]
+    return [r for r in rows if r["step"] <= upto]
+
+
+def _write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    with tmp.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=CSV_FIELDS)
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: r.get(k, "") for k in CSV_FIELDS})
+    tmp.replace(path)
+
+
+def train(run: RunConfig, data: Path | str, out: Path | str, resume: bool = True,
+          device: torch.device | str | None = None, progress: bool = True) -> dict[str, Any]:
+    """Train (or resume) a run; returns a summary (step, best validation loss, paths, timing)."""
+    out = Path(out)
+    device = torch.device(device) if device is not None else default_device()
+    mc, tc = run.model, run.train
+    last_path = out / LAST
+    ckpt: dict[str, Any] | None = None
+    if resume and last_path.exists():
+        ckpt = load_checkpoint(last_path)
+        prev = RunConfig.from_dict(ckpt["run"])
+        if prev.model != mc:
+            diff = {k: (v, getattr(mc, k)) for k, v in prev.model.to_dict().items()
+                    if mc.to_dict().get(k) != v}
+            raise ValueError(f"{out} holds a run with a different model config (checkpoint vs requested: {diff}); "
+                             "use another --out or --no-resume")
+    elif not resume and last_path.exists():
+        log.warning("--no-resume: starting afresh in %s (old checkpoints will be overwritten)", out)
+
+    index = DatasetIndex.scan(data, cameras=mc.cameras, progress=progress)
+    if index.skipped:
+        log.warning("%d episode file(s) skipped as unreadable", len(index.skipped))
+    frame_hw = {cam: list(index.frame_hw(cam)) for cam in mc.cameras}
+    if ckpt is not None and ckpt["data"]["frame_hw"] != frame_hw:
+        raise ValueError(f"{out} was trained on frames {ckpt['data']['frame_hw']}, the data has {frame_hw}")
+    train_idx, val_idx = split_episodes(len(index.records), tc.val_episodes, tc.seed)
+    names = [r.path.name for r in index.records]
+    log.info("%d episodes: %d train, %d validation", len(index.records), len(train_idx), len(val_idx))
+
+    torch.manual_seed(tc.seed)
+    model = EpactModel(mc)
+    model.normalizer.fit(index.stats(train_idx))
+    model.to(device)
+    backbone_params = [p for n, p in model.named_parameters() if n.startswith("backbones.")]
+    other_params = [p for n, p in model.named_parameters() if not n.startswith("backbones.")]
+    opt = torch.optim.AdamW([{"params": other_params, "lr": tc.lr},
+                             {"params": backbone_params, "lr": tc.lr_backbone}], weight_decay=tc.weight_decay)
+    step, best = 0, math.inf
+    if ckpt is not None:
+        model.load_state_dict(ckpt["model"])  # includes the normaliser fitted on the same split
+        opt.load_state_dict(ckpt["optimizer"])
+        step, best = int(ckpt["step"]), float(ckpt["best"])
+        log.info("resuming %s at step %d", out, step)
+    out.mkdir(parents=True, exist_ok=True)
+    run = replace(run, data=str(data))
+    run.write(out / "config.json")
+    csv_path = out / "losses.csv"
+    rows = _read_csv(csv_path, step)
+    if step >= tc.steps:
+        log.info("%s already at step %d >= %d", out, step, tc.steps)
+        return {"step": step, "best_val": best, "out": str(out), "trained_steps": 0}
+
+    cache_mb = tc.cache_mb
+    train_ds = ChunkDataset(index, train_idx, mc.cameras, mc.chunk, mc.image_hw, cache_mb, progress)
+    val_ds = (ChunkDataset(index, val_idx, mc.cameras, mc.chunk, mc.image_hw,
+                           max(0, cache_mb - int(len(train_ds) * np.prod(mc.image_hw) * 3 * len(mc.cameras) / 2**20)),
+                           progress) if val_idx else None)
+    batches = _Batches(train_ds, tc.batch_size, tc.seed + step, tc.num_workers)
+    aug_gen = torch.Generator().manual_seed(tc.seed + 7 + step)
+    meta = {"root": str(index.root), "cameras": list(mc.cameras), "frame_hw": frame_hw,
+            "train_episodes": [names[i] for i in train_idx], "val_episodes": [names[i] for i in val_idx],
+            "control_hz": index.records[0].attrs.get("control_hz")}
+    log.info("model: %s, %.2fM parameters, device %s", mc.variant, count_parameters(model) / 1e6, device)
+
+    def checkpoint(path: Path) -> None:
+        save_checkpoint(path, {"run": run.to_dict(), "model": model.state_dict(), "optimizer": opt.state_dict(),
+                               "step": step, "best": best, "data": meta})
+
+    log_every = max(1, min(tc.val_every, 50))
+    acc: dict[str, float] = {}
+    n_acc = 0
+    t_start = time.monotonic()
+    t_log = t_start
+    elapsed0 = float(rows[-1]["elapsed_s"]) if rows and rows[-1].get("elapsed_s") != "" else 0.0
+    model.train()
+    bar = tqdm(total=tc.steps, initial=step, desc=f"train {mc.variant}", disable=not progress, dynamic_ncols=True)
+    while step < tc.steps:
+        batch = _to_device(next(batches), device)
+        if tc.augment:
+            batch["images"] = random_shift(batch["images"].cpu(), max(1, mc.image_hw[0] // 18), aug_gen).to(device)
+        losses = model.loss(batch)
+        opt.zero_grad(set_to_none=True)
+        losses["loss"].backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), tc.grad_clip)
+        opt.step()
+        step += 1
+        for k, v in losses.items():
+            acc[k] = acc.get(k, 0.0) + float(v.detach())
+        n_acc += 1
+        bar.update(1)
+        bar.set_postfix(loss=f"{float(losses['loss']):.3f}")
+        do_val = step % tc.val_every == 0 or step == tc.steps
+        if step % log_every == 0 or do_val:
+            now = time.monotonic()
+            row: dict[str, Any] = {"step": step, "train_loss": acc["loss"] / n_acc, "train_l1": acc["l1"] / n_acc,
+                                   "train_kl": acc["kl"] / n_acc, "train_end_pose": acc.get("end_pose", 0.0) / n_acc,
+                                   "samples_per_s": n_acc * tc.batch_size / max(now - t_log, 1e-9),
+                                   "elapsed_s": elapsed0 + now - t_start}
+            acc, n_acc, t_log = {}, 0, now
+            if do_val:
+                if val_ds is not None:
+                    v = evaluate_loss(model, val_ds, tc.batch_size, tc.val_batches, tc.seed, device)
+                    row.update({"val_loss": v["loss"], "val_l1": v["l1"], "val_kl": v["kl"],
+                                "val_end_pose": v.get("end_pose", 0.0)})
+                    score = v["loss"]
+                else:
+                    score = row["train_loss"]
+                if score < best:
+                    best = score
+                    checkpoint(out / BEST)
+                bar.set_postfix(loss=f"{row['train_loss']:.3f}", val=f"{row.get('val_loss', float('nan')):.3f}")
+            rows.append(row)
+            _write_csv(csv_path, rows)
+            if do_val:
+                _write_plot(rows, out / "losses.png")
+        if step % tc.ckpt_every == 0 or step == tc.steps:
+            checkpoint(last_path)
+    bar.close()
+    return {"step": step, "best_val": best, "out": str(out), "params": count_parameters(model),
+            "elapsed_s": time.monotonic() - t_start, "train_episodes": len(train_idx), "val_episodes": len(val_idx)}
+
+
+def _parse_value(text: str) -> Any:
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m learned.epact.train", description=__doc__.split("\n")[0])
+    ap.add_argument("--variant", choices=VARIANTS, required=True)
+    ap.add_argument("--cameras", default="wrist_up,wrist_down", help="comma list, or both/up/down")
+    ap.add_argument("--data", required=True, help="folder of episode_*.hdf5 files")
+    ap.add_argument("--preset", choices=PRESETS, default="cpu")
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--steps", type=int)
+    ap.add_argument("--batch-size", type=int)
+    ap.add_argument("--lr", type=float)
+    ap.add_argument("--val-episodes", type=int)
+    ap.add_argument("--seed", type=int)
+    ap.add_argument("--num-workers", type=int)
+    ap.add_argument("--pretrained-backbone", help="local torchvision resnet18 weights file (never downloaded)")
+    ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                    help="override any model/train config field, e.g. --set chunk=60")
+    ap.add_argument("--device", help="cuda or cpu (default: cuda if available)")
+    ap.add_argument("--threads", type=int, help="torch CPU threads")
+    ap.add_argument("--no-resume", action="store_true")
+    ap.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    overrides: dict[str, Any] = {}
+    for name, val in (("steps", args.steps), ("batch_size", args.batch_size), ("lr", args.lr),
+                      ("val_episodes", args.val_episodes), ("seed", args.seed), ("num_workers", args.num_workers),
+                      ("pretrained_backbone", args.pretrained_backbone)):
+        if val is not None:
+            overrides[name] = val
+    if args.lr is not None:
+        overrides["lr_backbone"] = args.lr
+    for item in args.set:
+        if "=" not in item:
+            ap.error(f"--set expects FIELD=VALUE, got {item!r}")
+        k, v = item.split("=", 1)
+        overrides[k.strip()] = _parse_value(v)
+    if args.pretrained_backbone:
+        overrides.setdefault("backbone_norm", "frozen_bn")
+    try:
+        run = preset(args.preset, args.variant, args.cameras, **overrides)
+        summary = train(run, args.data, args.out, resume=not args.no_resume, device=args.device,
+                        progress=not args.quiet)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(summary, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
