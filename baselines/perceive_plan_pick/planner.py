@@ -1,0 +1,341 @@
+"""Joint-space motion planning with OMPL, IK goals, and time parameterisation into a Plan.
+
+The planner knows nothing about the simulator or perception (the pybullet-planning lesson):
+it receives a start, goal configurations, joint bounds and an ``is_valid(q) -> bool``
+callable, and returns a :class:`Plan`, a plain data object (waypoints and their times) that
+the policy samples at its control rate.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+
+from robot.kinematics import ScaraKinematics, wrap_angle
+from robot.model import JOINT_DIM
+
+log = logging.getLogger(__name__)
+
+Validity = Callable[[np.ndarray], bool]
+
+PLANNER_NAMES: tuple[str, ...] = ("RRTConnect", "RRT", "RRTstar", "PRM", "KPIECE1", "BKPIECE1",
+                                  "LBKPIECE1", "InformedRRTstar", "AORRTC")
+# Planners that only call the two-state checkMotion(s1, s2); they can use a batched Python
+# motion validator. The others need checkMotion's "last valid state" form and use OMPL's own
+# discrete validator over the per-state checker.
+_BATCH_MOTION_PLANNERS = frozenset({"RRTConnect", "RRT", "RRTstar", "PRM", "InformedRRTstar"})
+
+
+class PlanningError(RuntimeError):
+    """Planning failed; ``reason`` is a short machine-readable name (e.g. ``no_plan``)."""
+
+    def __init__(self, reason: str, message: str) -> None:
+        super().__init__(f"{reason}: {message}")
+        self.reason = reason
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Settings of the joint-space planner and the time parameterisation.
+
+    ``resolution``: largest joint step (rad or m) between collision checks along a motion.
+    ``velocity_scale``/``accel_scale``: fractions of the joint velocity limits and the
+    acceleration (``accel_scale`` × velocity limit per second) used by the trajectory.
+    """
+
+    planner: str = "RRTConnect"
+    time_limit_s: float = 1.5
+    simplify: bool = True
+    simplify_time_s: float = 0.1
+    resolution: float = 0.01
+    range: float = 0.0  # planner step size in joint space; 0 = OMPL's default
+    velocity_scale: float = 0.7
+    accel_scale: float = 3.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.planner not in PLANNER_NAMES:
+            raise ValueError(f"unknown planner {self.planner!r}; known: {PLANNER_NAMES}")
+        for name in ("time_limit_s", "resolution", "velocity_scale", "accel_scale"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"PlannerConfig.{name} must be positive")
+        if self.velocity_scale > 1.0:
+            raise ValueError("velocity_scale must be at most 1 (the joint limits)")
+        if self.simplify_time_s < 0 or self.range < 0:
+            raise ValueError("simplify_time_s and range must be >= 0")
+
+
+@dataclass(frozen=True, eq=False)
+class Plan:
+    """A time-parameterised joint path: straight segments between ``waypoints``.
+
+    Each segment follows a trapezoidal speed profile along its straight line and stops at its
+    end (no corner cutting, so the executed path is exactly the checked one). ``times[i]`` is
+    when waypoint ``i`` is reached; ``gripper`` is the opening held along the motion.
+    """
+
+    waypoints: np.ndarray
+    times: np.ndarray
+    gripper: float
+    seg_rate: np.ndarray = field(repr=False)  # peak rate of the segment parameter (1/s)
+    seg_accel: np.ndarray = field(repr=False)  # its acceleration (1/s^2)
+    label: str = ""
+    planning_time_s: float = 0.0
+    planner: str = ""
+
+    def __post_init__(self) -> None:
+        w = np.asarray(self.waypoints, dtype=np.float64)
+        t = np.asarray(self.times, dtype=np.float64)
+        if w.ndim != 2 or w.shape[1] != JOINT_DIM or len(w) < 1:
+            raise ValueError(f"waypoints must have shape (N, {JOINT_DIM}), got {w.shape}")
+        if t.shape != (len(w),) or np.any(np.diff(t) < 0) or t[0] != 0:
+            raise ValueError("times must start at 0 and not decrease, one per waypoint")
+        object.__setattr__(self, "waypoints", w)
+        object.__setattr__(self, "times", t)
+
+    @property
+    def duration(self) -> float:
+        return float(self.times[-1])
+
+    @property
+    def goal(self) -> np.ndarray:
+        return self.waypoints[-1].copy()
+
+    def sample(self, t: float) -> np.ndarray:
+        """Joint position at time ``t`` (clamped to the plan's span)."""
+        if t <= 0 or len(self.waypoints) == 1:
+            return self.waypoints[0].copy()
+        if t >= self.times[-1]:
+            return self.waypoints[-1].copy()
+        i = int(np.searchsorted(self.times, t, side="right") - 1)
+        tau = t - self.times[i]
+        s = _trapezoid_position(tau, float(self.seg_rate[i]), float(self.seg_accel[i]))
+        return self.waypoints[i] + s * (self.waypoints[i + 1] - self.waypoints[i])
+
+    def dense(self, dt: float) -> np.ndarray:
+        n = max(1, int(math.ceil(self.duration / dt)))
+        return np.array([self.sample(k * dt) for k in range(n + 1)])
+
+
+def _trapezoid_time(rate: float, accel: float) -> float:
+    """Time to traverse s in [0, 1] from rest to rest with peak rate and acceleration."""
+    if rate * rate / accel >= 1.0:  # triangular profile
+        return 2.0 * math.sqrt(1.0 / accel)
+    return 1.0 / rate + rate / accel
+
+
+def _trapezoid_position(tau: float, rate: float, accel: float) -> float:
+    if rate * rate / accel >= 1.0:
+        half = math.sqrt(1.0 / accel)
+        if tau <= half:
+            return 0.5 * accel * tau * tau
+        r = max(0.0, 2.0 * half - tau)
+        return 1.0 - 0.5 * accel * r * r
+    ta = rate / accel
+    total = 1.0 / rate + ta
+    if tau <= ta:
+        return 0.5 * accel * tau * tau
+    if tau >= total - ta:
+        r = max(0.0, total - tau)
+        return 1.0 - 0.5 * accel * r * r
+    return 0.5 * accel * ta * ta + rate * (tau - ta)
+
+
+def time_parameterize(waypoints: np.ndarray, velocity: np.ndarray, config: PlannerConfig = PlannerConfig(),
+                      gripper: float = 0.0, label: str = "", planning_time_s: float = 0.0,
+                      planner: str = "") -> Plan:
+    """Time a piecewise-linear joint path within ``velocity_scale`` of the velocity limits."""
+    w = np.asarray(waypoints, dtype=np.float64)
+    if w.ndim != 2 or w.shape[1] != JOINT_DIM:
+        raise ValueError(f"waypoints must have shape (N, {JOINT_DIM}), got {w.shape}")
+    if not np.all(np.isfinite(w)):
+        raise ValueError("waypoints must be finite")
+    # Drop repeated waypoints (zero-length segments).
+    keep = [0] + [i for i in range(1, len(w)) if np.max(np.abs(w[i] - w[i - 1])) > 1e-12]
+    w = w[keep]
+    vmax = np.asarray(velocity, dtype=np.float64) * config.velocity_scale
+    amax = vmax * config.accel_scale / config.velocity_scale
+    times = [0.0]
+    rates, accels = [], []
+    for i in range(len(w) - 1):
+        d = np.abs(w[i + 1] - w[i])
+        moving = d > 1e-12
+        rate = float(np.min(vmax[moving] / d[moving]))
+        accel = float(np.min(amax[moving] / d[moving]))
+        rates.append(rate)
+        accels.append(accel)
+        times.append(times[-1] + _trapezoid_time(rate, accel))
+    return Plan(waypoints=w, times=np.array(times), gripper=float(gripper), seg_rate=np.array(rates),
+                seg_accel=np.array(accels), label=label, planning_time_s=planning_time_s, planner=planner)
+
+
+def _make_planner(name: str, si: object) -> object:
+    from ompl import geometric as og
+
+    return getattr(og, name)(si)
+
+
+def plan_joint_motion(start: np.ndarray, goals: Sequence[np.ndarray], is_valid: Validity,
+                      lower: np.ndarray, upper: np.ndarray, config: PlannerConfig = PlannerConfig(),
+                      segment_valid: Callable[[np.ndarray, np.ndarray], bool] | None = None,
+                      seed: int | None = None) -> tuple[np.ndarray, float]:
+    """Plan a collision-free joint path from ``start`` to any of ``goals`` with OMPL.
+
+    Returns ``(waypoints (N, 4), planning_time_s)``. Tries the direct segment first (most
+    picks in free space need no search). ``segment_valid(q0, q1)`` re-checks the simplified
+    path densely (defaults to checking at ``config.resolution``). Raises
+    :class:`PlanningError` with reason ``start_invalid``, ``no_valid_goal`` or ``no_plan``.
+    """
+    from ompl import base as ob
+    from ompl import geometric as og
+    from ompl import util as ou
+
+    t0 = time.perf_counter()
+    start = np.asarray(start, dtype=np.float64)
+    lower = np.asarray(lower, dtype=np.float64)
+    upper = np.asarray(upper, dtype=np.float64)
+    if segment_valid is None:
+        def segment_valid(a: np.ndarray, b: np.ndarray) -> bool:
+            return _segment_ok(a, b, is_valid, config.resolution)
+    if not is_valid(start):
+        raise PlanningError("start_invalid", f"start configuration {np.round(start, 4).tolist()} is in collision")
+    valid_goals = [np.asarray(g, dtype=np.float64) for g in goals if is_valid(np.asarray(g, dtype=np.float64))]
+    if not valid_goals:
+        raise PlanningError("no_valid_goal", f"all {len(goals)} goal configurations are in collision")
+    valid_goals.sort(key=lambda g: float(np.linalg.norm(g - start)))
+    for g in valid_goals:  # the straight joint-space segment, if free, is the best plan
+        if segment_valid(start, g):
+            return np.array([start, g]), time.perf_counter() - t0
+
+    prev = ou.getLogLevel()
+    ou.setLogLevel(ou.LOG_NONE)  # setSeed logs a spurious error after the first plan
+    ou.RNG.setSeed(int(config.seed if seed is None else seed) + 1)  # OMPL needs a positive seed
+    ou.setLogLevel(ou.LOG_WARN if prev != ou.LOG_NONE else prev)
+    space = ob.RealVectorStateSpace(JOINT_DIM)
+    bounds = ob.RealVectorBounds(JOINT_DIM)
+    for i in range(JOINT_DIM):
+        bounds.setLow(i, float(lower[i]))
+        bounds.setHigh(i, float(upper[i]))
+    space.setBounds(bounds)
+    ss = og.SimpleSetup(space)
+    buf = np.empty(JOINT_DIM)
+
+    def checker(state: object) -> bool:
+        buf[0], buf[1], buf[2], buf[3] = state[0], state[1], state[2], state[3]
+        return bool(is_valid(buf))
+
+    ss.setStateValidityChecker(checker)
+    si = ss.getSpaceInformation()
+    si.setStateValidityCheckingResolution(config.resolution / space.getMaximumExtent())
+    if config.planner in _BATCH_MOTION_PLANNERS:
+        si.setMotionValidator(_make_motion_validator(si, segment_valid))
+    s = space.allocState()
+    for i in range(JOINT_DIM):
+        s[i] = float(start[i])
+    ss.setStartState(s)
+    goal_states = ob.GoalStates(si)
+    for g in valid_goals:
+        st = space.allocState()
+        for i in range(JOINT_DIM):
+            st[i] = float(g[i])
+        goal_states.addState(st)
+    ss.setGoal(goal_states)
+    planner = _make_planner(config.planner, si)
+    if config.range > 0 and hasattr(planner, "setRange"):
+        planner.setRange(config.range)
+    ss.setPlanner(planner)
+    ss.setup()
+    ss.solve(config.time_limit_s)
+    if not ss.haveExactSolutionPath():
+        raise PlanningError("no_plan", f"{config.planner} found no path in {config.time_limit_s:g} s")
+    raw = _path_array(ss.getSolutionPath())
+    path = raw
+    if config.simplify:
+        ss.simplifySolution(config.simplify_time_s)
+        simplified = _path_array(ss.getSolutionPath())
+        if all(segment_valid(simplified[i], simplified[i + 1]) for i in range(len(simplified) - 1)):
+            path = simplified
+        else:
+            log.debug("simplified path failed the dense re-check; keeping the raw path")
+    path[0] = start  # exact endpoints
+    return path, time.perf_counter() - t0
+
+
+def _make_motion_validator(si: object, segment_valid: Callable[[np.ndarray, np.ndarray], bool]) -> object:
+    """An OMPL MotionValidator that checks a whole straight motion in one (batched) call."""
+    from ompl import base as ob
+
+    class _BatchMotionValidator(ob.MotionValidator):
+        def checkMotion(self, s1: object, s2: object, *rest: object) -> bool:  # noqa: N802 (OMPL name)
+            if rest:
+                raise NotImplementedError("checkMotion with lastValid is not supported")
+            a = np.array([s1[0], s1[1], s1[2], s1[3]])
+            b = np.array([s2[0], s2[1], s2[2], s2[3]])
+            return bool(segment_valid(a, b))
+
+    return _BatchMotionValidator(si)
+
+
+def _path_array(path: object) -> np.ndarray:
+    n = path.getStateCount()
+    return np.array([[path.getState(i)[j] for j in range(JOINT_DIM)] for i in range(n)])
+
+
+def _segment_ok(a: np.ndarray, b: np.ndarray, is_valid: Validity, step: float) -> bool:
+    n = max(1, int(math.ceil(float(np.max(np.abs(b - a))) / step)))
+    return all(is_valid(a + (b - a) * (k / n)) for k in range(1, n + 1))
+
+
+# ---- inverse kinematics goals -----------------------------------------------------------
+def ik_goals(kin: ScaraKinematics, x: float, y: float, z: float, yaw: float,
+             q_ref: np.ndarray | None = None, tol: float = 1e-6) -> list[np.ndarray]:
+    """Every IK solution of the tool pose, nearest to ``q_ref`` first.
+
+    The closed-form branches (elbow left/right, wrist turns) seed Pinocchio's damped least
+    squares, which refines them; a branch is kept only if forward kinematics reaches the pose
+    within ``tol`` (m and rad) inside the joint limits.
+    """
+    out: list[np.ndarray] = []
+    for q in kin.ik(x, y, z, yaw):
+        try:
+            q = kin.ik_dls([x, y, z, yaw], q0=q, tol=1e-10)
+        except ValueError:
+            pass  # keep the closed-form value; the FK check below decides
+        pose = kin.fk(q, check_limits=False)
+        err = max(float(np.max(np.abs(pose[:3] - [x, y, z]))), abs(float(wrap_angle(pose[5] - yaw))))
+        if err <= tol and kin.within_limits(q):
+            out.append(np.asarray(q, dtype=np.float64))
+    if q_ref is not None:
+        q_ref = np.asarray(q_ref, dtype=np.float64)
+        out.sort(key=lambda q: float(np.sum(np.abs(q - q_ref) / (kin.spec.joint_velocity))))
+    return out
+
+
+def cartesian_line(kin: ScaraKinematics, q_start: np.ndarray, target_xyz: np.ndarray, yaw: float,
+                   step: float = 0.005) -> np.ndarray:
+    """Joint waypoints that move the tool point straight to ``target_xyz`` at heading ``yaw``.
+
+    Each Cartesian sample is solved on the IK branch nearest the previous joints, so the
+    wrist does not flip mid-motion. Raises :class:`PlanningError` (``no_ik``) when a sample
+    is unreachable.
+    """
+    q_start = np.asarray(q_start, dtype=np.float64)
+    p0 = kin.fk(q_start, check_limits=False)[:3]
+    p1 = np.asarray(target_xyz, dtype=np.float64)
+    n = max(1, int(math.ceil(float(np.linalg.norm(p1 - p0)) / step)))
+    qs = [q_start]
+    for k in range(1, n + 1):
+        p = p0 + (p1 - p0) * (k / n)
+        sols = ik_goals(kin, *p, yaw, q_ref=qs[-1])
+        if not sols:
+            raise PlanningError("no_ik", f"no IK solution on the straight line at {np.round(p, 4).tolist()}")
+        q = sols[0]
+        if np.max(np.abs(q - qs[-1])) > 0.5:
+            raise PlanningError("no_ik", "the straight line needs an IK branch switch")
+        qs.append(q)
+    return np.array(qs)
