@@ -232,7 +232,6 @@ def train(run: RunConfig, data: Path | str, out: Path | str, resume: bool = True
             acc[k] = acc.get(k, 0.0) + float(v.detach())
         n_acc += 1
         bar.update(1)
-        bar.set_postfix(loss=f"{float(losses['loss']):.3f}")
         do_val = step % tc.val_every == 0 or step == tc.steps
         if step % log_every == 0 or do_val:
             now = time.monotonic()
@@ -241,6 +240,7 @@ def train(run: RunConfig, data: Path | str, out: Path | str, resume: bool = True
                                    "samples_per_s": n_acc * tc.batch_size / max(now - t_log, 1e-9),
                                    "elapsed_s": elapsed0 + now - t_start}
             acc, n_acc, t_log = {}, 0, now
+            bar.set_postfix(loss=f"{row['train_loss']:.3f}")
             if do_val:
                 if val_ds is not None:
                     v = evaluate_loss(model, val_ds, tc.batch_size, tc.val_batches, tc.seed, device)

@@ -1,0 +1,172 @@
+"""ACT / EPACT model: shapes for every variant x camera set, head structure, loss, presets."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from learned.epact.config import ModelConfig, parse_cameras, preset
+from learned.epact.model import EpactModel, count_parameters
+from robot.model import CAMERA_NAMES
+
+CAMERA_SETS = [("wrist_up",), ("wrist_down",), CAMERA_NAMES]
+VARIANTS = ["act", "epact-l", "epact-ee"]
+
+
+def _fitted(cfg: ModelConfig) -> EpactModel:
+    torch.manual_seed(0)
+    m = EpactModel(cfg)
+    m.normalizer.fit({"qpos": {"mean": np.zeros(4), "std": np.ones(4)},
+                      "action": {"mean": np.zeros(5), "std": np.ones(5)},
+                      "end_pose": {"mean": np.zeros(6), "std": np.ones(6)}})
+    return m
+
+
+def _batch(cfg: ModelConfig, B: int = 3) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(1)
+    k = cfg.chunk
+    is_pad = torch.zeros(B, k, dtype=torch.bool)
+    is_pad[0, k // 2:] = True
+    return {"qpos": torch.randn(B, 4, generator=g),
+            "images": torch.rand(B, len(cfg.cameras), 3, *cfg.image_hw, generator=g),
+            "action": torch.randn(B, k, 5, generator=g), "end_pose": torch.randn(B, k, 6, generator=g),
+            "is_pad": is_pad}
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+@pytest.mark.parametrize("cameras", CAMERA_SETS)
+def test_output_shapes(variant: str, cameras: tuple[str, ...]) -> None:
+    cfg = preset("tiny", variant, cameras).model
+    m = _fitted(cfg)
+    b = _batch(cfg)
+    out = m(b["qpos"], b["images"], b["action"], b["is_pad"])
+    assert out["action"].shape == (3, cfg.chunk, 5)
+    assert out["mu"].shape == out["logvar"].shape == (3, cfg.latent_dim)
+    if variant == "act":
+        assert out["end_pose"] is None
+    else:
+        assert out["end_pose"].shape == (3, cfg.chunk, 6)
+    pred = m.eval().predict(b["qpos"], b["images"])
+    assert pred["action"].shape == (3, cfg.chunk, 5)
+    losses = m.train().loss(b)
+    assert set(losses) >= {"loss", "l1", "kl"} and torch.isfinite(losses["loss"])
+    assert ("end_pose" in losses) == (variant != "act")
+
+
+def test_inference_ignores_actions_and_is_deterministic() -> None:
+    cfg = preset("tiny", "epact-l", CAMERA_NAMES).model
+    m = _fitted(cfg).eval()
+    b = _batch(cfg)
+    a1 = m.predict(b["qpos"], b["images"])["action"]
+    a2 = m.predict(b["qpos"], b["images"])["action"]
+    assert torch.equal(a1, a2)
+
+
+def test_epact_ee_joints_come_from_end_pose_only() -> None:
+    cfg = preset("tiny", "epact-ee", ("wrist_up",)).model
+    m = _fitted(cfg).eval()
+    b = _batch(cfg)
+    with torch.no_grad():
+        out = m(m.normalizer.normalize("qpos", b["qpos"]), b["images"])
+        assert torch.allclose(out["action"][..., :4], m.ik(out["end_pose"]), atol=1e-6)
+        # the gripper branch does not depend on the end-pose head
+        m.end_pose_head.weight.add_(1.0)
+        out2 = m(m.normalizer.normalize("qpos", b["qpos"]), b["images"])
+    assert torch.allclose(out["action"][..., 4], out2["action"][..., 4])
+    assert not torch.allclose(out["action"][..., :4], out2["action"][..., :4])
+
+
+def test_epact_l_decodes_all_dims_from_end_pose_and_context() -> None:
+    cfg = preset("tiny", "epact-l", ("wrist_up",)).model
+    m = _fitted(cfg).eval()
+    b = _batch(cfg)
+    with torch.no_grad():
+        out = m(m.normalizer.normalize("qpos", b["qpos"]), b["images"])
+        m.end_pose_head.weight.add_(1.0)
+        out2 = m(m.normalizer.normalize("qpos", b["qpos"]), b["images"])
+    assert not torch.allclose(out["action"][..., 4], out2["action"][..., 4])  # gripper sees the end pose too
+
+
+def test_padded_steps_do_not_change_loss() -> None:
+    cfg = preset("tiny", "epact-ee", ("wrist_up",), dropout=0.0).model
+    m = _fitted(cfg).eval()
+    b = _batch(cfg)
+    b["is_pad"][:] = False
+    b["is_pad"][:, -2:] = True
+    torch.manual_seed(5)
+    l1 = m.loss(b)["l1"]
+    b["action"][:, -2:] += 100.0  # garbage in padded steps, but the CVAE masks them and the loss too
+    torch.manual_seed(5)
+    l2 = m.loss(b)["l1"]
+    assert torch.allclose(l1, l2, atol=1e-5)
+
+
+def test_loss_falls_on_a_fixed_batch() -> None:
+    cfg = preset("tiny", "epact-ee", CAMERA_NAMES).model
+    m = _fitted(cfg)
+    b = _batch(cfg, B=4)
+    b["is_pad"][:] = False
+    opt = torch.optim.Adam(m.parameters(), lr=3e-3)
+    losses = []
+    for _ in range(25):
+        loss = m.loss(b)["loss"]
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(float(loss.detach()))
+    assert np.mean(losses[-5:]) < 0.6 * np.mean(losses[:3])
+
+
+def test_unfitted_normaliser_refuses() -> None:
+    m = EpactModel(preset("tiny", "act", ("wrist_up",)).model)
+    with pytest.raises(ValueError, match="normaliser has no statistics"):
+        m.predict(torch.zeros(1, 4), torch.zeros(1, 1, 3, 32, 40))
+
+
+def test_wrong_image_layout_is_rejected() -> None:
+    m = _fitted(preset("tiny", "act", CAMERA_NAMES).model)
+    with pytest.raises(ValueError, match="images must be"):
+        m.predict(torch.zeros(1, 4), torch.zeros(1, 1, 3, 32, 40))
+
+
+def test_config_validation() -> None:
+    with pytest.raises(ValueError, match="unknown variant"):
+        ModelConfig(variant="diffusion")
+    with pytest.raises(ValueError, match="unknown camera"):
+        parse_cameras("wrist_up,side")
+    with pytest.raises(ValueError, match="divisible"):
+        ModelConfig(hidden=30, heads=4)
+    with pytest.raises(ValueError, match="unknown preset"):
+        preset("huge")
+    with pytest.raises(ValueError, match="unknown config fields"):
+        preset("tiny", chunkk=3)
+    cfg = preset("cpu", "act", "both").model
+    assert ModelConfig.from_dict(cfg.to_dict()) == cfg
+
+
+def test_paper_preset_parameter_counts_match_table_iii() -> None:
+    """Table III: EPACT-EE 84.0M (one camera) / 95.2M (two); EPACT-L 84.2M / 95.3M."""
+    expected = {("epact-ee", 1): 84.0, ("epact-ee", 2): 95.2, ("epact-l", 1): 84.2, ("epact-l", 2): 95.3}
+    for (variant, ncam), paper in expected.items():
+        cams = CAMERA_NAMES[:ncam]
+        m = EpactModel(preset("paper", variant, cams).model)
+        assert abs(count_parameters(m) / 1e6 - paper) < 0.15, (variant, ncam, count_parameters(m))
+        del m
+
+
+def test_frozen_bn_and_pretrained_file(tmp_path) -> None:
+    import torchvision
+
+    net = torchvision.models.resnet18(weights=None)
+    torch.nn.init.constant_(net.conv1.weight, 0.01)
+    path = tmp_path / "r18.pth"
+    torch.save(net.state_dict(), path)
+    cfg = dataclasses.replace(preset("tiny", "act", ("wrist_up",)).model, backbone_norm="frozen_bn",
+                              pretrained_backbone=str(path))
+    m = EpactModel(cfg)
+    assert torch.all(m.backbones[0].body[0].weight == 0.01)
+    with pytest.raises(ValueError, match="does not exist"):
+        EpactModel(dataclasses.replace(cfg, pretrained_backbone=str(tmp_path / "none.pth")))

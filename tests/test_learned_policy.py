@@ -1,0 +1,159 @@
+"""The learned policy: temporal ensembling, chunk execution, end poses, observation checks, eval loop."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from learned.epact.config import preset
+from learned.epact.eval import evaluate, wilson_interval
+from learned.epact.policy import EpactPolicy, TemporalEnsembler, draw_end_poses, project_end_poses
+from learned.epact.synthetic import write_synthetic_dataset
+from learned.epact.train import train
+from robot.fake import KinematicRobot
+from robot.interface import Policy
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("pol")
+    data = write_synthetic_dataset(root / "demos", episodes=4, length=20, hw=(32, 40))
+    out = {}
+    for variant in ("act", "epact-ee"):
+        train(preset("tiny", variant, "both", steps=4, val_every=4, ckpt_every=4), data, root / variant,
+              progress=False)
+        out[variant] = root / variant
+    return out
+
+
+def _rollout(policy: EpactPolicy, steps: int, seed: int = 0):
+    robot = KinematicRobot(image_size=(40, 32))
+    obs = robot.reset(seed=seed)
+    actions, chunks = [], []
+    for _ in range(steps):
+        a = policy.act(obs)
+        actions.append(a)
+        chunks.append(policy.future_actions.copy())
+        robot.act(a)
+        obs = robot.observe()
+    return np.array(actions), chunks
+
+
+def test_temporal_ensembling_equals_offline_weighted_average(runs) -> None:
+    policy = EpactPolicy.from_checkpoint(runs["epact-ee"], device="cpu")
+    k = policy.config.chunk
+    steps = k + 5
+    actions, chunks = _rollout(policy, steps)
+    for t in range(steps):
+        starts = [s for s in range(steps) if s <= t < s + k]  # oldest first
+        preds = np.stack([chunks[s][t - s] for s in starts])
+        w = np.exp(-0.01 * np.arange(len(starts)))
+        np.testing.assert_allclose(actions[t], (preds * w[:, None]).sum(0) / w.sum(), rtol=0, atol=1e-12)
+    assert isinstance(policy, Policy)
+
+
+def test_ensembler_weights_oldest_first() -> None:
+    ens = TemporalEnsembler(chunk=3, m=1.0)
+    ens.add(0, np.array([[0.0], [10.0], [20.0]]))
+    ens.add(1, np.array([[100.0], [200.0], [300.0]]))
+    w = np.exp(-np.arange(2))
+    np.testing.assert_allclose(ens.step(1), (10.0 * w[0] + 100.0 * w[1]) / w.sum())
+    with pytest.raises(RuntimeError):
+        TemporalEnsembler(2).step(0)
+
+
+def test_plain_chunk_execution_queries_every_k(runs) -> None:
+    policy = EpactPolicy.from_checkpoint(runs["act"], device="cpu", temporal_ensemble=False)
+    k = policy.config.chunk
+    actions, chunks = _rollout(policy, 2 * k)
+    np.testing.assert_array_equal(actions[:k], chunks[0])
+    np.testing.assert_array_equal(actions[k:], chunks[k])
+    assert not np.array_equal(chunks[0], chunks[k])
+    policy.reset()
+    assert policy.future_actions is None and policy.t == 0
+    with pytest.raises(ValueError, match="query_every"):
+        EpactPolicy.from_checkpoint(runs["act"], temporal_ensemble=False, query_every=k + 1)
+
+
+def test_future_end_poses(runs, kin) -> None:
+    ee = EpactPolicy.from_checkpoint(runs["epact-ee"], device="cpu")
+    act = EpactPolicy.from_checkpoint(runs["act"], device="cpu")
+    robot = KinematicRobot(image_size=(40, 32))
+    obs = robot.reset(seed=1)
+    ee.act(obs)
+    act.act(obs)
+    assert ee.future_end_poses.shape == (ee.config.chunk, 6)
+    # ACT has no end-pose head: its future end poses are FK of its predicted joints
+    np.testing.assert_allclose(act.future_end_poses,
+                               [kin.fk(q, check_limits=False) for q in act.future_actions[:, :4]], atol=1e-6)
+    frame = obs.images["wrist_up"]
+    uv = project_end_poses(ee.future_end_poses, frame.K, frame.pose)
+    assert uv.shape == (ee.config.chunk, 2)
+    img = draw_end_poses(frame.rgb, ee.future_end_poses, frame.K, frame.pose)
+    assert img.shape == frame.rgb.shape
+
+
+def test_projection_of_a_point_on_the_optical_axis() -> None:
+    K = np.array([[100.0, 0, 20], [0, 100.0, 16], [0, 0, 1]])
+    pose = np.eye(4)
+    uv = project_end_poses(np.array([[0, 0, 1.0, 0, 0, 0], [0, 0, -1.0, 0, 0, 0]]), K, pose)
+    np.testing.assert_allclose(uv[0], [20, 16])
+    assert np.all(np.isnan(uv[1]))
+
+
+def test_observation_checks(runs) -> None:
+    policy = EpactPolicy.from_checkpoint(runs["act"], device="cpu")
+    big = KinematicRobot(image_size=(64, 48)).reset(seed=0)
+    with pytest.raises(ValueError, match="trained on 32x40 frames"):
+        policy.act(big)
+    one_cam = KinematicRobot(image_size=(40, 32), camera_names=("wrist_up",)).reset(seed=0)
+    with pytest.raises(ValueError, match="lacks camera 'wrist_down'"):
+        policy.act(one_cam)
+    resizing = EpactPolicy.from_checkpoint(runs["act"], device="cpu", allow_resize=True)
+    assert resizing.act(big).shape == (5,)
+
+
+class _FakeOutcome:
+    def __init__(self, category: str) -> None:
+        self.category = category
+
+    def to_dict(self) -> dict:
+        return {"category": self.category, "time_s": 0.0}
+
+
+class _JudgedFake(KinematicRobot):
+    """A kinematic stand-in with the sim's done/outcome: success when the gripper closes below 1 cm."""
+
+    def _reset(self, seed=None, **options):
+        options.pop("state", None)
+        self.steps = 0
+        return super()._reset(seed, **options)
+
+    def _apply(self, action):
+        super()._apply(action)
+        self.steps += 1
+
+    @property
+    def done(self) -> bool:
+        return self._gripper < 0.01 or self.steps >= 15
+
+    def outcome(self):
+        return _FakeOutcome("success" if self._gripper < 0.01 else "trajectory_error")
+
+
+def test_evaluate_counts_outcomes(runs) -> None:
+    policy = EpactPolicy.from_checkpoint(runs["epact-ee"], device="cpu")
+    res = evaluate(policy, lambda: _JudgedFake(image_size=(40, 32)), states=[1, 2], trials=2, progress=False)
+    assert set(res["states"]) == {"1", "2"} and len(res["episodes"]) == 4
+    for v in res["states"].values():
+        assert v["successes"] + sum(v["failures"].values()) == v["trials"] == 2
+    assert len({r["seed"] for r in res["episodes"]}) == 4
+
+
+def test_wilson_interval_known_values() -> None:
+    lo, hi = wilson_interval(8, 10)
+    assert abs(lo - 0.4902) < 1e-3 and abs(hi - 0.9433) < 1e-3
+    lo, hi = wilson_interval(0, 10)
+    assert lo == 0.0 and abs(hi - 0.2775) < 1e-3
+    with pytest.raises(ValueError):
+        wilson_interval(3, 2)

@@ -1,0 +1,124 @@
+"""Training: loss falls, resumption continues from the saved step, checkpoints and their checks."""
+
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+import pytest
+import torch
+
+from learned.epact.checkpoint import load_checkpoint, save_checkpoint
+from learned.epact.config import preset
+from learned.epact.policy import EpactPolicy
+from learned.epact.synthetic import write_synthetic_dataset
+from learned.epact.train import main, train
+from robot.fake import KinematicRobot
+
+
+@pytest.fixture(scope="module")
+def data_dir(tmp_path_factory):
+    return write_synthetic_dataset(tmp_path_factory.mktemp("demos"), episodes=6, length=24, hw=(32, 40))
+
+
+def _rows(path):
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+def test_loss_falls_on_tiny_synthetic_set(data_dir, tmp_path) -> None:
+    run = preset("tiny", "epact-ee", "both", steps=60, val_every=20, ckpt_every=20, batch_size=8)
+    out = train(run, data_dir, tmp_path / "run", progress=False)
+    assert out["step"] == 60
+    rows = _rows(tmp_path / "run" / "losses.csv")
+    train_losses = [float(r["train_loss"]) for r in rows]
+    assert train_losses[-1] < 0.7 * train_losses[0]
+    assert [float(r["val_loss"]) for r in rows if r["val_loss"]]  # validation ran
+    for name in ("best.pt", "last.pt", "config.json", "losses.png"):
+        assert (tmp_path / "run" / name).is_file()
+
+
+def test_resume_continues_from_saved_step(data_dir, tmp_path) -> None:
+    out = tmp_path / "run"
+    train(preset("tiny", "act", "wrist_up", steps=10, val_every=5, ckpt_every=5), data_dir, out, progress=False)
+    assert load_checkpoint(out / "last.pt")["step"] == 10
+    w10 = load_checkpoint(out / "last.pt")["model"]["state_proj.weight"].clone()
+    res = train(preset("tiny", "act", "wrist_up", steps=16, val_every=5, ckpt_every=5), data_dir, out, progress=False)
+    ck = load_checkpoint(out / "last.pt")
+    assert ck["step"] == 16 and res["step"] == 16
+    assert not torch.equal(ck["model"]["state_proj.weight"], w10)  # it trained on, from the saved weights
+    steps = [int(r["step"]) for r in _rows(out / "losses.csv")]
+    assert steps == sorted(set(steps)) and steps[-1] == 16 and 10 in steps
+    # already finished: nothing to do
+    assert train(preset("tiny", "act", "wrist_up", steps=16), data_dir, out, progress=False)["trained_steps"] == 0
+
+
+def test_resume_refuses_a_different_model(data_dir, tmp_path) -> None:
+    out = tmp_path / "run"
+    train(preset("tiny", "act", "wrist_up", steps=4, val_every=2, ckpt_every=2), data_dir, out, progress=False)
+    with pytest.raises(ValueError, match="different model config"):
+        train(preset("tiny", "epact-l", "wrist_up", steps=4), data_dir, out, progress=False)
+
+
+def test_save_load_round_trip_reproduces_actions(data_dir, tmp_path) -> None:
+    out = tmp_path / "run"
+    train(preset("tiny", "epact-l", "both", steps=6, val_every=3, ckpt_every=3), data_dir, out, progress=False)
+    ck = load_checkpoint(out / "last.pt")
+    from learned.epact.checkpoint import model_from_checkpoint
+
+    model, _ = model_from_checkpoint(ck)
+    in_memory = EpactPolicy(model, {c: tuple(v) for c, v in ck["data"]["frame_hw"].items()}, device="cpu")
+    loaded = EpactPolicy.from_checkpoint(out / "last.pt", device="cpu")
+    robot = KinematicRobot(image_size=(40, 32))
+    obs = robot.reset(seed=3)
+    for _ in range(4):
+        a1, a2 = in_memory.act(obs), loaded.act(obs)
+        np.testing.assert_array_equal(a1, a2)
+        np.testing.assert_array_equal(in_memory.future_end_poses, loaded.future_end_poses)
+        robot.act(a1)
+        obs = robot.observe()
+    # the normaliser travelled with the checkpoint
+    assert bool(loaded.model.normalizer.fitted)
+    assert loaded.model.normalizer.stats() == model.normalizer.stats()
+
+
+def test_checkpoint_bad_input(data_dir, tmp_path) -> None:
+    out = tmp_path / "run"
+    train(preset("tiny", "epact-ee", "wrist_up", steps=2, val_every=2, ckpt_every=2), data_dir, out, progress=False)
+    with pytest.raises(ValueError, match="holds a 'epact-ee' policy, not the requested 'act'"):
+        EpactPolicy.from_checkpoint(out, variant="act")
+    with pytest.raises(ValueError, match="trained on cameras"):
+        EpactPolicy.from_checkpoint(out, cameras="wrist_up,wrist_down")
+    ck = load_checkpoint(out / "last.pt")
+    for k in [k for k in ck["model"] if k.startswith("normalizer.")]:
+        del ck["model"][k]
+    for k in ("path", "format"):
+        ck.pop(k)
+    save_checkpoint(tmp_path / "nostats.pt", ck)
+    with pytest.raises(ValueError, match="lacks normalisation statistics"):
+        EpactPolicy.from_checkpoint(tmp_path / "nostats.pt")
+    (tmp_path / "junk.pt").write_bytes(b"junk")
+    with pytest.raises(ValueError, match="unreadable checkpoint"):
+        load_checkpoint(tmp_path / "junk.pt")
+    with pytest.raises(ValueError, match="does not exist"):
+        load_checkpoint(tmp_path / "missing.pt")
+    (tmp_path / "emptyrun").mkdir()
+    with pytest.raises(ValueError, match="neither"):
+        load_checkpoint(tmp_path / "emptyrun")
+
+
+def test_empty_dataset_fails_before_work(tmp_path, capsys) -> None:
+    (tmp_path / "empty").mkdir()
+    rc = main(["--variant", "act", "--data", str(tmp_path / "empty"), "--preset", "tiny", "--out", str(tmp_path / "o"),
+               "-q"])
+    assert rc == 2 and "no episode" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+
+
+def test_cli_trains_with_overrides(data_dir, tmp_path, capsys) -> None:
+    rc = main(["--variant", "epact-ee", "--cameras", "wrist_down", "--data", str(data_dir), "--preset", "tiny",
+               "--out", str(tmp_path / "o"), "--steps", "3", "--set", "val_every=3", "--set", "chunk=6", "-q"])
+    assert rc == 0
+    ck = load_checkpoint(tmp_path / "o")
+    assert ck["run"]["model"]["chunk"] == 6 and ck["run"]["model"]["cameras"] == ["wrist_down"]
+    assert ck["data"]["frame_hw"] == {"wrist_down": [32, 40]}
