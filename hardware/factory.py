@@ -79,10 +79,12 @@ def is_simulated(cfg: HardwareConfig) -> bool:
     return all(b.kind != "dynamixel" for b in buses) and all(c.kind == "synthetic" for c in cfg.cameras)
 
 
-def make_robot(cfg: HardwareConfig, spec: ScaraSpec, clock: Clock):  # -> RealScara
-    """Connect to the follower arm and its cameras."""
+def make_robot(cfg: HardwareConfig, spec: ScaraSpec, clock: Clock | None = None):  # -> RealScara
+    """Connect to the follower arm and its cameras (one clock for both; default: wall clock)."""
+    from hardware.clock import MonotonicClock
     from hardware.robot import RealScara
 
+    clock = clock or MonotonicClock()
     cal = Calibration.load(cfg.follower.calibration)
     bus = make_bus(cfg.follower, clock, spec, cal)
     return RealScara(bus, cfg.follower, cal, make_rig(cfg, spec, clock), spec, cfg.control_hz, cfg.safety, clock)

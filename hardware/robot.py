@@ -126,7 +126,7 @@ class RealScara(Robot):
         self._last_sent = np.asarray(target, dtype=np.float64).copy()
         return self._last_sent
 
-    def _pace(self) -> None:
+    def wait_for_tick(self) -> None:
         """Wait for the next control tick; count an overrun if the step took too long."""
         now = self.clock.now()
         if now > self._next_tick + 0.5 * self.dt:
@@ -138,7 +138,7 @@ class RealScara(Robot):
 
     def _apply(self, action: np.ndarray) -> None:
         self._send(action)
-        self._pace()
+        self.wait_for_tick()
 
     def act(self, action: Any) -> np.ndarray:
         """Apply one target for one control period; return what was sent after the safety checks."""

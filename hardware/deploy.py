@@ -1,0 +1,247 @@
+"""Run any Policy on the real arm at the control rate, with safety and timing statistics.
+
+Each step: check the e-stop, observe, run the policy (in a worker thread, under the command
+watchdog), check its action (:class:`~hardware.safety.ActionGuard`), send it. Faults and what
+the loop does about them:
+
+* no action within ``safety.watchdog_s`` -> hold position until it arrives; the late action
+  was computed from an old observation and is discarded; a call longer than ``stall_s`` stops;
+* NaN / inf / wrong shape / far out-of-range action -> refused, hold position;
+* a dropped camera frame -> hold position for that step;
+* too many of these in a row (``max_consecutive_faults``), a camera that keeps dropping, a
+  servo that stops answering, a joint past its limit or too fast, an e-stop -> safe stop
+  (hold if possible, torque off) and the loop ends with the reason in the statistics.
+
+Command line::
+
+    python -m hardware.deploy --config hardware/configs/my_arm.json --policy runs/epact_ee/ --seconds 30
+    python -m hardware.deploy --config hardware/configs/dry_run.json --policy hold --virtual-time
+
+``--policy`` is ``hold`` (a dry run that holds the home pose), ``module:factory`` (any
+importable callable returning a Policy, called with no arguments), or a checkpoint file or
+run folder of ``learned.epact`` (loaded with ``EpactPolicy.from_checkpoint``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import concurrent.futures as cf
+import importlib
+import json
+import logging
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hardware.clock import SimClock
+from hardware.config import HardwareConfig, SafetyConfig
+from hardware.errors import FrameDropped, HardwareError
+from hardware.robot import RealScara
+from hardware.safety import ActionGuard, EStop, FaultCounter
+from robot.interface import Observation, Policy, make_action
+
+log = logging.getLogger(__name__)
+
+
+class HoldPolicy:
+    """Commands the observed joints and gripper: the arm stays where it is (dry runs)."""
+
+    def reset(self) -> None:
+        pass
+
+    def act(self, obs: Observation) -> np.ndarray:
+        return make_action(obs.qpos, obs.gripper)
+
+
+@dataclass
+class DeployStats:
+    """What happened in one run; times in milliseconds."""
+
+    steps: int = 0
+    duration_s: float = 0.0
+    stop_reason: str = ""
+    period_ms: dict[str, float] = field(default_factory=dict)
+    policy_ms: dict[str, float] = field(default_factory=dict)
+    watchdog_trips: int = 0
+    refused_actions: int = 0
+    frame_drops: int = 0
+    workspace_holds: int = 0
+    overruns: int = 0
+    refusal_reasons: list[str] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def _summary(values: list[float]) -> dict[str, float]:
+    if not values:
+        return {}
+    a = np.asarray(values) * 1e3
+    return {"mean": float(a.mean()), "p50": float(np.percentile(a, 50)), "p95": float(np.percentile(a, 95)),
+            "max": float(a.max()), "n": int(a.size)}
+
+
+def run_policy(robot: RealScara, policy: Policy, max_steps: int, safety: SafetyConfig | None = None,
+               estop: EStop | None = None, reset: bool = True) -> DeployStats:
+    """Run ``policy`` for up to ``max_steps`` control steps; always ends held or torque-off."""
+    if max_steps < 1:
+        raise ValueError("max_steps must be at least 1")
+    safety = safety or robot.safety
+    guard = ActionGuard(robot.spec, safety.action_tolerance)
+    faults = FaultCounter("step faults", safety.max_consecutive_faults)
+    stats = DeployStats()
+    periods: list[float] = []
+    latencies: list[float] = []
+    pool = cf.ThreadPoolExecutor(max_workers=1, thread_name_prefix="policy")
+    t_start = robot.clock.now()
+    last_tick: float | None = None
+
+    def fault(kind: str, reason: str) -> bool:
+        """Hold, count; True if the run must stop."""
+        robot.hold()
+        if kind == "refused":
+            stats.refused_actions += 1
+            if len(stats.refusal_reasons) < 20:
+                stats.refusal_reasons.append(reason)
+        if faults.fault():
+            stats.stop_reason = f"{faults.consecutive} faults in a row, last: {kind}: {reason}"
+            return True
+        return False
+
+    try:
+        if reset:
+            robot.reset()
+        policy.reset()
+        for _ in range(max_steps):
+            if estop is not None and estop.triggered:
+                stats.stop_reason = f"e-stop: {estop.reason}"
+                break
+            now = robot.clock.now()
+            if last_tick is not None:
+                periods.append(now - last_tick)
+            last_tick = now
+            stats.steps += 1
+            try:
+                obs = robot.observe()
+            except FrameDropped as exc:
+                stats.frame_drops += 1
+                if fault("frame", str(exc)):
+                    break
+                robot.wait_for_tick()
+                continue
+            t0 = time.perf_counter()
+            future = pool.submit(policy.act, obs)
+            try:
+                action = future.result(timeout=safety.watchdog_s)
+            except cf.TimeoutError:
+                stats.watchdog_trips += 1
+                log.warning("no action within %.0f ms: holding", safety.watchdog_s * 1e3)
+                stop = fault("watchdog", f"policy took longer than {safety.watchdog_s * 1e3:.0f} ms")
+                try:
+                    future.result(timeout=max(0.0, safety.stall_s - (time.perf_counter() - t0)))
+                except cf.TimeoutError:
+                    stats.stop_reason = f"policy stalled for more than {safety.stall_s} s"
+                    break
+                latencies.append(time.perf_counter() - t0)
+                if stop:
+                    break
+                continue  # the late action is stale: observe again
+            latencies.append(time.perf_counter() - t0)
+            checked, reason = guard.check(action)
+            if checked is None:
+                log.warning("refused: %s", reason)
+                if fault("refused", reason):
+                    break
+                robot.wait_for_tick()
+                continue
+            robot.act(checked)
+            faults.ok()
+        else:
+            stats.stop_reason = "completed"
+    except HardwareError as exc:
+        stats.stop_reason = f"{type(exc).__name__}: {exc}"
+        robot.safe_stop(str(exc))
+    except BaseException as exc:
+        stats.stop_reason = f"{type(exc).__name__}: {exc}"
+        robot.safe_stop(stats.stop_reason)
+        raise
+    else:
+        if stats.stop_reason != "completed":
+            robot.safe_stop(stats.stop_reason)
+        else:
+            robot.hold()
+    finally:
+        pool.shutdown(wait=False, cancel_futures=True)
+        stats.duration_s = robot.clock.now() - t_start
+        stats.period_ms = _summary(periods)
+        stats.policy_ms = _summary(latencies)
+        stats.workspace_holds = robot.workspace_holds
+        stats.overruns = robot.overruns
+    return stats
+
+
+def load_policy(spec: str) -> Policy:
+    """``hold``, ``module:factory`` or a learned.epact checkpoint path (see the module docs)."""
+    if spec == "hold":
+        return HoldPolicy()
+    path = Path(spec)
+    if ":" in spec and not path.exists():
+        module_name, _, attr = spec.partition(":")
+        try:
+            factory = getattr(importlib.import_module(module_name), attr)
+        except (ImportError, AttributeError) as exc:
+            raise ValueError(f"policy {spec!r}: cannot import {attr} from {module_name} ({exc})") from None
+        policy = factory()
+    elif path.exists():
+        try:
+            from learned.epact.policy import EpactPolicy
+        except ImportError as exc:
+            raise ValueError(f"policy {spec!r} looks like a checkpoint, but learned.epact cannot be imported "
+                             f"({exc})") from None
+        policy = EpactPolicy.from_checkpoint(path)
+    else:
+        raise ValueError(f"policy {spec!r}: not 'hold', not module:factory and no such checkpoint path")
+    if not (callable(getattr(policy, "act", None)) and callable(getattr(policy, "reset", None))):
+        raise ValueError(f"policy {spec!r} did not give an object with reset() and act(obs)")
+    return policy
+
+
+def _main(argv: list[str] | None = None) -> int:
+    from hardware.factory import is_simulated, make_robot
+    from robot.model import DEFAULT_SPEC
+
+    p = argparse.ArgumentParser(prog="python -m hardware.deploy", description=__doc__.split("\n")[0])
+    p.add_argument("--config", required=True, help="hardware config JSON")
+    p.add_argument("--policy", required=True, help="hold | module:factory | checkpoint path")
+    p.add_argument("--seconds", type=float, default=30.0)
+    p.add_argument("--out", default="", help="folder for stats.json and the resolved config")
+    p.add_argument("--stop-file", default="", help="creating this file stops the run (e-stop hook)")
+    p.add_argument("--virtual-time", action="store_true", help="simulated devices only: run without waiting")
+    args = p.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    cfg = HardwareConfig.load(args.config)
+    if args.virtual_time and not is_simulated(cfg):
+        p.error("--virtual-time needs a config whose buses and cameras are all simulated")
+    policy = load_policy(args.policy)
+    hz = getattr(policy, "control_hz", None)
+    if hz and abs(float(hz) - cfg.control_hz) > 1e-6:
+        log.warning("the policy was trained at %.1f Hz, the arm runs at %.1f Hz", hz, cfg.control_hz)
+    estop = EStop(args.stop_file or None)
+    estop.install_signal_handlers()
+    clock = SimClock() if args.virtual_time else None
+    with make_robot(cfg, DEFAULT_SPEC, clock) as robot:  # leaving the block turns torque off
+        stats = run_policy(robot, policy, max(1, int(round(args.seconds * cfg.control_hz))), cfg.safety, estop)
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        cfg.save(out / "hardware_config.json")
+        (out / "stats.json").write_text(json.dumps({**stats.to_dict(), "policy": args.policy}, indent=2))
+    print(json.dumps(stats.to_dict(), indent=2))
+    return 0 if stats.stop_reason == "completed" else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(_main())
