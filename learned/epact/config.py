@@ -10,8 +10,12 @@ One :class:`ModelConfig` describes every variant: ``variant`` only selects the a
   head; the parameter counts of the paper's Table III include all 7. We build 7 and *use* all
   7 (the architecture's evident intent), which reproduces the Table III counts; set
   ``dec_layers=1`` for the bug's effective model.
-* ``cpu``: small enough to train a useful policy on a 2-core CPU in about 45 minutes (see
-  ``docs`` in ``learned/epact/README.md`` for the measurements behind it).
+* ``cpu``: small enough to train on a 2-core CPU in about 45 minutes: 48x64 input (the sim's
+  96x128 frames halved), ResNet18 truncated after layer3 (stride 16 -> 3x4 tokens per camera;
+  layer4 holds 75% of ResNet18's weights but adds little at this resolution), d_model 128,
+  2+2 transformer layers, 2 CVAE layers, chunk 40 (1.3 s at 30 Hz), batch 16, 5000 steps with
+  cosine decay. Measured training throughput and the alternatives tried are in
+  ``learned/epact/README.md`` (``python bench/policy_speed.py --train``).
 * ``tiny``: for tests (tiny images, two-layer transformer).
 """
 
@@ -19,6 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -133,6 +138,8 @@ class TrainConfig:
     num_workers: int = 0
     cache_mb: int = 1024                  # decoded-frame cache budget (resized uint8 frames)
     augment: bool = False                 # small random shifts of the images
+    lr_schedule: str = "constant"         # constant (ACT) | cosine (decay to 10% after warm-up)
+    warmup_steps: int = 0
 
     def __post_init__(self) -> None:
         for name in ("steps", "batch_size", "val_every", "val_batches", "ckpt_every"):
@@ -140,8 +147,20 @@ class TrainConfig:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
         if self.lr <= 0 or self.lr_backbone < 0 or self.weight_decay < 0:
             raise ValueError("lr must be positive; lr_backbone and weight_decay non-negative")
-        if self.val_episodes < 0 or self.num_workers < 0 or self.cache_mb < 0:
-            raise ValueError("val_episodes, num_workers and cache_mb must be non-negative")
+        if self.val_episodes < 0 or self.num_workers < 0 or self.cache_mb < 0 or self.warmup_steps < 0:
+            raise ValueError("val_episodes, num_workers, cache_mb and warmup_steps must be non-negative")
+        if self.lr_schedule not in ("constant", "cosine"):
+            raise ValueError(f"lr_schedule must be constant or cosine, got {self.lr_schedule!r}")
+
+    def lr_factor(self, step: int) -> float:
+        """Multiplier of the base learning rates at ``step`` (0-based)."""
+        if step < self.warmup_steps:
+            return (step + 1) / self.warmup_steps
+        if self.lr_schedule == "constant":
+            return 1.0
+        span = max(1, self.steps - self.warmup_steps)
+        frac = min(1.0, (step - self.warmup_steps) / span)
+        return 0.1 + 0.9 * 0.5 * (1.0 + math.cos(math.pi * frac))
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -189,11 +208,12 @@ def preset(name: str, variant: str = "epact-ee", cameras: str | tuple[str, ...] 
                             chunk=100, beta=10.0, gamma=1.0, ik_hidden=256, ik_layers=2)
         train = TrainConfig(steps=100_000, batch_size=8, lr=1e-5, lr_backbone=1e-5)
     elif name == "cpu":
-        model = ModelConfig(variant=variant, cameras=cams, image_hw=(72, 96), backbone="resnet18-l3",
-                            hidden=192, heads=4, ff=768, enc_layers=2, dec_layers=2, cvae_layers=2,
-                            chunk=50, beta=10.0, gamma=1.0, ik_hidden=128, ik_layers=2, dropout=0.1)
-        train = TrainConfig(steps=6000, batch_size=16, lr=3e-4, lr_backbone=3e-4, val_every=500,
-                            ckpt_every=500, cache_mb=3072, augment=True)
+        model = ModelConfig(variant=variant, cameras=cams, image_hw=(48, 64), backbone="resnet18-l3",
+                            hidden=128, heads=4, ff=512, enc_layers=2, dec_layers=2, cvae_layers=2,
+                            chunk=40, beta=10.0, gamma=1.0, ik_hidden=128, ik_layers=2, dropout=0.1)
+        train = TrainConfig(steps=5000, batch_size=16, lr=2e-4, lr_backbone=2e-4, val_every=500,
+                            ckpt_every=250, cache_mb=1024, augment=True, lr_schedule="cosine",
+                            warmup_steps=200)
     else:  # tiny
         model = ModelConfig(variant=variant, cameras=cams, image_hw=(32, 40), backbone="resnet18-l2",
                             hidden=32, heads=2, ff=64, enc_layers=1, dec_layers=1, cvae_layers=1,

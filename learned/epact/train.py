@@ -222,6 +222,8 @@ def train(run: RunConfig, data: Path | str, out: Path | str, resume: bool = True
         batch = _to_device(next(batches), device)
         if tc.augment:
             batch["images"] = random_shift(batch["images"].cpu(), max(1, mc.image_hw[0] // 18), aug_gen).to(device)
+        for group, base in zip(opt.param_groups, (tc.lr, tc.lr_backbone)):
+            group["lr"] = base * tc.lr_factor(step)
         losses = model.loss(batch)
         opt.zero_grad(set_to_none=True)
         losses["loss"].backward()
