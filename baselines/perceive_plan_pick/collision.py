@@ -303,10 +303,12 @@ class ArmSpheres:
 class VoxelObstacles:
     """An occupancy grid of perceived points with its Euclidean distance transform.
 
-    ``distance(p)`` is the distance (m) from the centre of the voxel holding ``p`` to the
-    nearest occupied voxel centre, less half a voxel diagonal so that it never over-states
-    the free space; points outside the grid get ``+inf`` (the grid is padded beyond the
-    points by ``padding``, so that is true free space up to the padding).
+    The obstacle model is the set of occupied voxel centres. ``distance(p)`` is the EDT value
+    at the voxel holding ``p`` less half a voxel diagonal, a lower bound of the distance
+    from ``p`` to every occupied voxel centre (so the distance to the points themselves is
+    under-stated by at most half a diagonal more; the checker's margin absorbs that). Points
+    outside the grid are clipped onto it, which keeps the bound (the grid box is convex and
+    holds every voxel centre).
     """
 
     def __init__(self, points: np.ndarray, voxel_size: float = 0.005, padding: float = 0.08) -> None:
@@ -340,9 +342,8 @@ class VoxelObstacles:
         if self.n_points == 0:
             return out
         idx = np.floor((p - self.origin) / self.voxel_size).astype(int)
-        inside = np.all((idx >= 0) & (idx < np.asarray(self.shape)), axis=1)
-        i = idx[inside]
-        out[inside] = self.dist[i[:, 0], i[:, 1], i[:, 2]]
+        i = np.minimum(np.maximum(idx, 0), np.asarray(self.shape) - 1)
+        out[:] = self.dist[i[:, 0], i[:, 1], i[:, 2]]
         return out
 
 
@@ -405,7 +406,7 @@ class CollisionChecker:
         # Clipping onto the grid is safe: the grid box holds every point and is convex, so the
         # clipped query is no farther from any point than the query itself.
         v = self.voxels
-        idx = ((c - v.origin) * (1.0 / v.voxel_size)).astype(np.int64)
+        idx = np.floor((c - v.origin) * (1.0 / v.voxel_size)).astype(np.int64)
         idx = np.minimum(np.maximum(idx, 0), self._vmax)
         return self._flat[idx @ self._strides]
 

@@ -130,6 +130,8 @@ def _trapezoid_time(rate: float, accel: float) -> float:
 
 
 def _trapezoid_position(tau: float, rate: float, accel: float) -> float:
+    if math.isinf(accel):  # constant-rate segment (dense Cartesian paths)
+        return min(1.0, tau * rate)
     if rate * rate / accel >= 1.0:
         half = math.sqrt(1.0 / accel)
         if tau <= half:
@@ -148,8 +150,14 @@ def _trapezoid_position(tau: float, rate: float, accel: float) -> float:
 
 def time_parameterize(waypoints: np.ndarray, velocity: np.ndarray, config: PlannerConfig = PlannerConfig(),
                       gripper: float = 0.0, label: str = "", planning_time_s: float = 0.0,
-                      planner: str = "") -> Plan:
-    """Time a piecewise-linear joint path within ``velocity_scale`` of the velocity limits."""
+                      planner: str = "", stop_at_waypoints: bool = True,
+                      segment_min_time: np.ndarray | None = None) -> Plan:
+    """Time a piecewise-linear joint path within ``velocity_scale`` of the velocity limits.
+
+    ``stop_at_waypoints``: each segment gets a rest-to-rest trapezoidal profile (for the few
+    corners of a planned path). Otherwise every segment runs at a constant rate, for dense
+    Cartesian lines; ``segment_min_time`` then slows segments down (e.g. a tool speed).
+    """
     w = np.asarray(waypoints, dtype=np.float64)
     if w.ndim != 2 or w.shape[1] != JOINT_DIM:
         raise ValueError(f"waypoints must have shape (N, {JOINT_DIM}), got {w.shape}")
@@ -160,16 +168,25 @@ def time_parameterize(waypoints: np.ndarray, velocity: np.ndarray, config: Plann
     w = w[keep]
     vmax = np.asarray(velocity, dtype=np.float64) * config.velocity_scale
     amax = vmax * config.accel_scale / config.velocity_scale
+    if segment_min_time is not None:
+        segment_min_time = np.asarray(segment_min_time, dtype=np.float64)[[k - 1 for k in keep[1:]]]
     times = [0.0]
     rates, accels = [], []
     for i in range(len(w) - 1):
         d = np.abs(w[i + 1] - w[i])
         moving = d > 1e-12
         rate = float(np.min(vmax[moving] / d[moving]))
-        accel = float(np.min(amax[moving] / d[moving]))
+        if stop_at_waypoints:
+            accel = float(np.min(amax[moving] / d[moving]))
+            duration = _trapezoid_time(rate, accel)
+        else:
+            if segment_min_time is not None:
+                rate = min(rate, 1.0 / max(float(segment_min_time[i]), 1e-9))
+            accel = math.inf
+            duration = 1.0 / rate
         rates.append(rate)
         accels.append(accel)
-        times.append(times[-1] + _trapezoid_time(rate, accel))
+        times.append(times[-1] + duration)
     return Plan(waypoints=w, times=np.array(times), gripper=float(gripper), seg_rate=np.array(rates),
                 seg_accel=np.array(accels), label=label, planning_time_s=planning_time_s, planner=planner)
 

@@ -1,0 +1,410 @@
+"""The classical perceive-plan-pick pipeline as a :class:`robot.interface.Policy`.
+
+A state machine over the common interface (one 5-D action per control step):
+
+``perceive`` (wrist-up RGB-D at the start) -> ``plan`` (approach heading, IK, OMPL transit to
+the pre-grasp, fingers open) -> ``transit`` -> ``verify`` (perceive again from the pre-grasp;
+if the target moved, re-plan the approach) -> ``approach`` (straight line to the picking
+point) -> ``close`` -> ``pull`` (back and down to detach) -> ``retreat`` -> done.
+
+It gives up cleanly (``done`` with ``info["reason"]``) when the input is unusable or no plan
+exists: ``no_camera``, ``no_depth``, ``no_ripe_berry``, ``target_out_of_workspace``, ``no_ik``,
+``approach_blocked``, ``no_plan``, ``start_in_collision``, ``internal_error``. It then holds
+its position; no exception escapes ``act``. ``info`` also holds the timings the harness
+records: ``perception_s``, ``ik_s``, ``planning_s``, ``execution_s`` and ``replans``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from baselines.perceive_plan_pick.collision import (ArmSpheres, CollisionChecker, CollisionConfig,
+                                                    SphereObstacle, VoxelObstacles)
+from baselines.perceive_plan_pick.perception import (PerceptionConfig, PerceptionError, SceneEstimate,
+                                                     perceive)
+from baselines.perceive_plan_pick.planner import (Plan, PlannerConfig, PlanningError, cartesian_line,
+                                                  ik_goals, plan_joint_motion, time_parameterize)
+from robot.interface import Observation, make_action
+from robot.kinematics import ScaraKinematics, wrap_angle
+from robot.model import DEFAULT_SPEC, WRIST_UP, ScaraSpec
+
+log = logging.getLogger(__name__)
+
+REASONS: tuple[str, ...] = ("completed", "no_camera", "no_depth", "no_ripe_berry", "target_out_of_workspace",
+                            "no_ik", "approach_blocked", "no_plan", "start_in_collision", "internal_error")
+
+
+@dataclass(frozen=True)
+class PickConfig:
+    """Settings of the classical picker (lengths in metres, times in seconds).
+
+    ``soft_obstacles``: leaves and stems (green points) are ignored on the final straight
+    approach, as a grower's robot may brush foliage; berries and the gutter stay hard.
+    """
+
+    perception: PerceptionConfig = field(default_factory=PerceptionConfig)
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+    collision: CollisionConfig = field(default_factory=CollisionConfig)
+    camera: str = WRIST_UP
+    control_hz: float = 30.0
+    pregrasp_distance: float = 0.07
+    approach_overshoot: float = 0.004
+    heading_span_deg: float = 50.0
+    heading_samples: int = 21
+    heading_change_weight: float = 0.004  # m of clearance worth one radian of heading change
+    target_region_radius: float = 0.022  # points this close to the picking point are the target's own
+    approach_margin: float = 0.002  # clearance wanted on the final approach (m)
+    approach_speed: float = 0.06
+    close_time: float = 0.6
+    close_dwell: float = 0.15
+    pull_distance: float = 0.06
+    pull_drop: float = 0.03
+    pull_time: float = 0.7
+    retreat_distance: float = 0.06
+    retreat_time: float = 0.6
+    replan_distance: float = 0.006  # re-plan the approach if the target moved more than this
+    max_replans: int = 2
+    settle_tolerance: float = 0.01  # rad / m: joints this close to a plan's end count as there
+    settle_timeout: float = 1.0
+    soft_obstacles: bool = True
+    workspace_margin: float = 0.005
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("control_hz", "pregrasp_distance", "approach_speed", "close_time", "pull_time",
+                     "retreat_time", "target_region_radius", "settle_timeout"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"PickConfig.{name} must be positive")
+        if self.heading_samples < 1 or self.max_replans < 0:
+            raise ValueError("heading_samples must be >= 1 and max_replans >= 0")
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+@dataclass
+class _Phase:
+    name: str
+    plan: Plan
+    t: float = 0.0
+    settle: float = 0.0
+
+
+class PerceivePlanPickPolicy:
+    """Detect -> point cloud -> picking point -> OMPL plan -> Pinocchio IK -> execute."""
+
+    def __init__(self, spec: ScaraSpec = DEFAULT_SPEC, config: PickConfig = PickConfig()) -> None:
+        self.spec = spec
+        self.config = config
+        self.kin = ScaraKinematics(spec)
+        self.arm = ArmSpheres(spec, config=config.collision)
+        self.dt = 1.0 / config.control_hz
+        self._episode = 0
+        import open3d  # noqa: F401  (warm the import so it does not count as perception time)
+        self.reset()
+
+    # ---- Policy ------------------------------------------------------------------------------
+    def reset(self) -> None:
+        self.done = False
+        self.info: dict[str, Any] = {"reason": None, "phase": "perceive", "perception_s": 0.0, "ik_s": 0.0,
+                                     "planning_s": 0.0, "execution_s": 0.0, "replans": 0, "plans": 0}
+        self._phase = "perceive"
+        self._queue: list[_Phase] = []
+        self._pending_grasp: list[_Phase] = []
+        self._q_hold: np.ndarray | None = None
+        self._grip = self.spec.gripper_max_opening
+        self._scene: SceneEstimate | None = None
+        self._target: dict[str, Any] = {}
+        self._episode += 1
+        self._plan_seed = self.config.seed * 1000 + self._episode * 17
+
+    def act(self, obs: Observation) -> np.ndarray:
+        try:
+            return self._act(obs)
+        except Exception as exc:  # noqa: BLE001 (the harness must never see an exception)
+            log.exception("classical policy failed")
+            self._give_up("internal_error", f"{type(exc).__name__}: {exc}")
+            return self._hold(obs)
+
+    # ---- the state machine ----------------------------------------------------------------------
+    def _act(self, obs: Observation) -> np.ndarray:
+        if self._q_hold is None:
+            self._q_hold = np.asarray(obs.qpos, dtype=float).copy()
+            self._grip = float(obs.gripper)
+        if self.done:
+            return self._hold(obs)
+        if self._phase == "perceive":
+            self._grip = self.spec.gripper_max_opening
+            if not self._perceive_and_plan(obs, first=True):
+                return self._hold(obs)
+        if self._phase == "verify":
+            self._verify(obs)
+            if self.done:
+                return self._hold(obs)
+        if not self._queue:
+            self._finish(obs)
+            return self._hold(obs)
+        ph = self._queue[0]
+        self.info["phase"] = ph.name
+        self.info["execution_s"] += self.dt
+        ph.t += self.dt
+        q = ph.plan.sample(ph.t)
+        grip = self._grip_at(ph)
+        self._q_hold = q
+        self._grip = grip
+        if ph.t >= ph.plan.duration:
+            err = float(np.max(np.abs(obs.qpos - ph.plan.goal)))
+            ph.settle += self.dt
+            if err <= self.config.settle_tolerance or ph.settle >= self.config.settle_timeout or \
+                    ph.name in ("close", "pull", "retreat"):
+                self._queue.pop(0)
+                if ph.name == "transit" and ph.plan.label == "transit":
+                    # At the pre-grasp: look again before the approach.
+                    self._pending_grasp = self._queue
+                    self._queue = []
+                    self._phase = "verify"
+        return make_action(q, grip)
+
+    def _grip_at(self, ph: _Phase) -> float:
+        if ph.name != "close":
+            return ph.plan.gripper
+        s = min(1.0, ph.t / self.config.close_time)
+        return (1.0 - s) * self.spec.gripper_max_opening
+
+    def _finish(self, obs: Observation) -> None:
+        if self._phase == "execute" and not self.done:
+            self.done = True
+            self.info["reason"] = "completed"
+            self.info["phase"] = "done"
+
+    def _hold(self, obs: Observation) -> np.ndarray:
+        q = self._q_hold if self._q_hold is not None else np.asarray(obs.qpos, dtype=float)
+        q = np.clip(q, self.spec.joint_lower, self.spec.joint_upper)
+        return make_action(q, float(np.clip(self._grip, 0.0, self.spec.gripper_max_opening)))
+
+    def _give_up(self, reason: str, detail: str) -> None:
+        self.done = True
+        self.info["reason"] = reason
+        self.info["detail"] = detail
+        self.info["phase"] = "gave_up"
+        self._queue = []
+        log.info("classical policy gives up: %s (%s)", reason, detail)
+
+    # ---- perception ----------------------------------------------------------------------------
+    def _perceive(self, obs: Observation, fatal: bool = True) -> SceneEstimate | None:
+        frame = obs.images.get(self.config.camera)
+        if frame is None:
+            if fatal:
+                self._give_up("no_camera", f"observation has no {self.config.camera!r} image")
+            return None
+        t0 = time.perf_counter()
+        try:
+            scene = perceive(frame, self.config.perception)
+        except PerceptionError as exc:
+            self.info["perception_s"] += time.perf_counter() - t0
+            if fatal:
+                self._give_up(exc.reason, str(exc))
+            return None
+        self.info["perception_s"] += time.perf_counter() - t0
+        return scene
+
+    # ---- planning --------------------------------------------------------------------------------
+    def _perceive_and_plan(self, obs: Observation, first: bool) -> bool:
+        scene = self._perceive(obs)
+        if scene is None:
+            return False
+        if scene.target_berry is None:
+            self._give_up("no_ripe_berry", "no ripe berry detected in the wrist-up view")
+            return False
+        self._scene = scene
+        target = scene.target_berry
+        self.info["n_berries_detected"] = len(scene.berries)
+        self.info["target_estimate"] = [round(float(v), 5) for v in target.picking_point]
+        return self._plan_pick(obs, scene, target.picking_point, transit=True)
+
+    def _checker(self, scene: SceneEstimate, exclude_target: bool, hard_only: bool,
+                 margin: float | None = None) -> CollisionChecker:
+        cfg = self.config
+        t = scene.target_berry
+        assert t is not None
+        pts = scene.points
+        keep = np.ones(len(pts), dtype=bool)
+        if exclude_target:
+            keep &= scene.point_labels != scene.target
+            keep &= np.linalg.norm(pts - t.picking_point, axis=1) > cfg.target_region_radius
+            # the target's own peduncle above the picking point
+            rel = pts - t.picking_point
+            keep &= ~((np.hypot(rel[:, 0], rel[:, 1]) < 0.012) & (rel[:, 2] > 0) & (rel[:, 2] < 0.12))
+        if hard_only:
+            keep &= scene.point_labels >= 0  # only berry points; foliage is soft
+        spheres = tuple(SphereObstacle(tuple(b.centre), b.radius) for i, b in enumerate(scene.berries)
+                        if not (exclude_target and i == scene.target))
+        vox = VoxelObstacles(pts[keep], voxel_size=cfg.collision.voxel_size)
+        ccfg = cfg.collision if margin is None else CollisionConfig(**{**asdict(cfg.collision), "margin": margin})
+        return CollisionChecker(self.arm, vox, spheres=spheres, config=ccfg)
+
+    def _plan_pick(self, obs: Observation, scene: SceneEstimate, pick: np.ndarray, transit: bool) -> bool:
+        """Choose a heading, solve IK, plan the transit (if asked) and queue approach to retreat."""
+        cfg = self.config
+        pick = np.asarray(pick, dtype=float)
+        q_now = np.asarray(obs.qpos, dtype=float)
+        r_xy = math.hypot(pick[0], pick[1])
+        z_lo, z_hi = self.spec.wrist_z_range
+        reach = self.spec.link1_length + self.spec.link2_length + self.spec.tcp_offset
+        if not (z_lo + cfg.workspace_margin <= pick[2] <= z_hi - cfg.workspace_margin) or \
+                r_xy > reach - cfg.workspace_margin or not np.all(np.isfinite(pick)):
+            self._give_up("target_out_of_workspace", f"picking point {np.round(pick, 4).tolist()} out of reach")
+            return False
+        t_ik = time.perf_counter()
+        approach_cc = self._checker(scene, exclude_target=True, hard_only=cfg.soft_obstacles,
+                                    margin=cfg.approach_margin)
+        approach_cc.set_gripper(self.spec.gripper_max_opening)
+        yaw_now = float(self.kin.fk(q_now, check_limits=False)[5])
+        ray = math.atan2(pick[1], pick[0])
+        span = math.radians(cfg.heading_span_deg)
+        candidates: list[tuple[float, float, np.ndarray, np.ndarray]] = []  # score, yaw, pre q, line
+        any_ik = False
+        for yaw in ray + np.linspace(-span, span, cfg.heading_samples):
+            h = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+            pre = pick - cfg.pregrasp_distance * h
+            grasp = pick + cfg.approach_overshoot * h
+            for q_pre in ik_goals(self.kin, *pre, float(yaw), q_ref=q_now):
+                try:
+                    line = cartesian_line(self.kin, q_pre, grasp, float(yaw), step=0.005)
+                except PlanningError:
+                    continue
+                any_ik = True
+                clear = float(np.min(approach_cc.clearance_batch(line)))
+                score = min(clear, 0.02) - cfg.heading_change_weight * abs(float(wrap_angle(yaw - yaw_now)))
+                if clear >= approach_cc.config.margin:
+                    candidates.append((score, float(yaw), q_pre, line))
+        self.info["ik_s"] += time.perf_counter() - t_ik
+        if not any_ik:
+            self._give_up("no_ik", f"no IK solution for a pre-grasp/grasp of {np.round(pick, 4).tolist()}")
+            return False
+        if not candidates:
+            self._give_up("approach_blocked", "every approach heading collides with a berry or the gutter")
+            return False
+        candidates.sort(key=lambda c: -c[0])
+        queue: list[_Phase] = []
+        t_plan = time.perf_counter()
+        chosen = None
+        if transit:
+            transit_cc = self._checker(scene, exclude_target=False, hard_only=False)
+            if not transit_cc.is_valid(q_now):
+                # Start pose touches the perceived scene (e.g. foliage): plan with the approach model.
+                transit_cc = self._checker(scene, exclude_target=True, hard_only=True)
+                if not transit_cc.is_valid(q_now):
+                    self.info["planning_s"] += time.perf_counter() - t_plan
+                    self._give_up("start_in_collision", "the start pose collides with the perceived scene")
+                    return False
+            last_error: PlanningError | None = None
+            for _, yaw, q_pre, line in candidates[:4]:
+                try:
+                    self.info["plans"] += 1
+                    path, _ = plan_joint_motion(q_now, [q_pre], transit_cc.is_valid, self.spec.joint_lower,
+                                                self.spec.joint_upper, cfg.planner,
+                                                segment_valid=lambda a, b: transit_cc.segment_valid(
+                                                    a, b, cfg.planner.resolution),
+                                                seed=self._plan_seed + self.info["plans"])
+                except PlanningError as exc:
+                    last_error = exc
+                    continue
+                chosen = (yaw, q_pre, line)
+                queue.append(_Phase("transit", time_parameterize(path, self.spec.joint_velocity, cfg.planner,
+                                                                 gripper=self.spec.gripper_max_opening,
+                                                                 label="transit")))
+                break
+            self.info["planning_s"] += time.perf_counter() - t_plan
+            if chosen is None:
+                reason = "no_plan" if last_error is None else last_error.reason
+                reason = reason if reason in REASONS else "no_plan"
+                self._give_up(reason, str(last_error))
+                return False
+        else:
+            _, yaw, q_pre, line = candidates[0]
+            chosen = (yaw, q_pre, line)
+            # From the current pose, a straight line to the new pre-grasp (short correction).
+            t0 = time.perf_counter()
+            try:
+                corr = cartesian_line(self.kin, q_now, self.kin.fk(q_pre, check_limits=False)[:3], yaw, step=0.005)
+            except PlanningError:
+                corr = np.array([q_now, q_pre])
+            self.info["planning_s"] += time.perf_counter() - t0
+            queue.append(_Phase("transit", self._line_plan(corr, 0.08, self.spec.gripper_max_opening, "correct")))
+        yaw, q_pre, line = chosen
+        h = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+        self._target = {"pick": pick.copy(), "yaw": yaw, "heading": h}
+        self.info["heading"] = round(yaw, 4)
+        queue += self._grasp_phases(line, yaw, h)
+        self._queue = queue
+        self._phase = "execute"
+        self.info["phase"] = "transit"
+        return True
+
+    def _line_plan(self, line: np.ndarray, speed: float, gripper: float, label: str) -> Plan:
+        p = np.array([self.kin.fk(q, check_limits=False)[:3] for q in line])
+        seg_t = np.linalg.norm(np.diff(p, axis=0), axis=1) / speed
+        return time_parameterize(line, self.spec.joint_velocity, self.config.planner, gripper=gripper, label=label,
+                                 stop_at_waypoints=False, segment_min_time=seg_t)
+
+    def _grasp_phases(self, line: np.ndarray, yaw: float, h: np.ndarray) -> list[_Phase]:
+        cfg = self.config
+        g_open = self.spec.gripper_max_opening
+        phases = [_Phase("approach", self._line_plan(line, cfg.approach_speed, g_open, "approach"))]
+        q_grasp = line[-1]
+        hold = Plan(waypoints=np.array([q_grasp, q_grasp]), times=np.array([0.0, cfg.close_time + cfg.close_dwell]),
+                    gripper=0.0, seg_rate=np.array([1.0]), seg_accel=np.array([math.inf]), label="close")
+        phases.append(_Phase("close", hold))
+        p_grasp = self.kin.fk(q_grasp, check_limits=False)[:3]
+        pull_end = p_grasp - cfg.pull_distance * h - np.array([0.0, 0.0, cfg.pull_drop])
+        try:
+            pull = cartesian_line(self.kin, q_grasp, pull_end, yaw, step=0.005)
+            speed = float(np.linalg.norm(pull_end - p_grasp)) / cfg.pull_time
+            phases.append(_Phase("pull", self._line_plan(pull, speed, 0.0, "pull")))
+            retreat_end = pull_end - cfg.retreat_distance * h
+            retreat = cartesian_line(self.kin, pull[-1], retreat_end, yaw, step=0.005)
+            phases.append(_Phase("retreat", self._line_plan(retreat, cfg.retreat_distance / cfg.retreat_time, 0.0,
+                                                            "retreat")))
+        except PlanningError:
+            # Pull straight back along the heading only, within reach.
+            back = cartesian_line(self.kin, q_grasp, p_grasp - cfg.pull_distance * h, yaw, step=0.005)
+            phases.append(_Phase("pull", self._line_plan(back, cfg.pull_distance / cfg.pull_time, 0.0, "pull")))
+        return phases
+
+    # ---- verification at the pre-grasp -----------------------------------------------------------
+    def _verify(self, obs: Observation) -> None:
+        """From the pre-grasp, look again; if the target moved, re-plan the approach."""
+        cfg = self.config
+        scene = self._perceive(obs, fatal=False)
+        self._phase = "execute"
+        if scene is None:
+            self._queue = self._pending_grasp
+            return
+        old = self._target.get("pick")
+        if scene.target_berry is None or old is None:
+            # The target left the view (occluded at close range): keep the original plan.
+            self._queue = self._pending_grasp
+            return
+        # Match the target: the ripe detection nearest the old estimate.
+        ripe = [(i, b) for i, b in enumerate(scene.berries) if b.ripe]
+        i, b = min(ripe, key=lambda ib: float(np.linalg.norm(ib[1].picking_point - old)))
+        moved = float(np.linalg.norm(b.picking_point - old))
+        self.info["verify_shift_m"] = round(moved, 5)
+        if moved > 0.03:
+            self._queue = self._pending_grasp  # a different berry: keep the original target
+            return
+        if moved <= cfg.replan_distance or self.info["replans"] >= cfg.max_replans:
+            self._queue = self._pending_grasp
+            return
+        scene.target = i
+        self.info["replans"] += 1
+        self._scene = scene
+        if not self._plan_pick(obs, scene, b.picking_point, transit=False):
+            return
