@@ -20,14 +20,14 @@ import argparse
 import datetime as _dt
 import json
 import logging
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Callable, Sequence
 
 import numpy as np
 
 from hardware.bus import ControlTable, JointBus
-from hardware.config import GRIPPER, MOTOR_NAMES, BusConfig
+from hardware.config import MOTOR_NAMES, BusConfig
 from hardware.errors import CalibrationError
 from robot.model import DEFAULT_SPEC, ScaraSpec
 
@@ -143,7 +143,7 @@ class Calibration:
         return path
 
     @classmethod
-    def load(cls, path: Path | str) -> "Calibration":
+    def load(cls, path: Path | str) -> Calibration:
         path = Path(path)
         if not path.is_file():
             raise CalibrationError(f"no calibration file {path}; run python -m hardware.calibration first")
@@ -205,9 +205,9 @@ def calibrate(bus: JointBus, bus_cfg: BusConfig, arm: str, wait: Callable[[str],
 
 
 def _main(argv: list[str] | None = None) -> int:
+    from hardware.clock import MonotonicClock
     from hardware.config import HardwareConfig
     from hardware.factory import make_bus
-    from hardware.clock import MonotonicClock
 
     p = argparse.ArgumentParser(prog="python -m hardware.calibration", description=__doc__.split("\n")[0])
     p.add_argument("--config", required=True, help="hardware config JSON")

@@ -189,7 +189,7 @@ class HardwareConfig:
         return path
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any], base_dir: Path | str | None = None) -> "HardwareConfig":
+    def from_dict(cls, data: dict[str, Any], base_dir: Path | str | None = None) -> HardwareConfig:
         """Build a config from plain data; relative file paths are resolved against ``base_dir``."""
         base = Path(base_dir) if base_dir is not None else None
 
@@ -222,7 +222,7 @@ class HardwareConfig:
                    cameras=tuple(cams), safety=SafetyConfig(**safety), **rest)
 
     @classmethod
-    def load(cls, path: Path | str) -> "HardwareConfig":
+    def load(cls, path: Path | str) -> HardwareConfig:
         path = Path(path)
         if not path.is_file():
             raise FileNotFoundError(f"no hardware config file {path}")
@@ -232,7 +232,7 @@ class HardwareConfig:
             raise ValueError(f"{path}: not valid JSON ({exc})") from None
         return cls.from_dict(data, base_dir=path.parent)
 
-    def with_safety(self, **changes: Any) -> "HardwareConfig":
+    def with_safety(self, **changes: Any) -> HardwareConfig:
         return replace(self, safety=replace(self.safety, **changes))
 
 

@@ -29,6 +29,7 @@ import concurrent.futures as cf
 import importlib
 import json
 import logging
+import sys
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -225,15 +226,23 @@ def _main(argv: list[str] | None = None) -> int:
     cfg = HardwareConfig.load(args.config)
     if args.virtual_time and not is_simulated(cfg):
         p.error("--virtual-time needs a config whose buses and cameras are all simulated")
-    policy = load_policy(args.policy)
+    try:
+        policy = load_policy(args.policy)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     hz = getattr(policy, "control_hz", None)
     if hz and abs(float(hz) - cfg.control_hz) > 1e-6:
         log.warning("the policy was trained at %.1f Hz, the arm runs at %.1f Hz", hz, cfg.control_hz)
     estop = EStop(args.stop_file or None)
     estop.install_signal_handlers()
     clock = SimClock() if args.virtual_time else None
-    with make_robot(cfg, DEFAULT_SPEC, clock) as robot:  # leaving the block turns torque off
-        stats = run_policy(robot, policy, max(1, int(round(args.seconds * cfg.control_hz))), cfg.safety, estop)
+    try:
+        with make_robot(cfg, DEFAULT_SPEC, clock) as robot:  # leaving the block turns torque off
+            stats = run_policy(robot, policy, max(1, int(round(args.seconds * cfg.control_hz))), cfg.safety, estop)
+    except (HardwareError, ValueError, FileNotFoundError) as exc:
+        print(f"error: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return 2
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)

@@ -261,27 +261,27 @@ def virtual_port(chain: DynamixelChainSim, port_name: str = "sim://dynamixel") -
             super().__init__(port_name)
             self._rx = bytearray()
 
-        def setupPort(self, cflag_baud: int) -> bool:  # noqa: N802 (SDK naming)
+        def setupPort(self, cflag_baud: int) -> bool:
             self.is_open = True
             self._rx.clear()
             self.tx_time_per_byte = (1000.0 / self.baudrate) * 10.0
             return True
 
-        def closePort(self) -> None:  # noqa: N802
+        def closePort(self) -> None:
             self.is_open = False
 
-        def clearPort(self) -> None:  # noqa: N802
+        def clearPort(self) -> None:
             self._rx.clear()
 
-        def getBytesAvailable(self) -> int:  # noqa: N802
+        def getBytesAvailable(self) -> int:
             return len(self._rx)
 
-        def readPort(self, length: int) -> bytes:  # noqa: N802
+        def readPort(self, length: int) -> bytes:
             out = bytes(self._rx[:length])
             del self._rx[:length]
             return out
 
-        def writePort(self, packet: Any) -> int:  # noqa: N802
+        def writePort(self, packet: Any) -> int:
             data = bytes(packet)
             self._rx += chain.handle(data)
             return len(data)
@@ -332,7 +332,7 @@ class PtyChain:
                 except OSError:
                     pass
 
-    def __enter__(self) -> "PtyChain":
+    def __enter__(self) -> PtyChain:
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -8,7 +8,7 @@ standing in for the operator's hand in dry runs.
 from __future__ import annotations
 
 import math
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 

@@ -42,7 +42,7 @@ class RealScara(Robot):
 
     def __init__(self, bus: JointBus, bus_cfg: BusConfig, calibration: Calibration,
                  cameras: CameraRig | None = None, spec: ScaraSpec = DEFAULT_SPEC, control_hz: float = 30.0,
-                 safety: SafetyConfig = SafetyConfig(), clock: Clock | None = None,
+                 safety: SafetyConfig | None = None, clock: Clock | None = None,
                  settle_timeout_s: float = 10.0) -> None:
         super().__init__(spec, control_hz, cameras.names if cameras else ())
         if bus.names != tuple(m.name for m in bus_cfg.motors):
@@ -53,7 +53,7 @@ class RealScara(Robot):
             if spec.camera(cam.name).has_depth and not cam.has_depth:
                 raise ValueError(f"camera {cam.name} has depth in the robot spec; configure its device with depth")
         self.bus, self.bus_cfg, self.calibration, self.cameras = bus, bus_cfg, calibration, cameras
-        self.safety = safety
+        self.safety = safety = safety or SafetyConfig()
         self.clock = clock or MonotonicClock()
         self.settle_timeout_s = float(settle_timeout_s)
         self.kin = ScaraKinematics(spec)

@@ -8,7 +8,7 @@ be told to stop answering. Time comes from a :mod:`hardware.clock` clock.
 
 from __future__ import annotations
 
-from typing import Callable, Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 

@@ -22,10 +22,12 @@ from __future__ import annotations
 import argparse
 import datetime as _dt
 import logging
+import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -33,7 +35,7 @@ from hardware.bus import JointBus
 from hardware.calibration import Calibration
 from hardware.clock import Clock, MonotonicClock, SimClock
 from hardware.config import BusConfig, HardwareConfig
-from hardware.errors import FrameDropped
+from hardware.errors import FrameDropped, HardwareError
 from hardware.robot import RealScara
 from hardware.safety import EStop
 from robot.episodes import Episode, episode_path, list_episodes, write_episode
@@ -71,7 +73,7 @@ class LeaderArm:
         finally:
             self.bus.close()
 
-    def __enter__(self) -> "LeaderArm":
+    def __enter__(self) -> LeaderArm:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -229,6 +231,10 @@ def _main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt as exc:
         print(f"stopped ({exc}); the arm's torque is off; the unfinished episode was not saved")
         return 1
+    except (HardwareError, ValueError, FileNotFoundError) as exc:
+        print(f"error: {type(exc).__name__}: {exc}\nthe arm's torque is off; the unfinished episode was not saved",
+              file=sys.stderr)
+        return 2
     for path in paths:
         print(path)
     print(f"{len(paths)} episode(s) in {time.perf_counter() - t:.1f} s")

@@ -12,8 +12,22 @@ import pytest
 from hardware.bus import X_SERIES, DynamixelBus, le_bytes, to_signed32
 from hardware.clock import SimClock
 from hardware.config import MotorConfig
-from hardware.dxl_sim import (ERR_ACCESS, ERR_CRC, ERR_LIMIT, PING, READ, SYNC_READ, SYNC_WRITE, WRITE,
-                              DynamixelChainSim, crc16, instruction_packet, status_packet, stuff, unstuff)
+from hardware.dxl_sim import (
+    ERR_ACCESS,
+    ERR_CRC,
+    ERR_LIMIT,
+    PING,
+    READ,
+    SYNC_READ,
+    SYNC_WRITE,
+    WRITE,
+    DynamixelChainSim,
+    crc16,
+    instruction_packet,
+    status_packet,
+    stuff,
+    unstuff,
+)
 from hardware.errors import BusError
 from hardware.servo_sim import ServoModel, SimulatedBus
 

@@ -12,7 +12,12 @@ import numpy as np
 import pytest
 
 from hardware.bus import X_SERIES
-from hardware.calibration import Calibration, JointCalibration, calibrate, nominal_calibration
+from hardware.calibration import (
+    Calibration,
+    JointCalibration,
+    calibrate,
+    nominal_calibration,
+)
 from hardware.clock import MonotonicClock, SimClock
 from hardware.config import HardwareConfig
 from hardware.deploy import HoldPolicy, load_policy, run_policy
@@ -274,7 +279,7 @@ def test_watchdog_holds_and_discards_late_actions(cfg):
 
 def test_invalid_actions_are_refused_then_stop(cfg):
     robot = make_robot(small(cfg, max_consecutive_faults=3), DEFAULT_SPEC, SimClock())
-    good = lambda obs: make_action(obs.qpos, obs.gripper)  # noqa: E731
+    good = lambda obs: make_action(obs.qpos, obs.gripper)
     nan = np.array([0.0, np.nan, 0.1, 0.0, 0.0])
     policy = ScriptedPolicy([good, nan, good, np.array([9.0, 0, 0.1, 0, 0]), nan, nan, good])
     stats = run_policy(robot, policy, max_steps=20)
@@ -309,9 +314,11 @@ def test_estop_and_completed_runs(cfg, tmp_path):
     stop_file = tmp_path / "STOP"
     estop = EStop(stop_file)
 
-    def press_after_five(obs, n=[0]):
-        n[0] += 1
-        if n[0] == 5:
+    calls = {"n": 0}
+
+    def press_after_five(obs):
+        calls["n"] += 1
+        if calls["n"] == 5:
             stop_file.touch()
         return make_action(obs.qpos, obs.gripper)
 
@@ -335,16 +342,16 @@ def test_dropped_frames_hold_then_stop(cfg):
 
 
 def test_bus_missing_device_and_bad_policy_specs(cfg):
-    real = replace(cfg.follower, kind="dynamixel", port="/dev/ttyNO_SUCH_ADAPTER")
-    pytest.importorskip("dynamixel_sdk")
-    with pytest.raises(BusError, match="cannot open servo port /dev/ttyNO_SUCH_ADAPTER"):
-        make_robot(replace(small(cfg), follower=real), DEFAULT_SPEC, SimClock())
     assert isinstance(load_policy("hold"), HoldPolicy)
     assert isinstance(load_policy("hardware.deploy:HoldPolicy"), HoldPolicy)
     with pytest.raises(ValueError, match="cannot import"):
         load_policy("hardware.deploy:NoSuchFactory")
     with pytest.raises(ValueError, match="no such checkpoint"):
         load_policy("runs/does_not_exist.pt")
+    real = replace(cfg.follower, kind="dynamixel", port="/dev/ttyNO_SUCH_ADAPTER")
+    pytest.importorskip("dynamixel_sdk")
+    with pytest.raises(BusError, match="cannot open servo port /dev/ttyNO_SUCH_ADAPTER"):
+        make_robot(replace(small(cfg), follower=real), DEFAULT_SPEC, SimClock())
 
 
 def test_nominal_calibration_fits_every_mode(cfg):
