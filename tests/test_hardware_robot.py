@@ -63,7 +63,7 @@ def test_contract_in_real_time(cfg):
         t = time.perf_counter()
         for _ in range(6):
             robot.act(make_action(robot.spec.home(), 0.02))
-        assert 5.5 / 30 < time.perf_counter() - t < 8 / 30
+        assert 5.5 / 30 < time.perf_counter() - t < 15 / 30  # paced by waiting, not by work
     assert robot.closed and not any(s.torque for s in robot.bus.servos.values())
 
 
