@@ -1,0 +1,264 @@
+"""Collect scripted-expert demonstrations: ``python -m sim.collect --states 1-5 --episodes 511``.
+
+Episodes are balanced over the states. Each attempt (state, j) has its own seed, so a rerun
+reproduces it; workers write attempts under ``.pending/`` and the main process moves each
+finished one to ``episode_{n}.hdf5`` (successes, numbered 0..N-1 as ACT's loaders expect) or
+``failed/attempt_s{state}_{j}.hdf5``. Re-running skips finished attempts; an interrupted
+attempt leaves only a ``.pending`` file, removed on the next run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import logging
+import multiprocessing as mp
+import os
+import shutil
+import sys
+import time
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+log = logging.getLogger(__name__)
+
+PENDING = ".pending"
+FAILED = "failed"
+
+
+@dataclass(frozen=True)
+class CollectConfig:
+    """A collection run; saved as collect_config.json beside the episodes."""
+
+    states: tuple[int, ...] = (1, 2, 3, 4, 5)
+    episodes: int = 511
+    out: str = "data/demos"
+    workers: int = 2
+    seed_base: int = 0  # attempt (state, j) uses seed_base + 10000*state + j; reports use seeds >= 100000
+    image_width: int | None = None
+    image_height: int | None = None
+    record_depth: bool = False
+    max_attempts_factor: float = 3.0  # give a state up after this many attempts per wanted episode
+
+    def __post_init__(self) -> None:
+        if not self.states:
+            raise ValueError("no states to collect")
+        if self.episodes < 1:
+            raise ValueError("episodes must be at least 1")
+        if self.workers < 1:
+            raise ValueError("workers must be at least 1")
+        if self.seed_base + 10000 * max(self.states) + 10000 > 100_000:
+            raise ValueError("collection seeds must stay below 100000 (reserved for evaluation)")
+
+    def per_state_targets(self) -> dict[int, int]:
+        n, s = divmod(self.episodes, len(self.states))
+        return {state: n + (1 if i < s else 0) for i, state in enumerate(self.states)}
+
+    def seed(self, state: int, j: int) -> int:
+        return self.seed_base + 10000 * state + j
+
+
+def _sim_config(cfg: CollectConfig) -> Any:
+    from sim.config import SimConfig
+
+    base = SimConfig()
+    changes: dict[str, Any] = {}
+    if cfg.image_width:
+        changes["image_width"] = cfg.image_width
+    if cfg.image_height:
+        changes["image_height"] = cfg.image_height
+    return dataclasses.replace(base, **changes)
+
+
+def run_attempt(cfg: CollectConfig, state: int, j: int) -> dict[str, Any]:
+    """Run the expert once and write the attempt under .pending; return its summary."""
+    from robot.episodes import write_episode
+    from robot.kinematics import ScaraKinematics
+    from sim.expert import ScriptedExpert
+    from sim.recording import EpisodeRecorder
+    from sim.world import StrawberryWorld
+
+    seed = cfg.seed(state, j)
+    sim_cfg = _sim_config(cfg)
+    t0 = time.perf_counter()
+    with StrawberryWorld(sim_cfg) as world:
+        obs = world.reset(seed=seed, state=state)
+        expert = ScriptedExpert(world.privileged, world.spec, seed=seed, control_hz=world.control_hz)
+        expert.reset()
+        depth_cams = tuple(c for c in sim_cfg.cameras if cfg.record_depth and world.spec.camera(c).has_depth)
+        rec = EpisodeRecorder(ScaraKinematics(world.spec), tuple(sim_cfg.cameras), depth_cams)
+        while not world.done:
+            applied = world.act(expert.act(obs))
+            rec.add(obs, applied)
+            obs = world.observe()
+            if getattr(expert, "done", False) and not world.done:
+                break
+        outcome = world.outcome()
+        scene = world.scene_description()
+    category = outcome.category if outcome.done else "trajectory_error"
+    attrs = {"sim": True, "state": state, "seed": seed, "outcome": category, "attempt": j,
+             "control_hz": sim_cfg.control_hz}
+    sidecar = {"state": state, "seed": seed, "attempt": j, "outcome": outcome.to_dict(),
+               "sim_config": dataclasses.asdict(sim_cfg), "scene": scene,
+               "expert": getattr(expert, "info", {})}
+    pending = Path(cfg.out) / PENDING / f"attempt_s{state}_{j}.hdf5"
+    write_episode(pending, rec.episode(attrs, sidecar))
+    return {"state": state, "j": j, "success": category == "success", "outcome": category,
+            "steps": len(rec), "wall_s": time.perf_counter() - t0, "pending": str(pending)}
+
+
+def _done_attempts(out: Path) -> tuple[dict[int, set[int]], dict[int, set[int]], int]:
+    """(successful attempts per state, failed attempts per state, number of episodes) from the files."""
+    from robot.episodes import list_episodes
+
+    ok: dict[int, set[int]] = {}
+    bad: dict[int, set[int]] = {}
+    episodes = list_episodes(out) if out.exists() else []
+    for p in episodes:
+        meta = json.loads(p.with_suffix(".json").read_text())
+        ok.setdefault(int(meta["state"]), set()).add(int(meta["attempt"]))
+    failed_dir = out / FAILED
+    if failed_dir.exists():
+        for p in failed_dir.glob("attempt_*.hdf5"):
+            meta = json.loads(p.with_suffix(".json").read_text())
+            bad.setdefault(int(meta["state"]), set()).add(int(meta["attempt"]))
+    return ok, bad, len(episodes)
+
+
+def _move_pair(src: Path, dst: Path) -> None:
+    """Move an episode and its sidecar; the HDF5 file lands last (its presence means finished)."""
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    os.replace(src.with_suffix(".json"), dst.with_suffix(".json"))
+    os.replace(src, dst)
+
+
+def _clean(out: Path) -> None:
+    shutil.rmtree(out / PENDING, ignore_errors=True)
+    for side in list(out.glob("episode_*.json")) + list((out / FAILED).glob("attempt_*.json")):
+        if not side.with_suffix(".hdf5").exists():
+            side.unlink()  # orphan sidecar of an interrupted move
+
+
+def collect(cfg: CollectConfig, progress: bool = True) -> dict[str, Any]:
+    """Collect until every state has its share of successful episodes; return counts."""
+    from tqdm import tqdm
+
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    cfg_path = out / "collect_config.json"
+    cfg_dict = dataclasses.asdict(cfg)
+    if cfg_path.exists():
+        old = json.loads(cfg_path.read_text())
+        keys = ("states", "seed_base", "image_width", "image_height", "record_depth")
+        diff = [k for k in keys if old.get(k) != (list(cfg_dict[k]) if isinstance(cfg_dict[k], tuple) else cfg_dict[k])]
+        if diff:
+            raise ValueError(f"{out} was collected with other settings ({', '.join(diff)}); use another --out")
+    cfg_path.write_text(json.dumps({**cfg_dict, "sim_config": dataclasses.asdict(_sim_config(cfg))}, indent=1))
+    _clean(out)
+    ok, bad, n_episodes = _done_attempts(out)
+    targets = cfg.per_state_targets()
+    used = {s: set(ok.get(s, set())) | bad.get(s, set()) for s in cfg.states}  # attempts done or running
+    successes = {s: len(ok.get(s, set())) for s in cfg.states}
+    failures = {s: len(bad.get(s, set())) for s in cfg.states}
+    in_flight = {s: 0 for s in cfg.states}
+    gave_up: set[int] = set()
+    bar = tqdm(total=sum(targets.values()), initial=min(sum(successes.values()), sum(targets.values())),
+               desc="demos", unit="ep", disable=not progress)
+    t_start = time.perf_counter()
+    n_new = 0
+
+    def _next_task() -> tuple[int, int] | None:
+        for s in cfg.states:
+            if s in gave_up:
+                continue
+            if successes[s] + in_flight[s] < targets[s]:
+                if len(used[s]) >= cfg.max_attempts_factor * targets[s] + 5:
+                    gave_up.add(s)
+                    log.warning("state %d: giving up after %d attempts (%d successes)", s, len(used[s]), successes[s])
+                    continue
+                j = next(i for i in range(len(used[s]) + 1) if i not in used[s])  # lowest free attempt
+                used[s].add(j)
+                in_flight[s] += 1
+                return s, j
+        return None
+
+    def _finish(res: dict[str, Any]) -> None:
+        nonlocal n_episodes, n_new
+        s = res["state"]
+        in_flight[s] -= 1
+        pending = Path(res["pending"])
+        if res["success"]:
+            _move_pair(pending, out / f"episode_{n_episodes}.hdf5")
+            n_episodes += 1
+            successes[s] += 1
+            n_new += 1
+            bar.update(1)
+        else:
+            _move_pair(pending, out / FAILED / pending.name)
+            failures[s] += 1
+        bar.set_postfix_str("failed " + ",".join(f"s{k}:{v}" for k, v in failures.items()))
+
+    if cfg.workers == 1:
+        while (task := _next_task()) is not None:
+            _finish(run_attempt(cfg, *task))
+    else:
+        with ProcessPoolExecutor(max_workers=cfg.workers, mp_context=mp.get_context("spawn")) as pool:
+            futures: dict[Future, tuple[int, int]] = {}
+            while True:
+                while len(futures) < cfg.workers and (task := _next_task()) is not None:
+                    futures[pool.submit(run_attempt, cfg, *task)] = task
+                if not futures:
+                    break
+                finished, _ = wait(futures, return_when=FIRST_COMPLETED)
+                for fut in finished:
+                    task = futures.pop(fut)
+                    try:
+                        _finish(fut.result())
+                    except Exception as exc:  # noqa: BLE001 - a crashed attempt counts as failed
+                        log.error("attempt state %d #%d crashed: %s", task[0], task[1], exc)
+                        in_flight[task[0]] -= 1
+                        failures[task[0]] += 1
+    bar.close()
+    elapsed = time.perf_counter() - t_start
+    summary = {"episodes": n_episodes, "successes": successes, "failures": failures, "targets": targets,
+               "new_episodes": n_new, "elapsed_s": elapsed,
+               "episodes_per_min": 60.0 * n_new / elapsed if n_new and elapsed > 0 else None,
+               "incomplete_states": sorted(gave_up)}
+    (out / "collect_summary.json").write_text(json.dumps(summary, indent=1))
+    return summary
+
+
+def main(argv: list[str] | None = None) -> int:
+    from sim.states import parse_states
+
+    p = argparse.ArgumentParser(prog="python -m sim.collect", description=__doc__.split("\n")[0])
+    p.add_argument("--states", default="1-5", help="states to collect (default 1-5: State 0 is never trained on)")
+    p.add_argument("--episodes", type=int, default=511, help="successful episodes in total (default 511, as in the paper)")
+    p.add_argument("--out", default="data/demos")
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--seed-base", type=int, default=0)
+    p.add_argument("--image-size", default=None, help="WxH (default: the sim's)")
+    p.add_argument("--depth", action="store_true", help="also record wrist-up depth")
+    p.add_argument("-v", "--verbose", action="store_true")
+    args = p.parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING)
+    try:
+        w = h = None
+        if args.image_size:
+            w, h = (int(v) for v in args.image_size.lower().split("x"))
+        cfg = CollectConfig(states=tuple(parse_states(args.states)), episodes=args.episodes, out=args.out,
+                            workers=args.workers, seed_base=args.seed_base, image_width=w, image_height=h,
+                            record_depth=args.depth)
+        summary = collect(cfg)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(summary, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

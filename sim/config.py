@@ -1,0 +1,95 @@
+"""Configuration of the simulated strawberry world (frozen, validated, JSON round-trip)."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any
+
+from robot.model import CAMERA_NAMES
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Everything about the simulator that is not the scene itself.
+
+    Rates: ``physics_hz / control_hz`` physics sub-steps per control step (must be an integer).
+    Images: both cameras render at ``image_width × image_height`` (the paper uses 640×480).
+    Fruit: each berry detaches when the force in its breakable stem joint stays above its
+    threshold (``detach_force_n`` ± ``detach_force_jitter`` relative, drawn per berry) for
+    ``detach_hold_substeps`` physics steps. Contact on the target above ``bruise_force_n``
+    flags a bruise.
+    """
+
+    control_hz: float = 30.0
+    physics_hz: float = 240.0
+    image_width: int = 128
+    image_height: int = 96
+    cameras: tuple[str, ...] = CAMERA_NAMES
+    timeout_s: float = 20.0
+    gui: bool = False
+    camera_noise: bool = True
+    rgb_noise_std: float = 3.0  # grey levels
+    depth_noise_rel: float = 0.004  # depth noise std as a fraction of depth (D405-like at short range)
+    shadows: bool = False
+    detach_force_n: float = 4.0
+    detach_force_jitter: float = 0.1
+    detach_hold_substeps: int = 3
+    bruise_force_n: float = 4.0
+    settle_s: float = 0.5  # physics time to let the plants settle before time 0
+    solver_iterations: int = 50
+    drop_grace_s: float = 1.0  # a detached, unheld target counts as dropped after this long
+    multi_pick_window_s: float = 0.5  # berries detaching this close together count as one pick
+
+    def __post_init__(self) -> None:
+        for name in ("control_hz", "physics_hz", "timeout_s", "detach_force_n", "bruise_force_n",
+                     "drop_grace_s", "multi_pick_window_s"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"SimConfig.{name} must be a positive finite number, got {v!r}")
+        ratio = self.physics_hz / self.control_hz
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise ValueError(f"physics_hz/control_hz must be a positive integer, got {ratio:g}")
+        if not (isinstance(self.image_width, int) and isinstance(self.image_height, int)
+                and 8 <= self.image_width <= 4096 and 8 <= self.image_height <= 4096):
+            raise ValueError(f"image size must be integers in [8, 4096], got {self.image_width}x{self.image_height}")
+        cams = tuple(self.cameras)
+        object.__setattr__(self, "cameras", cams)
+        unknown = [c for c in cams if c not in CAMERA_NAMES]
+        if unknown or len(set(cams)) != len(cams):
+            raise ValueError(f"cameras must be distinct names from {CAMERA_NAMES}, got {cams}")
+        for name in ("rgb_noise_std", "depth_noise_rel", "settle_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"SimConfig.{name} must be >= 0, got {v!r}")
+        if not 0 <= self.detach_force_jitter < 0.5:
+            raise ValueError("SimConfig.detach_force_jitter must lie in [0, 0.5)")
+        if self.detach_hold_substeps < 1 or self.solver_iterations < 1:
+            raise ValueError("detach_hold_substeps and solver_iterations must be >= 1")
+
+    @property
+    def substeps(self) -> int:
+        return int(round(self.physics_hz / self.control_hz))
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["cameras"] = list(self.cameras)
+        return d
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "SimConfig":
+        known = {f.name for f in fields(cls)}
+        extra = set(data) - known
+        if extra:
+            raise ValueError(f"unknown SimConfig fields: {sorted(extra)}")
+        d = dict(data)
+        if "cameras" in d:
+            d["cameras"] = tuple(d["cameras"])
+        return cls(**d)
+
+    def save(self, path: Path | str) -> Path:
+        path = Path(path)
+        path.write_text(json.dumps(self.to_dict(), indent=2) + "\n")
+        return path

@@ -1,0 +1,89 @@
+"""Render a state's initial scene: ``python -m sim.render --state N --seed S --out DIR``.
+
+Writes ``wrist_up.png``, ``wrist_down.png`` (the wrist cameras at the initial pose, as a policy
+sees them) and ``overview.png`` (a fixed third-person view of arm and cluster).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+import numpy as np
+
+from robot.model import CameraSpec
+from sim import camera as cam_mod
+from sim.config import SimConfig
+from sim.states import STATES
+from sim.world import StrawberryWorld
+
+OVERVIEW_CAMERA = CameraSpec("overview", xyz=(0.0, 0.0, 0.0), pitch=0.0, fov_v_deg=45.0, has_depth=False,
+                             near=0.05, far=3.0, width=480, height=360)
+
+
+def look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """Optical-frame pose (x right, y down, z forward) at ``eye`` looking at ``target`` with world z up."""
+    z = target - eye
+    z = z / np.linalg.norm(z)
+    x = np.cross(z, np.array([0.0, 0.0, 1.0]))
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    T = np.eye(4)
+    T[:3, :3] = np.column_stack([x, y, z])
+    T[:3, 3] = eye
+    return T
+
+
+def overview(world: StrawberryWorld, width: int = 480, height: int = 360) -> np.ndarray:
+    """A third-person RGB view from behind and beside the arm, aimed at the target."""
+    target = world.privileged.target().position
+    bearing = math.atan2(target[1], target[0])
+    eye = np.array([target[0] - 0.33 * math.cos(bearing - 0.9), target[1] - 0.33 * math.sin(bearing - 0.9),
+                    target[2] + 0.14])
+    res = cam_mod.render(world.client, look_at(eye, target + np.array([0.0, 0.0, 0.02])), OVERVIEW_CAMERA,
+                         width, height, world.scene.light)
+    return res.rgb
+
+
+def write_png(path: Path, rgb: np.ndarray) -> None:
+    import cv2
+
+    if not cv2.imwrite(str(path), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 9]):
+        raise OSError(f"could not write {path}")
+
+
+def render_state(state: int, seed: int, out: Path, width: int = 320, height: int = 240,
+                 overview_size: tuple[int, int] = (480, 360)) -> list[Path]:
+    if state not in STATES:
+        raise ValueError(f"unknown state {state}; known: {sorted(STATES)}")
+    out.mkdir(parents=True, exist_ok=True)
+    cfg = SimConfig(image_width=width, image_height=height)
+    with StrawberryWorld(cfg) as world:
+        obs = world.reset(seed=seed, state=state)
+        paths = []
+        for name, frame in obs.images.items():
+            p = out / f"{name}.png"
+            write_png(p, frame.rgb)
+            paths.append(p)
+        p = out / "overview.png"
+        write_png(p, overview(world, *overview_size))
+        paths.append(p)
+    return paths
+
+
+def _main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m sim.render", description=__doc__.split("\n")[0])
+    ap.add_argument("--state", type=int, required=True, choices=sorted(STATES))
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--width", type=int, default=320)
+    ap.add_argument("--height", type=int, default=240)
+    args = ap.parse_args(argv)
+    for p in render_state(args.state, args.seed, args.out, args.width, args.height):
+        print(p)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(_main())
