@@ -20,6 +20,7 @@ import argparse
 import datetime as _dt
 import json
 import logging
+import sys
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -28,7 +29,7 @@ import numpy as np
 
 from hardware.bus import ControlTable, JointBus
 from hardware.config import MOTOR_NAMES, BusConfig
-from hardware.errors import CalibrationError
+from hardware.errors import CalibrationError, HardwareError
 from robot.model import DEFAULT_SPEC, ScaraSpec
 
 log = logging.getLogger(__name__)
@@ -220,12 +221,16 @@ def _main(argv: list[str] | None = None) -> int:
     if bus_cfg is None:
         p.error("the config has no leader bus")
     bus = make_bus(bus_cfg, MonotonicClock(), DEFAULT_SPEC, calibration=None)
-    bus.open()
     try:
+        bus.open()
         cal = calibrate(bus, bus_cfg, args.arm, wait=lambda msg: input(msg + "\n"))
         cal.check_range(DEFAULT_SPEC, bus_cfg, bus.table)
+    except (HardwareError, CalibrationError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     finally:
-        bus.torque_off_all()
+        if bus.is_open:
+            bus.torque_off_all()
         bus.close()
     out = cal.save(args.out or bus_cfg.calibration)
     print(f"wrote {out}")

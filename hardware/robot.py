@@ -27,7 +27,7 @@ from hardware.calibration import Calibration
 from hardware.cameras import CameraRig
 from hardware.clock import Clock, MonotonicClock
 from hardware.config import BusConfig, SafetyConfig
-from hardware.errors import HardwareError, SafetyError
+from hardware.errors import FrameDropped, HardwareError, SafetyError
 from hardware.safety import WorkspaceBox, check_state
 from robot.interface import Observation, Robot, validate_action
 from robot.kinematics import ScaraKinematics
@@ -208,7 +208,12 @@ class RealScara(Robot):
         self.move_to(qpos, gripper)
         self._t0 = self.clock.now()
         self._next_tick = self._t0 + self.dt
-        return self.observe()
+        while True:  # the rig raises CameraError once a camera has dropped too many frames in a row
+            try:
+                return self.observe()
+            except FrameDropped as exc:
+                log.warning("reset: %s; capturing again", exc)
+                self.clock.sleep_until(self.clock.now() + self.dt)
 
     def _close(self) -> None:
         try:

@@ -361,3 +361,14 @@ def test_nominal_calibration_fits_every_mode(cfg):
         from hardware.cameras import load_intrinsics
 
         load_intrinsics("/nonexistent/intrinsics.json")
+
+
+def test_reset_captures_again_after_a_dropped_frame(cfg):
+    robot = make_robot(small(cfg), DEFAULT_SPEC, SimClock())
+    cam = robot.cameras.cameras[0]
+    grab = cam.grab
+    pattern = iter([False, True])
+    cam.grab = lambda: grab() and next(pattern, True)
+    obs = robot.reset()
+    assert set(obs.images) == {"wrist_up", "wrist_down"} and robot.cameras.total_drops == 1
+    robot.close()
