@@ -124,20 +124,23 @@ def build_policy(spec: MethodSpec, world: Any, seed: int, hybrid_config: Any = N
 
         return ScriptedExpert(world.privileged, world.spec, seed=seed, control_hz=world.control_hz)
     if spec.kind == "classical":
-        from baselines.perceive_plan_pick.policy import PerceivePlanPickPolicy
-
-        return PerceivePlanPickPolicy(spec=world.spec, control_hz=world.control_hz, seed=seed)
+        return _classical(world, seed)
     if spec.kind == "learned":
         from learned.epact.policy import EpactPolicy
 
         return EpactPolicy.from_checkpoint(spec.checkpoint)
     if spec.kind == "hybrid":
-        from baselines.perceive_plan_pick.policy import PerceivePlanPickPolicy
         from harness.hybrid import HybridConfig, HybridPolicy
         from learned.epact.policy import EpactPolicy
 
         return HybridPolicy(
-            classical=PerceivePlanPickPolicy(spec=world.spec, control_hz=world.control_hz, seed=seed),
+            classical=_classical(world, seed),
             learned=EpactPolicy.from_checkpoint(spec.checkpoint),
             config=hybrid_config or HybridConfig())
     raise ValueError(f"unknown method kind {spec.kind!r}")
+
+
+def _classical(world: Any, seed: int) -> Any:
+    from baselines.perceive_plan_pick.policy import PerceivePlanPickPolicy, PickConfig
+
+    return PerceivePlanPickPolicy(spec=world.spec, config=PickConfig(control_hz=world.control_hz, seed=seed))

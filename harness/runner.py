@@ -112,7 +112,7 @@ class _PictureRecorder:
         self.frames: list[np.ndarray] = []
 
     def maybe_record(self, step: int, obs: Any) -> None:
-        predicted = getattr(self.policy, "predicted_end_poses", None)
+        predicted = getattr(self.policy, "future_end_poses", None)
         if predicted is None or step % self.every or len(self.frames) >= self.keep:
             return
         from harness.visualize import draw_trajectory
