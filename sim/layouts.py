@@ -111,7 +111,7 @@ class _Builder:
         spec = LeafSpec(petiole=tuple(self.f.world(*p) for p in petiole_uvz), face=face, leaflet_length=length,
                         leaflet_width=0.62 * length,
                         color=(0.16 * shade, 0.42 * shade, 0.13 * shade, 1.0),
-                        stem_torque=float(g.uniform(0.03, 0.06)), stem_gain=float(g.uniform(0.1, 0.3)),
+                        stem_torque=float(g.uniform(0.008, 0.012)), stem_gain=float(g.uniform(0.1, 0.3)),
                         physical=physical, role=role)
         self.leaves.append(spec)
         return spec

@@ -36,8 +36,8 @@ BACKDROP_COLOR = (0.55, 0.62, 0.55, 1.0)
 # Heavier than real stems on purpose: Bullet's joint motors converge badly on links much lighter
 # than the 15 g berry they carry (measured: 1 g links sag 3 cm, 4 g links 3 mm).
 STEM_LINK_MASS = 0.004
-LEAF_LINK_MASS = 0.003
-BLADE_MASS = 0.004
+LEAF_LINK_MASS = 0.002
+BLADE_MASS = 0.003
 
 
 def rotation_with_axis(down: np.ndarray, hint: np.ndarray) -> np.ndarray:

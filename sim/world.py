@@ -223,8 +223,8 @@ class StrawberryWorld(Robot):
             judge.record_force(force)
             touching["gutter"] |= self._arm_touches(bodies.gutter)
             touching["table"] |= self._arm_touches(bodies.table)
-        self._time = round(self._time + self.dt, 9)
         self._step += 1
+        self._time = self._step / self.control_hz  # no drift from summing dt
         self._obs_cache = None
         judge.record_contacts(touching)
         held = {bb.index for bb in bodies.berries if bb.constraint is None and self._is_held(bb)}
