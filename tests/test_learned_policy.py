@@ -157,3 +157,22 @@ def test_wilson_interval_known_values() -> None:
     assert lo == 0.0 and abs(hi - 0.2775) < 1e-3
     with pytest.raises(ValueError):
         wilson_interval(3, 2)
+
+
+@pytest.mark.slow
+def test_eval_cli_runs_in_the_sim(tmp_path) -> None:
+    """A tiny policy (trained on synthetic frames at the sim's size) runs a judged sim episode."""
+    pytest.importorskip("sim.world")
+    from learned.epact.eval import main
+
+    data = write_synthetic_dataset(tmp_path / "demos", episodes=3, length=12, hw=(96, 128))
+    train(preset("tiny", "epact-ee", "both", steps=2, val_every=2, ckpt_every=2), data, tmp_path / "run",
+          progress=False)
+    out = tmp_path / "eval.json"
+    assert main(["--checkpoint", str(tmp_path / "run"), "--states", "0", "--trials", "1", "--no-ensemble",
+                 "--out", str(out), "-q"]) == 0
+    import json
+
+    res = json.loads(out.read_text())
+    assert res["states"]["0"]["trials"] == 1 and res["episodes"][0]["category"] in (
+        "success", "misidentified", "multi_pick", "trajectory_error")
