@@ -19,7 +19,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -37,9 +37,9 @@ class ExpertConfig:
     pregrasp_distance: tuple[float, float] = (0.06, 0.09)
     approach_overshoot: float = 0.004  # push the stub this far past the tool point
     clearance: float = 0.018  # wanted gap between the tool's path and other berries
-    heading_span_deg: float = 80.0  # headings tried on each side of the base-to-target ray
-    heading_samples: int = 33
-    approach_opening: float = 0.026  # fingers open just enough for the stub, less to sweep
+    heading_span_deg: float = 88.0  # headings tried on each side of the base-to-target ray
+    heading_samples: int = 45
+    approach_openings: tuple[float, ...] = (0.026, 0.019, 0.013)  # jaw gaps tried (the stub is ~6 mm)
     move_speed: tuple[float, float] = (0.12, 0.17)  # m/s of the tool in free moves
     approach_speed: tuple[float, float] = (0.05, 0.08)
     close_time: tuple[float, float] = (0.45, 0.7)
@@ -74,6 +74,24 @@ def _quat_matrix(q: np.ndarray) -> np.ndarray:
                      [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
 
 
+@dataclass
+class Segment:
+    """One piece of the expert's motion: a tool move (to ``end``, tracking ``track`` or by
+    ``offset`` from where it starts) or a gripper change to ``grip``, then ``dwell`` seconds still."""
+
+    kind: str  # "move" | "grip"
+    duration: float
+    yaw: float = 0.0
+    end: np.ndarray | None = None
+    track: Callable[[], np.ndarray] | None = None
+    offset: np.ndarray | None = None
+    grip: float = 0.0
+    dwell: float = 0.0
+    start: np.ndarray | None = None
+    yaw0: float = 0.0
+    grip0: float = 0.0
+
+
 class ScriptedExpert:
     """A :class:`robot.interface.Policy` with privileged access; ``done`` and ``info`` as others."""
 
@@ -93,10 +111,10 @@ class ScriptedExpert:
         self.phase = "plan"
         self.done = False
         self.info: dict[str, Any] = {"reason": None}
-        self._segments: list[dict[str, Any]] = []
+        self._segments: list[Segment] = []
         self._t = 0.0
         self._q_cmd: np.ndarray | None = None
-        self._grip = self.config.approach_opening
+        self._grip = self.spec.gripper_max_opening
 
     def act(self, obs: Observation) -> np.ndarray:
         if self._q_cmd is None:
@@ -108,21 +126,20 @@ class ScriptedExpert:
             return make_action(self._q_cmd, self._grip)
         seg = self._segments[0]
         self._t += self.dt
-        s = _min_jerk(self._t / seg["duration"])
-        if seg["kind"] == "move":
-            end = seg["end"]() if callable(seg["end"]) else seg["end"]
-            p = seg["start"] + s * (end - seg["start"])
-            yaw = seg["yaw0"] + s * wrap_angle(seg["yaw1"] - seg["yaw0"])
-            q = self._ik(p, yaw)
+        s = _min_jerk(self._t / seg.duration)
+        if seg.kind == "move":
+            end = seg.track() if seg.track is not None else seg.end
+            p = seg.start + s * (end - seg.start)
+            q = self._ik(p, seg.yaw0 + s * wrap_angle(seg.yaw - seg.yaw0))
             if q is not None:
                 self._q_cmd = q
-        elif seg["kind"] == "grip":
-            self._grip = seg["g0"] + s * (seg["g1"] - seg["g0"])
-        if self._t >= seg["duration"] + seg.get("dwell", 0.0):
+        else:
+            self._grip = seg.grip0 + s * (seg.grip - seg.grip0)
+        if self._t >= seg.duration + seg.dwell:
             self._segments.pop(0)
             self._t = 0.0
             if self._segments:
-                self._start_segment(obs)
+                self._start_segment()
             else:
                 self.phase = "hold"
         return make_action(self._q_cmd, self._grip)
@@ -175,25 +192,33 @@ class ScriptedExpert:
                     pts.append((x, y, z))
         return np.array(pts)
 
-    def _heading_cost(self, pick: np.ndarray, yaw: float, d_pre: float) -> float | None:
-        """Smallest clearance of the gripper swept along the approach (None if unreachable)."""
-        cfg = self.config
-        h = np.array([math.cos(yaw), math.sin(yaw), 0.0])
-        pre = pick - d_pre * h
-        if self._ik(pre, yaw) is None or self._ik(pick + cfg.approach_overshoot * h, yaw) is None:
-            return None
-        caps = self._obstacles()
+    def _sweep_clearance(self, poses: list[tuple[np.ndarray, float]], opening: float,
+                         caps: list[tuple[np.ndarray, np.ndarray, float]]) -> float:
+        """Smallest gap (m) between the gripper at the given tool poses and the obstacle capsules."""
         if not caps:
             return math.inf
-        lateral = np.array([-h[1], h[0], 0.0])
-        R = np.column_stack([h, lateral, [0.0, 0.0, 1.0]])
-        local = self._gripper_points(cfg.approach_opening) @ R.T
-        path = pick[None, :] + np.linspace(-d_pre, cfg.approach_overshoot, 12)[:, None] * h[None, :]
-        pts = (path[:, None, :] + local[None, :, :]).reshape(-1, 3)
-        worst = math.inf
-        for a, b, radius in caps:
-            worst = min(worst, float(_capsule_distance(pts, a, b).min()) - radius - 0.003)
-        return worst
+        local = self._gripper_points(opening)
+        pts = []
+        for p, yaw in poses:
+            h = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+            R = np.column_stack([h, [-h[1], h[0], 0.0], [0.0, 0.0, 1.0]])
+            pts.append(p[None, :] + local @ R.T)
+        cloud = np.concatenate(pts)
+        return min(float(_capsule_distance(cloud, a, b).min()) - r - 0.003 for a, b, r in caps)
+
+    @staticmethod
+    def _line(a: np.ndarray, yaw_a: float, b: np.ndarray, yaw_b: float, n: int = 10) -> list[tuple[np.ndarray, float]]:
+        dyaw = wrap_angle(yaw_b - yaw_a)
+        return [(a + t * (b - a), yaw_a + t * dyaw) for t in np.linspace(0.0, 1.0, n)]
+
+    def _approach_clearance(self, pick: np.ndarray, yaw: float, d_pre: float, opening: float,
+                            caps: list[tuple[np.ndarray, np.ndarray, float]]) -> float | None:
+        """Clearance of the straight approach at this heading and opening (None if unreachable)."""
+        h = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+        pre, grasp = pick - d_pre * h, pick + self.config.approach_overshoot * h
+        if self._ik(pre, yaw) is None or self._ik(grasp, yaw) is None:
+            return None
+        return self._sweep_clearance(self._line(pre, yaw, grasp, yaw, 12), opening, caps)
 
     def _plan(self, obs: Observation) -> None:
         cfg = self.config
@@ -204,33 +229,51 @@ class ScriptedExpert:
         ray = math.atan2(pick[1], pick[0])
         d_pre = float(self.rng.uniform(*cfg.pregrasp_distance))
         span = math.radians(cfg.heading_span_deg)
-        candidates = []
+        caps = self._obstacles()
+        candidates = []  # (yaw, opening, clearance)
         for yaw in ray + np.linspace(-span, span, cfg.heading_samples):
-            clear = self._heading_cost(pick, float(yaw), d_pre)
-            if clear is not None:
-                candidates.append((float(yaw), clear))
+            for opening in cfg.approach_openings:
+                clear = self._approach_clearance(pick, float(yaw), d_pre, opening, caps)
+                if clear is not None:
+                    candidates.append((float(yaw), float(opening), clear))
         if not candidates:
             self.phase = "hold"
             self.info["reason"] = "no reachable approach heading"
             log.warning("expert: no reachable approach to the picking point %s", pick.round(3))
             return
         yaws = np.array([c[0] for c in candidates])
-        clear = np.array([min(c[1], cfg.clearance) for c in candidates])
-        # Prefer clear headings, then headings close to the current one (people rotate little).
-        score = clear / cfg.choice_temperature - 0.8 * np.abs(wrap_angle(yaws - yaw0))
+        openings = np.array([c[1] for c in candidates])
+        clear = np.array([min(c[2], cfg.clearance) for c in candidates])
+        # Prefer clear approaches, then wide jaws (forgiving), then little rotation, as people do.
+        score = (clear / cfg.choice_temperature + 60.0 * (openings - max(cfg.approach_openings))
+                 - 0.8 * np.abs(wrap_angle(yaws - yaw0)))
         prob = np.exp(score - score.max())
         prob /= prob.sum()
         k = int(self.rng.choice(len(yaws), p=prob))
-        yaw = float(yaws[k])
+        yaw, opening = float(yaws[k]), float(openings[k])
         h = np.array([math.cos(yaw), math.sin(yaw), 0.0])
-        self.info.update({"heading": yaw, "clearance": float(candidates[k][1]), "pregrasp_distance": d_pre,
-                          "pushed": bool(candidates[k][1] < cfg.clearance)})
 
         noise = lambda: self.rng.normal(0.0, cfg.waypoint_noise, 3) * np.array([1, 1, 0.5])  # noqa: E731
         pre = pick - d_pre * h + noise()
-        # Detour: back off and move to the pick height first when starting close to the plant.
-        via = pre - 0.04 * h + noise()
-        via[2] = pick[2]
+        # Transit: back off along the start heading, swing round behind the pre-grasp point at the
+        # pick height, then come forward; choose the detour that stays clearest of the plants.
+        h0 = np.array([math.cos(yaw0), math.sin(yaw0), 0.0])
+        back = p0 - float(self.rng.uniform(0.02, 0.04)) * h0
+        best = None
+        for d_via in (0.03, 0.06, 0.1):
+            via = pre - d_via * h
+            via[2] = pick[2]
+            path = (self._line(p0, yaw0, back, yaw0) + self._line(back, yaw0, via, yaw)
+                    + self._line(via, yaw, pre, yaw))
+            if any(self._ik(p, y) is None for p, y in path[::3]):
+                continue
+            c = self._sweep_clearance(path, opening, caps)
+            if best is None or c > best[0] + 1e-4:
+                best = (c, via)
+        waypoints = [back, pre] if best is None else [back, best[1], pre]
+        self.info.update({"heading": yaw, "opening": opening, "clearance": float(candidates[k][2]),
+                          "transit_clearance": None if best is None else float(best[0]),
+                          "pregrasp_distance": d_pre, "pushed": bool(candidates[k][2] < 0.0)})
         speed = float(self.rng.uniform(*cfg.move_speed))
         approach_speed = float(self.rng.uniform(*cfg.approach_speed))
 
@@ -239,34 +282,33 @@ class ScriptedExpert:
             b = self.priv.berries()[self.priv.target_index]
             return np.asarray(b.picking_point, dtype=float) + cfg.approach_overshoot * h
 
-        segs: list[dict[str, Any]] = []
-        for end in (via, pre):
-            dist = float(np.linalg.norm(end - (segs[-1]["end"] if segs else p0)))
-            segs.append({"kind": "move", "end": end, "yaw1": yaw, "duration": max(0.4, dist / speed)})
-        segs.append({"kind": "move", "end": live_grasp, "yaw1": yaw,
-                     "duration": max(0.5, (d_pre + cfg.approach_overshoot) / approach_speed),
-                     "dwell": float(self.rng.uniform(0.05, 0.2))})
-        segs.append({"kind": "grip", "g1": 0.0, "duration": float(self.rng.uniform(*cfg.close_time)), "dwell": 0.15})
-        pull_end = lambda: self._current_tcp() - cfg.pull_distance * h - np.array([0, 0, cfg.pull_drop])  # noqa: E731
-        segs.append({"kind": "move", "end": pull_end, "yaw1": yaw, "duration": float(self.rng.uniform(*cfg.pull_time))})
-        segs.append({"kind": "move", "end": lambda: self._current_tcp() - cfg.retreat_distance * h, "yaw1": yaw,
-                     "duration": 0.6})
+        segs: list[Segment] = [Segment("grip", grip=opening, duration=0.3)]
+        prev = p0
+        for end in waypoints:
+            dist = float(np.linalg.norm(end - prev))
+            segs.append(Segment("move", end=end, yaw=yaw, duration=max(0.35, dist / speed)))
+            prev = end
+        segs.append(Segment("move", track=live_grasp, yaw=yaw,
+                            duration=max(0.5, (d_pre + cfg.approach_overshoot) / approach_speed),
+                            dwell=float(self.rng.uniform(0.05, 0.2))))
+        segs.append(Segment("grip", grip=0.0, duration=float(self.rng.uniform(*cfg.close_time)), dwell=0.15))
+        segs.append(Segment("move", offset=-cfg.pull_distance * h - np.array([0.0, 0.0, cfg.pull_drop]), yaw=yaw,
+                            duration=float(self.rng.uniform(*cfg.pull_time))))
+        segs.append(Segment("move", offset=-cfg.retreat_distance * h, yaw=yaw, duration=0.6))
         self._segments = segs
         self.phase = "execute"
-        self._obs_for_start = obs
-        self._start_segment(obs)
+        self._start_segment()
 
     def _current_tcp(self) -> np.ndarray:
         return self.kin.fk(self._q_cmd, check_limits=False)[:3]
 
-    def _start_segment(self, obs: Observation) -> None:
+    def _start_segment(self) -> None:
         seg = self._segments[0]
-        if seg["kind"] == "move":
+        if seg.kind == "move":
             pose = self.kin.fk(self._q_cmd, check_limits=False)
-            seg["start"] = pose[:3].copy()
-            seg["yaw0"] = float(pose[5])
-            if callable(seg["end"]) and seg["end"].__name__ == "<lambda>":
-                seg["end"] = seg["end"]()  # pull and retreat: fixed once they start
+            seg.start, seg.yaw0 = pose[:3].copy(), float(pose[5])
+            if seg.offset is not None:
+                seg.end = seg.start + seg.offset  # pull and retreat: relative to where the tool is
         else:
-            seg["g0"] = self._grip
-        self.info["phase"] = seg["kind"]
+            seg.grip0 = self._grip
+        self.info["phase"] = seg.kind

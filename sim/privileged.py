@@ -101,6 +101,19 @@ class PrivilegedView:
         states = self._p.getJointStates(self._w.robot_id, self._w._arm_joints)
         return np.array([s[3] for s in states])
 
+    def stem_points(self, index: int) -> list[np.ndarray]:
+        """The peduncle's current polyline, from the fixed anchor to the berry's stub top (or its free end)."""
+        bb = self._berry(index)
+        p = self._p
+        pts = [np.asarray(p.getBasePositionAndOrientation(bb.stem)[0], dtype=float)]
+        if bb.stem_links:
+            states = p.getLinkStates(bb.stem, list(range(bb.stem_links)), computeForwardKinematics=1)
+            pts += [np.asarray(st[4], dtype=float) for st in states]
+        if bb.constraint is not None:
+            pos, orn = p.getBasePositionAndOrientation(bb.berry)
+            pts.append(np.asarray(pos) + _matrix(orn) @ bb.stub_top_local)
+        return pts
+
     def stem_joint_force(self, index: int) -> float:
         """Force (N) in berry ``index``'s breakable joint now (0 once detached)."""
         bb = self._berry(index)
