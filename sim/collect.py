@@ -222,6 +222,7 @@ def collect(cfg: CollectConfig, progress: bool = True) -> dict[str, Any]:
                         in_flight[task[0]] -= 1
                         failures[task[0]] += 1
     bar.close()
+    shutil.rmtree(out / PENDING, ignore_errors=True)
     elapsed = time.perf_counter() - t_start
     summary = {"episodes": n_episodes, "successes": successes, "failures": failures, "targets": targets,
                "new_episodes": n_new, "elapsed_s": elapsed,

@@ -48,7 +48,7 @@ class ExpertConfig:
     pull_time: tuple[float, float] = (0.5, 0.8)
     retreat_distance: float = 0.06
     waypoint_noise: float = 0.003
-    choice_temperature: float = 0.004  # softmax temperature over heading clearance (m)
+    choice_temperature: float = 0.002  # softmax temperature over heading clearance (m)
 
     def __post_init__(self) -> None:
         if self.heading_samples < 1 or self.clearance <= 0:
@@ -244,6 +244,7 @@ class ScriptedExpert:
         yaws = np.array([c[0] for c in candidates])
         openings = np.array([c[1] for c in candidates])
         clear = np.array([min(c[2], cfg.clearance) for c in candidates])
+        clear = np.where(clear < 0.0, 3.0 * clear, clear)  # pushing through something costs extra
         # Prefer clear approaches, then wide jaws (forgiving), then little rotation, as people do.
         score = (clear / cfg.choice_temperature + 60.0 * (openings - max(cfg.approach_openings))
                  - 0.8 * np.abs(wrap_angle(yaws - yaw0)))
@@ -276,6 +277,8 @@ class ScriptedExpert:
                           "pregrasp_distance": d_pre, "pushed": bool(candidates[k][2] < 0.0)})
         speed = float(self.rng.uniform(*cfg.move_speed))
         approach_speed = float(self.rng.uniform(*cfg.approach_speed))
+        if candidates[k][2] < 0.0:
+            approach_speed *= 0.6  # push gently
 
         def live_grasp() -> np.ndarray:
             # Track the picking point while approaching: a pushed stem swings.

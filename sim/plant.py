@@ -198,7 +198,7 @@ class PlantBuilder:
                                         specularColor=[0.4, 0.4, 0.4])
         fruit_col = p.createCollisionShapeArray(
             [p.GEOM_SPHERE, p.GEOM_SPHERE], radii=[0.92 * R, 0.55 * R],
-            collisionFramePositions=[[0, 0, -0.05 * H], [0, 0, -0.42 * H]])
+            collisionFramePositions=[[0, 0, -0.08 * H], [0, 0, -0.42 * H]])  # top at the calyx
         cv, ci, cn = meshes.calyx_mesh(0.95 * R)
         calyx_vis = p.createVisualShape(p.GEOM_MESH, vertices=cv, indices=ci, normals=cn, rgbaColor=CALYX_COLOR)
         stub_vis = p.createVisualShape(p.GEOM_CAPSULE, radius=STUB_RADIUS, length=STUB_LENGTH, rgbaColor=STEM_COLOR,

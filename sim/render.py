@@ -38,10 +38,13 @@ def look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
 def overview(world: StrawberryWorld, width: int = 480, height: int = 360) -> np.ndarray:
     """A third-person RGB view from behind and beside the arm, aimed at the target."""
     target = world.privileged.target().position
-    bearing = math.atan2(target[1], target[0])
-    eye = np.array([target[0] - 0.33 * math.cos(bearing - 0.9), target[1] - 0.33 * math.sin(bearing - 0.9),
-                    target[2] + 0.14])
-    res = cam_mod.render(world.client, look_at(eye, target + np.array([0.0, 0.0, 0.02])), OVERVIEW_CAMERA,
+    tcp = world.tcp_pose()[:3, 3]
+    b = math.atan2(target[1], target[0])
+    c, s = math.cos(b), math.sin(b)
+    off = np.array([-0.10, 0.30, 0.13])  # behind-left of the cluster, a little above, in the approach frame
+    eye = target + np.array([off[0] * c - off[1] * s, off[0] * s + off[1] * c, off[2]])
+    aim = 0.65 * target + 0.35 * tcp
+    res = cam_mod.render(world.client, look_at(eye, aim), OVERVIEW_CAMERA,
                          width, height, world.scene.light)
     return res.rgb
 
@@ -54,11 +57,11 @@ def write_png(path: Path, rgb: np.ndarray) -> None:
 
 
 def render_state(state: int, seed: int, out: Path, width: int = 320, height: int = 240,
-                 overview_size: tuple[int, int] = (480, 360)) -> list[Path]:
+                 overview_size: tuple[int, int] = (480, 360), noise: bool = True) -> list[Path]:
     if state not in STATES:
         raise ValueError(f"unknown state {state}; known: {sorted(STATES)}")
     out.mkdir(parents=True, exist_ok=True)
-    cfg = SimConfig(image_width=width, image_height=height)
+    cfg = SimConfig(image_width=width, image_height=height, camera_noise=noise)
     with StrawberryWorld(cfg) as world:
         obs = world.reset(seed=seed, state=state)
         paths = []
@@ -79,8 +82,9 @@ def _main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--width", type=int, default=320)
     ap.add_argument("--height", type=int, default=240)
+    ap.add_argument("--no-noise", action="store_true", help="render without camera noise (smaller PNGs)")
     args = ap.parse_args(argv)
-    for p in render_state(args.state, args.seed, args.out, args.width, args.height):
+    for p in render_state(args.state, args.seed, args.out, args.width, args.height, noise=not args.no_noise):
         print(p)
     return 0
 

@@ -61,7 +61,7 @@ def test_state_builds_with_target_rule(world, state):
 # Measured on seeds 0-7 (visible share of the target's fruit, share of a 5 mm disc around its
 # picking point that nothing hides), wrist-up camera at the initial pose:
 #   state 0: 0.94-0.98 / 0.78-0.88   state 1: 0.00-0.17 / 0.14-0.71   state 2: 0.96-0.98 / 0.81-0.92
-#   state 3: 0.80-0.97 / 0.11-0.47   state 4: 0.54-0.87 / 0.00        state 5: 0.93-0.96 / 0.81-0.93
+#   state 3: 0.80-0.97 / 0.11-0.47   state 4: 0.53-0.87 / 0.00        state 5: 0.93-0.96 / 0.81-0.93
 VISIBILITY = {  # state: (min fruit visible, max fruit visible, max picking-point visibility)
     0: (0.85, 1.0, 1.0), 1: (0.0, 0.35, 1.0), 2: (0.8, 1.0, 1.0), 3: (0.6, 1.0, 0.6), 4: (0.4, 0.95, 0.15),
     5: (0.8, 1.0, 1.0),

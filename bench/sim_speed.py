@@ -1,0 +1,60 @@
+"""Control steps per second of the simulated world: physics only, and with both wrist cameras.
+
+    python bench/sim_speed.py [--steps 150] [--state 3]
+
+Prints a table; the goal is >= 30 steps/s (real time at 30 Hz) on one core with both cameras at
+the default resolution. Each row runs a fresh world on the same (state, seed) with a slow
+scripted sweep of the arm in front of the cluster; observe() renders every step when cameras
+are on.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+
+from sim.config import SimConfig  # noqa: E402
+from sim.world import StrawberryWorld  # noqa: E402
+
+
+def measure(cfg: SimConfig, state: int, seed: int, steps: int) -> float:
+    with StrawberryWorld(cfg) as w:
+        obs = w.reset(seed=seed, state=state)
+        q0 = obs.qpos.copy()
+        t0 = time.perf_counter()
+        for k in range(steps):
+            q = q0 + np.array([0.08, -0.08, 0.01, 0.0]) * np.sin(2 * np.pi * k / steps)
+            w.act(np.append(q, 0.03))
+            if cfg.cameras:
+                w.observe()
+        return steps / (time.perf_counter() - t0)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--steps", type=int, default=150)
+    ap.add_argument("--state", type=int, default=3)
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args(argv)
+    default = SimConfig()
+    rows = [
+        ("physics only", SimConfig(cameras=())),
+        (f"both cameras {default.image_width}x{default.image_height}", default),
+        ("both cameras 640x480", SimConfig(image_width=640, image_height=480)),
+    ]
+    print(f"state {args.state}, seed {args.seed}, {args.steps} control steps at {default.control_hz:g} Hz "
+          f"({default.substeps} physics steps each)")
+    print(f"{'configuration':<28} {'steps/s':>9} {'x real time':>12}")
+    for name, cfg in rows:
+        rate = measure(cfg, args.state, args.seed, args.steps)
+        print(f"{name:<28} {rate:>9.1f} {rate / cfg.control_hz:>12.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
