@@ -1,0 +1,136 @@
+"""Demonstrations: the scripted expert, collection with resumption, keyboard teleoperation."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from robot.episodes import list_episodes, read_episode
+from sim.collect import CollectConfig, collect
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _run_expert(state: int, seed: int, size=(64, 48)):
+    from sim.config import SimConfig
+    from sim.expert import ScriptedExpert
+    from sim.world import StrawberryWorld
+
+    with StrawberryWorld(SimConfig(image_width=size[0], image_height=size[1])) as w:
+        obs = w.reset(seed=seed, state=state)
+        expert = ScriptedExpert(w.privileged, w.spec, seed=seed, control_hz=w.control_hz)
+        while not w.done:
+            w.act(expert.act(obs))
+            obs = w.observe()
+        return w.outcome(), expert.info
+
+
+@pytest.mark.parametrize("state", [0, 1, 2, 3, 4, 5])
+def test_expert_picks_every_state(state):
+    outcome, info = _run_expert(state, seed=1)
+    assert outcome.category == "success", (outcome.reason, info)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("state", [0, 1, 2, 3, 4, 5])
+def test_expert_picks_more_seeds(state):
+    results = [_run_expert(state, seed)[0].category for seed in range(2, 7)]
+    assert results.count("success") >= 4, results
+
+
+def test_expert_demonstrations_vary():
+    from sim.config import SimConfig
+    from sim.expert import ScriptedExpert
+    from sim.world import StrawberryWorld
+
+    headings = set()
+    with StrawberryWorld(SimConfig(image_width=32, image_height=24)) as w:
+        for seed in range(4):
+            w.reset(seed=seed, state=0)
+            expert = ScriptedExpert(w.privileged, w.spec, seed=seed, control_hz=w.control_hz)
+            expert.act(w.observe())
+            headings.add(round(expert.info["heading"], 3))
+    assert len(headings) >= 3, headings
+
+
+def test_collect_writes_balanced_act_episodes(tmp_path):
+    cfg = CollectConfig(states=(0, 5), episodes=3, out=str(tmp_path / "demos"), workers=1,
+                        image_width=32, image_height=24)
+    summary = collect(cfg, progress=False)
+    files = list_episodes(tmp_path / "demos")
+    assert [p.name for p in files] == ["episode_0.hdf5", "episode_1.hdf5", "episode_2.hdf5"]
+    states = sorted(read_episode(p, load_images=False).attrs["state"] for p in files)
+    assert states == [0, 0, 5] and summary["successes"] == {0: 2, 5: 1}
+    ep = read_episode(files[0])
+    assert ep.images["wrist_up"].shape[1:] == (24, 32, 3) and ep.attrs["outcome"] == "success"
+    assert ep.sidecar["scene"]["scene"]["state"] == ep.attrs["state"]  # enough to rebuild the scene
+    # A rerun finds everything done and adds nothing.
+    again = collect(cfg, progress=False)
+    assert again["new_episodes"] == 0 and len(list_episodes(tmp_path / "demos")) == 3
+
+
+def test_collect_rejects_other_settings(tmp_path):
+    out = tmp_path / "d"
+    collect(CollectConfig(states=(0,), episodes=1, out=str(out), workers=1, image_width=32, image_height=24),
+            progress=False)
+    with pytest.raises(ValueError, match="other settings"):
+        collect(CollectConfig(states=(0,), episodes=1, out=str(out), workers=1, image_width=64, image_height=48),
+                progress=False)
+    with pytest.raises(ValueError):
+        CollectConfig(states=(1,), episodes=0)
+
+
+def test_collection_killed_and_resumed(tmp_path):
+    out = tmp_path / "demos"
+    cmd = [sys.executable, "-m", "sim.collect", "--states", "0", "--episodes", "3", "--out", str(out),
+           "--workers", "1", "--image-size", "32x24"]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and not list(out.glob("episode_*.hdf5")):
+        time.sleep(0.2)
+    os.killpg(proc.pid, signal.SIGKILL)  # mid-way: one episode done, the next one in progress
+    proc.wait()
+    assert 1 <= len(list(out.glob("episode_*.hdf5"))) < 3
+    done = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    files = list_episodes(out)
+    assert len(files) == 3 and not (out / ".pending").exists()
+    attempts = [read_episode(p).attrs["attempt"] for p in files]  # complete, readable
+    assert len(set(attempts)) == 3, attempts  # no duplicates
+    assert json.loads((out / "collect_summary.json").read_text())["episodes"] == 3
+
+
+def test_keyboard_teleop_records_a_readable_episode(tmp_path):
+    from robot.kinematics import ScaraKinematics
+    from sim.config import SimConfig
+    from sim.teleop import KEY_IS_DOWN, KEY_RETURN, KEY_WAS_TRIGGERED, KeyboardTeleop, run_teleop_episode, \
+        save_teleop_episode
+    from sim.world import StrawberryWorld
+
+    script = [{ord("w"): KEY_IS_DOWN}] * 10 + [{ord("r"): KEY_IS_DOWN}] * 5 + [{ord("g"): KEY_WAS_TRIGGERED}] \
+        + [{}] * 3 + [{KEY_RETURN: KEY_WAS_TRIGGERED}]
+    events = iter(script)
+    with StrawberryWorld(SimConfig(image_width=32, image_height=24)) as w:
+        teleop = KeyboardTeleop(ScaraKinematics(w.spec), w.dt)
+        start_x = None
+
+        def next_events():
+            return next(events)
+
+        command, episode, outcome = run_teleop_episode(w, 0, 3, teleop, next_events)
+        start_x = episode.end_pose[0, 0]
+    assert command == "save" and episode.length == len(script) - 1
+    assert episode.end_pose[-1, 0] > start_x + 0.01  # W moved the tool forward
+    assert episode.action[-1, 4] == 0.0  # G closed the gripper
+    path = save_teleop_episode(tmp_path, episode)
+    back = read_episode(path)
+    assert back.attrs["source"] == "keyboard_teleop" and np.allclose(back.action, episode.action)
