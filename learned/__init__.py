@@ -1,0 +1,1 @@
+"""Learned pipelines (imitation-learned visuomotor policies)."""

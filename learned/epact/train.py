@@ -169,6 +169,8 @@ def train(run: RunConfig, data: Path | str, out: Path | str, resume: bool = True
         raise ValueError(f"{out} was trained on frames {ckpt['data']['frame_hw']}, the data has {frame_hw}")
     train_idx, val_idx = split_episodes(len(index.records), tc.val_episodes, tc.seed)
     names = [r.path.name for r in index.records]
+    if ckpt is not None and ckpt["data"].get("val_episodes") != [names[i] for i in val_idx]:
+        log.warning("the dataset changed since %s was written: the validation split differs now", last_path)
     log.info("%d episodes: %d train, %d validation", len(index.records), len(train_idx), len(val_idx))
 
     torch.manual_seed(tc.seed)
@@ -221,7 +223,7 @@ def train(run: RunConfig, data: Path | str, out: Path | str, resume: bool = True
     while step < tc.steps:
         batch = _to_device(next(batches), device)
         if tc.augment:
-            batch["images"] = random_shift(batch["images"].cpu(), max(1, mc.image_hw[0] // 18), aug_gen).to(device)
+            batch["images"] = random_shift(batch["images"], max(1, mc.image_hw[0] // 18), aug_gen)
         for group, base in zip(opt.param_groups, (tc.lr, tc.lr_backbone)):
             group["lr"] = base * tc.lr_factor(step)
         losses = model.loss(batch)
