@@ -16,10 +16,10 @@ import time
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-from sim.config import SimConfig  # noqa: E402
-from sim.world import StrawberryWorld  # noqa: E402
+from sim.config import SimConfig
+from sim.world import StrawberryWorld
 
 
 def measure(cfg: SimConfig, state: int, seed: int, steps: int) -> float:

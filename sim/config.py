@@ -71,7 +71,7 @@ class SimConfig:
 
     @property
     def substeps(self) -> int:
-        return int(round(self.physics_hz / self.control_hz))
+        return round(self.physics_hz / self.control_hz)
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -79,7 +79,7 @@ class SimConfig:
         return d
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "SimConfig":
+    def from_dict(cls, data: dict[str, Any]) -> SimConfig:
         known = {f.name for f in fields(cls)}
         extra = set(data) - known
         if extra:

@@ -11,15 +11,23 @@ close to the target's picking point (the target rule, see docs/states.md).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
 from robot.kinematics import ScaraKinematics
 from sim.config import SimConfig
-from sim.scene import (GUTTER_FRONT_X, GUTTER_TOP_Z, PICK_ABOVE_CALYX, STUB_LENGTH, BerrySpec, LeafSpec,
-                       LightSpec, SceneSpec)
+from sim.scene import (
+    GUTTER_FRONT_X,
+    GUTTER_TOP_Z,
+    PICK_ABOVE_CALYX,
+    STUB_LENGTH,
+    BerrySpec,
+    LeafSpec,
+    LightSpec,
+    SceneSpec,
+)
 
 MIN_BERRY_GAP = 0.0015  # clearance between neighbouring fruit collision shapes at build time
 

@@ -7,6 +7,7 @@ keep the tiny renderer fast.
 
 from __future__ import annotations
 
+import itertools
 import math
 
 Mesh = tuple[list[list[float]], list[int], list[list[float]]]
@@ -62,7 +63,7 @@ def strawberry_mesh(radius: float, height: float, segments: int = 12, rings: int
     first = ring_start[0]
     for s in range(segments):
         idx += [0, first + s, first + (s + 1) % segments]
-    for a, b in zip(ring_start[:-1], ring_start[1:]):
+    for a, b in itertools.pairwise(ring_start):
         for s in range(segments):
             s1 = (s + 1) % segments
             idx += [a + s, b + s, b + s1, a + s, b + s1, a + s1]

@@ -22,9 +22,20 @@ from typing import Any
 import numpy as np
 
 from sim import meshes
-from sim.scene import (GUTTER_DEPTH_X, GUTTER_FRONT_X, GUTTER_HEIGHT, GUTTER_LENGTH_Y, GUTTER_TOP_Z,
-                       PICK_ABOVE_CALYX, STEM_RADIUS, STUB_LENGTH, STUB_RADIUS, BerrySpec, LeafSpec,
-                       SceneSpec)
+from sim.scene import (
+    GUTTER_DEPTH_X,
+    GUTTER_FRONT_X,
+    GUTTER_HEIGHT,
+    GUTTER_LENGTH_Y,
+    GUTTER_TOP_Z,
+    PICK_ABOVE_CALYX,
+    STEM_RADIUS,
+    STUB_LENGTH,
+    STUB_RADIUS,
+    BerrySpec,
+    LeafSpec,
+    SceneSpec,
+)
 
 STEM_COLOR = (0.36, 0.55, 0.2, 1.0)
 CALYX_COLOR = (0.18, 0.48, 0.14, 1.0)

@@ -52,7 +52,7 @@ def _matrix(quat: tuple[float, ...]) -> np.ndarray:
 class PrivilegedView:
     """Read access to the world's hidden state (and a few test hooks such as pushes)."""
 
-    def __init__(self, world: "StrawberryWorld") -> None:
+    def __init__(self, world: StrawberryWorld) -> None:
         self._w = world
         self._p = world.client
         self._scratch: bullet_client.BulletClient | None = None

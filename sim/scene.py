@@ -129,7 +129,7 @@ class SceneSpec:
         return asdict(self)
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "SceneSpec":
+    def from_dict(cls, d: dict[str, Any]) -> SceneSpec:
         return cls(
             state=int(d["state"]), seed=int(d["seed"]),
             berries=tuple(BerrySpec(**{**b, "stem": tuple(map(tuple, b["stem"]))}) for b in d["berries"]),

@@ -42,7 +42,7 @@ class ToolMover:
         """Go to ``target`` then hold ``hold`` steps; returns True if the episode ended on the way."""
         start = self.tcp.copy()
         target = np.asarray(target, dtype=float)
-        n = max(1, int(math.ceil(np.linalg.norm(target - start) / step)))
+        n = max(1, math.ceil(np.linalg.norm(target - start) / step))
         for k in range(1, n + hold + 1):
             p = start + (target - start) * min(1.0, k / n)
             self.q = ik_near(self.kin, p, yaw, self.q)

@@ -41,9 +41,9 @@ _RESET_OPTIONS = ("scene",)
 class StrawberryWorld(Robot):
     """PyBullet back-end of the robot interface with plants, judged outcomes and privileged state."""
 
-    def __init__(self, config: SimConfig = SimConfig()) -> None:
+    def __init__(self, config: SimConfig = SimConfig()) -> None:  # noqa: B008 (frozen, immutable)
         if not isinstance(config, SimConfig):
-            raise ValueError(f"config must be a SimConfig, got {type(config).__name__}")
+            raise ValueError(f"config must be a SimConfig, got {type(config).__name__}")  # noqa: TRY004
         super().__init__(DEFAULT_SPEC, config.control_hz, config.cameras)
         self.config = config
         self.kin = ScaraKinematics(self.spec)
@@ -131,7 +131,7 @@ class StrawberryWorld(Robot):
         if seed is None:
             seed = int(np.random.default_rng().integers(0, 2**31 - 1))
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
-            raise ValueError(f"seed must be an integer or None, got {seed!r}")
+            raise ValueError(f"seed must be an integer or None, got {seed!r}")  # noqa: TRY004
         if "scene" in options:
             raw = options["scene"]
             scene = raw if isinstance(raw, SceneSpec) else SceneSpec.from_dict(raw.get("scene", raw))
@@ -175,7 +175,7 @@ class StrawberryWorld(Robot):
             self._privileged.close()
         self._privileged = None
         self._command(np.append(q0, open_))
-        for _ in range(int(round(cfg.settle_s * cfg.physics_hz))):
+        for _ in range(round(cfg.settle_s * cfg.physics_hz)):
             p.stepSimulation()
         self._time = 0.0
         self._step = 0

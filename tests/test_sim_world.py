@@ -117,8 +117,8 @@ def test_scene_description_rebuilds_the_episode(world):
 
 
 def test_config_validation():
-    for bad in (dict(physics_hz=100.0), dict(cameras=("nope",)), dict(image_width=0), dict(timeout_s=-1.0),
-                dict(detach_force_n=float("nan"))):
+    for bad in ({"physics_hz": 100.0}, {"cameras": ("nope",)}, {"image_width": 0}, {"timeout_s": -1.0},
+                {"detach_force_n": float("nan")}):
         with pytest.raises(ValueError):
             SimConfig(**bad)
     with pytest.raises(ValueError):
