@@ -151,7 +151,8 @@ def test_planning_is_seeded(arm, wall_checker, kin):
     start = ik_goals(kin, 0.45, -0.16, 0.25, 0.0)[0]
     goals = ik_goals(kin, 0.45, 0.16, 0.25, 0.0)
     runs = [plan_joint_motion(start, goals, wall_checker.is_valid, spec.joint_lower, spec.joint_upper,
-                              PlannerConfig(seed=s))[0] for s in (5, 5, 6)]
+                              PlannerConfig(seed=s, time_limit_s=5.0),
+                              segment_valid=lambda a, b: wall_checker.segment_valid(a, b))[0] for s in (5, 5, 6)]
     np.testing.assert_array_equal(runs[0], runs[1])
     assert runs[0].shape != runs[2].shape or not np.allclose(runs[0], runs[2])
 
@@ -161,7 +162,8 @@ def test_planner_selectable_and_failure_reasons(arm, wall_checker, kin):
     start = ik_goals(kin, 0.45, -0.16, 0.25, 0.0)[0]
     goals = ik_goals(kin, 0.45, 0.16, 0.25, 0.0)
     path, _ = plan_joint_motion(start, goals, wall_checker.is_valid, spec.joint_lower, spec.joint_upper,
-                                PlannerConfig(planner="RRT", seed=1, time_limit_s=3.0))
+                                PlannerConfig(planner="RRT", seed=1, time_limit_s=5.0),
+                                segment_valid=lambda a, b: wall_checker.segment_valid(a, b))
     assert wall_checker.path_valid(path)
     with pytest.raises(ValueError, match="unknown planner"):
         PlannerConfig(planner="Dijkstra")

@@ -53,6 +53,8 @@ class CollisionConfig:
     voxel_size: float = 0.005
     cell_min: float = 0.005
     cell_max: float = 0.025
+    hand_cell_min: float = 0.004  # the hand works close to fruit: a tighter covering (the final
+    hand_cell_max: float = 0.012  # approach check uses a finer one still, e.g. 0.003 / 0.008)
     floor_z: float = 0.0
     self_collision: bool = True
 
@@ -61,8 +63,8 @@ class CollisionConfig:
             raise ValueError(f"margin must be >= 0, got {self.margin}")
         if self.voxel_size <= 0:
             raise ValueError(f"voxel_size must be positive, got {self.voxel_size}")
-        if not 0 < self.cell_min <= self.cell_max:
-            raise ValueError("need 0 < cell_min <= cell_max")
+        if not (0 < self.cell_min <= self.cell_max and 0 < self.hand_cell_min <= self.hand_cell_max):
+            raise ValueError("need 0 < cell_min <= cell_max and 0 < hand_cell_min <= hand_cell_max")
 
 
 def _box_spheres(half: np.ndarray, cell_min: float, cell_max: float) -> tuple[np.ndarray, np.ndarray]:
@@ -113,20 +115,22 @@ class ArmSpheres:
             if group is None:
                 raise ValueError(f"collision geometry {obj.name} hangs from unexpected joint {jname}")
             kind = type(shape).__name__
+            cmin, cmax = ((config.hand_cell_min, config.hand_cell_max) if group == "hand"
+                          else (config.cell_min, config.cell_max))
             if kind == "Box":
                 if group == "link1":
                     if not np.allclose(placement.rotation, np.eye(3)):
                         raise ValueError(f"{obj.name}: rotated link-1 boxes are not supported")
                     self.link1_boxes.append((np.asarray(placement.translation).copy(),
                                              np.asarray(shape.halfSide, dtype=float).copy()))
-                c, r = _box_spheres(np.asarray(shape.halfSide, dtype=float), config.cell_min, config.cell_max)
+                c, r = _box_spheres(np.asarray(shape.halfSide, dtype=float), cmin, cmax)
             elif kind == "Cylinder":
                 if group == "base":  # the static column: keep it analytic (exact and cheap)
                     t = np.asarray(placement.translation)
                     self.static_cylinders.append((t[:2].copy(), float(shape.radius),
                                                   t[2] - shape.halfLength, t[2] + shape.halfLength))
                     continue
-                c, r = _cylinder_spheres(float(shape.radius), float(shape.halfLength), config.cell_min)
+                c, r = _cylinder_spheres(float(shape.radius), float(shape.halfLength), cmin)
             else:
                 raise ValueError(f"collision geometry {obj.name}: unsupported shape {kind}")
             R = np.asarray(placement.rotation)
@@ -347,6 +351,30 @@ class VoxelObstacles:
         return out
 
 
+class PointObstacles:
+    """Exact distances to a point cloud through a k-d tree (for short, close-range checks).
+
+    Slower to query than :class:`VoxelObstacles` for long planning runs but without its
+    voxel bound: used for the final approach, where millimetres matter.
+    """
+
+    def __init__(self, points: np.ndarray, max_distance: float = 0.03) -> None:
+        from scipy.spatial import cKDTree
+
+        self.max_distance = float(max_distance)  # farther distances are reported as +inf
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        pts = pts[np.all(np.isfinite(pts), axis=1)]
+        self.n_points = int(len(pts))
+        self._tree = cKDTree(pts) if len(pts) else None
+
+    def distance(self, p: np.ndarray) -> np.ndarray:
+        p = np.asarray(p, dtype=np.float64).reshape(-1, 3)
+        if self._tree is None:
+            return np.full(len(p), np.inf)
+        d, _ = self._tree.query(p, k=1, distance_upper_bound=self.max_distance)
+        return np.asarray(d, dtype=np.float64)
+
+
 @dataclass(frozen=True)
 class SphereObstacle:
     """A solid sphere obstacle (e.g. a fitted neighbouring berry, including its unseen back)."""
@@ -366,7 +394,7 @@ class CollisionChecker:
     checks a straight joint-space segment densely.
     """
 
-    def __init__(self, arm: ArmSpheres, voxels: VoxelObstacles | None = None,
+    def __init__(self, arm: ArmSpheres, voxels: VoxelObstacles | PointObstacles | None = None,
                  spheres: tuple[SphereObstacle, ...] = (), config: CollisionConfig = CollisionConfig(),
                  gripper: float | None = None) -> None:
         self.arm = arm
@@ -381,7 +409,8 @@ class CollisionChecker:
         self._near_column = np.flatnonzero(np.isin(g, _NEAR_COLUMN))
         self._near_link1 = np.flatnonzero(np.isin(g, _NEAR_LINK1))
         self._hand_reach = self._reach()
-        if self.voxels is not None:
+        self._fast_voxels = isinstance(self.voxels, VoxelObstacles)
+        if self._fast_voxels:
             v = self.voxels
             self._flat = v.dist.ravel()
             self._strides = np.array([v.shape[1] * v.shape[2], v.shape[2], 1])
@@ -406,6 +435,8 @@ class CollisionChecker:
         # Clipping onto the grid is safe: the grid box holds every point and is convex, so the
         # clipped query is no farther from any point than the query itself.
         v = self.voxels
+        if not self._fast_voxels:
+            return v.distance(c)
         idx = np.floor((c - v.origin) * (1.0 / v.voxel_size)).astype(np.int64)
         idx = np.minimum(np.maximum(idx, 0), self._vmax)
         return self._flat[idx @ self._strides]
@@ -519,6 +550,51 @@ class CollisionChecker:
         n = max(1, int(math.ceil(float(np.max(np.abs(q1 - q0))) / step)))
         Q = q0 + (q1 - q0) * (np.arange(n + 1) / n)[:, None]
         for k in range(0, n + 1, 64):  # chunks bound memory and stop early on a hit
+            if not self.valid_batch(Q[k:k + 64]).all():
+                return False
+        return True
+
+    def path_valid(self, path: np.ndarray, step: float = 0.01) -> bool:
+        path = np.asarray(path, dtype=np.float64)
+        return all(self.segment_valid(path[i], path[i + 1], step) for i in range(len(path) - 1))
+
+
+class CascadeChecker:
+    """Valid when any of its checkers says so, asking the cheap (coarse) one first.
+
+    Each checker is conservative with respect to the true arm and scene, so a state one of
+    them accepts is clear; the fine, exact checker is asked only where the coarse one is in
+    doubt (next to fruit), which keeps planning fast without rejecting tight but free poses.
+    """
+
+    def __init__(self, *checkers: CollisionChecker) -> None:
+        if not checkers:
+            raise ValueError("CascadeChecker needs at least one checker")
+        self.checkers = checkers
+
+    def set_gripper(self, opening: float) -> None:
+        for c in self.checkers:
+            c.set_gripper(opening)
+
+    def valid_batch(self, Q: np.ndarray) -> np.ndarray:
+        Q = np.asarray(Q, dtype=np.float64).reshape(-1, JOINT_DIM)
+        ok = self.checkers[0].valid_batch(Q)
+        for c in self.checkers[1:]:
+            if ok.all():
+                break
+            todo = np.flatnonzero(~ok)
+            ok[todo] = c.valid_batch(Q[todo])
+        return ok
+
+    def is_valid(self, q: np.ndarray) -> bool:
+        return any(c.is_valid(q) for c in self.checkers)
+
+    def segment_valid(self, q0: np.ndarray, q1: np.ndarray, step: float = 0.01) -> bool:
+        q0 = np.asarray(q0, dtype=np.float64)
+        q1 = np.asarray(q1, dtype=np.float64)
+        n = max(1, int(math.ceil(float(np.max(np.abs(q1 - q0))) / step)))
+        Q = q0 + (q1 - q0) * (np.arange(n + 1) / n)[:, None]
+        for k in range(0, n + 1, 64):
             if not self.valid_batch(Q[k:k + 64]).all():
                 return False
         return True

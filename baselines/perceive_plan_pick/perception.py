@@ -24,6 +24,7 @@ import logging
 import math
 import time
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 
@@ -48,15 +49,17 @@ class PerceptionConfig:
     Lab a* and b* offset by 128.
     """
 
-    # ripe (red): hue within ripe_hue_max of 0/180, enough saturation, a* clearly red
-    ripe_hue_max: int = 14
+    # ripe (red): hue within ripe_hue_max of 0/180 (orange, e.g. the gripper's fingers, is
+    # excluded), enough saturation, a* clearly red
+    ripe_hue_max: int = 10
     ripe_s_min: int = 90
     ripe_v_min: int = 35
-    ripe_a_min: int = 150
-    # unripe (white / pale green-yellow fruit): bright, weakly saturated or pale green-yellow
-    unripe_v_min: int = 130
-    unripe_s_max: int = 110
-    unripe_hue_range: tuple[int, int] = (15, 50)
+    ripe_a_min: int = 145
+    # unripe (pale green-white fruit): weakly but not un-saturated (white gutter and grey
+    # backdrop have S < 14), yellow-green hue, not as saturated as foliage
+    unripe_v_min: int = 70
+    unripe_s_range: tuple[int, int] = (14, 105)
+    unripe_hue_range: tuple[int, int] = (15, 62)
     min_berry_pixels: int = 12
     max_range: float = 0.6  # ignore depth beyond this (background)
     min_range: float = 0.03
@@ -68,8 +71,8 @@ class PerceptionConfig:
     berry_radius_range: tuple[float, float] = (0.007, 0.035)
     # picking point: above the fitted centre along the (gravity) axis by
     # pick_radius_factor * fitted radius + pick_offset (calyx and stub geometry)
-    pick_radius_factor: float = 0.55
-    pick_offset: float = 0.012
+    pick_radius_factor: float = 0.72  # calibrated on development scenes (state 0, seeds 100-139)
+    pick_offset: float = 0.0133
     watershed_min_distance_px: float = 2.5
 
     def __post_init__(self) -> None:
@@ -150,9 +153,9 @@ def colour_masks(rgb: np.ndarray, config: PerceptionConfig = PerceptionConfig())
     red_hue = (h <= c.ripe_hue_max) | (h >= 180 - c.ripe_hue_max)
     ripe = red_hue & (s >= c.ripe_s_min) & (v >= c.ripe_v_min) & (a >= c.ripe_a_min)
     lo, hi = c.unripe_hue_range
-    pale = (v >= c.unripe_v_min) & (s <= c.unripe_s_max) & ~ripe
-    pale &= ((h >= lo) & (h <= hi)) | (s < 40)
-    green = (h > 30) & (h < 95) & (s >= 60) & (a < 124) & ~pale
+    s_lo, s_hi = c.unripe_s_range
+    pale = (v >= c.unripe_v_min) & (s >= s_lo) & (s <= s_hi) & (h >= lo) & (h <= hi) & ~ripe
+    green = (h > 25) & (h < 95) & (s > s_hi) & (a < 128) & ~pale
     kernel = np.ones((3, 3), np.uint8)
     ripe = cv2.morphologyEx(ripe.astype(np.uint8), cv2.MORPH_OPEN, kernel).astype(bool)
     pale = cv2.morphologyEx(pale.astype(np.uint8), cv2.MORPH_OPEN, kernel).astype(bool)
@@ -313,12 +316,19 @@ def _detect_berry(frame: CameraFrame, mask: np.ndarray, ripe: bool, config: Perc
         return None
     lo, hi = config.berry_radius_range
     cam = frame.pose[:3, 3]
-    # A visible cap lies on the camera side of its centre; a fit behind-out is rejected.
     mean = pts.mean(axis=0)
-    if not (lo <= radius <= hi) or np.dot(centre - cam, mean - cam) <= 0 or \
-            np.linalg.norm(centre - cam) < np.linalg.norm(mean - cam) - 0.5 * radius:
-        # Fall back to a fixed-radius estimate: push the mean back along the view ray.
-        radius = float(np.clip(0.5 * np.ptp(pts, axis=0)[:2].max(), lo, hi))
+    extent = 0.5 * float(np.max(np.ptp(pts, axis=0)))
+    if extent > hi:  # far too big for a berry (the gutter, a wall)
+        return None
+    # A visible cap lies on the camera side of its centre; a fit that is implausible (radius
+    # out of range, centre in front of the surface, loose) falls back to pushing the cap's
+    # mean back along the view ray by half its apparent radius.
+    implausible = (not (lo <= radius <= hi) or np.linalg.norm(centre - cam) < np.linalg.norm(mean - cam)
+                   or rms > 0.25 * radius or radius > 1.6 * max(extent, 1e-3))
+    if implausible and not ripe:
+        return None  # pale blobs must look like fruit (this rejects patches of the white gutter)
+    if implausible:
+        radius = float(np.clip(extent, lo, hi))
         ray = (mean - cam) / np.linalg.norm(mean - cam)
         centre = mean + ray * radius * 0.5
         rms = float(np.sqrt(np.mean((np.linalg.norm(pts - centre, axis=1) - radius) ** 2)))
@@ -328,11 +338,14 @@ def _detect_berry(frame: CameraFrame, mask: np.ndarray, ripe: bool, config: Perc
                           fit_rms=rms, n_pixels=int(mask.sum()))
 
 
-def perceive(frame: CameraFrame, config: PerceptionConfig = PerceptionConfig()) -> SceneEstimate:
+def perceive(frame: CameraFrame, config: PerceptionConfig = PerceptionConfig(),
+             self_filter: Callable[[np.ndarray], np.ndarray] | None = None) -> SceneEstimate:
     """Detect berries, fit them, pick the target and build the scene cloud from one RGB-D frame.
 
-    Raises :class:`PerceptionError` with reason ``no_depth`` (no or no finite depth) — a
-    frame without any ripe berry returns ``target=None``.
+    ``self_filter(points) -> bool mask`` marks base-frame points on the robot itself (its
+    fingers are in view); those pixels are ignored. Raises :class:`PerceptionError` with
+    reason ``no_depth`` (no or no finite depth) — a frame without any ripe berry returns
+    ``target=None``.
     """
     t0 = time.perf_counter()
     if frame.depth is None:
@@ -342,6 +355,11 @@ def perceive(frame: CameraFrame, config: PerceptionConfig = PerceptionConfig()) 
     if finite.mean() < 0.05:
         raise PerceptionError("no_depth", f"only {100 * finite.mean():.1f}% of the depth pixels are valid")
     finite &= depth < config.max_range
+    if self_filter is not None:
+        pts_all, idx_all = backproject(frame, finite, config.max_range, config.min_range)
+        if len(pts_all):
+            drop = np.asarray(self_filter(pts_all), dtype=bool)
+            finite.flat[idx_all[drop]] = False
     masks = colour_masks(frame.rgb, config)
     t_seg = time.perf_counter()
     berries: list[BerryDetection] = []
@@ -352,7 +370,7 @@ def perceive(frame: CameraFrame, config: PerceptionConfig = PerceptionConfig()) 
                 berries.append(det)
     berries = _merge_duplicates(berries)
     t_fit = time.perf_counter()
-    pts, _ = backproject(frame, None, config.max_range, config.min_range)
+    pts, _ = backproject(frame, finite, config.max_range, config.min_range)
     pts = clean_cloud(pts, config)
     labels = np.full(len(pts), -1, dtype=int)
     for i, b in enumerate(berries):

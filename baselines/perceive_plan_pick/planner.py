@@ -49,7 +49,7 @@ class PlannerConfig:
     """
 
     planner: str = "RRTConnect"
-    time_limit_s: float = 1.5
+    time_limit_s: float = 1.0
     simplify: bool = True
     simplify_time_s: float = 0.1
     resolution: float = 0.01
@@ -310,21 +310,29 @@ def _segment_ok(a: np.ndarray, b: np.ndarray, is_valid: Validity, step: float) -
 
 # ---- inverse kinematics goals -----------------------------------------------------------
 def ik_goals(kin: ScaraKinematics, x: float, y: float, z: float, yaw: float,
-             q_ref: np.ndarray | None = None, tol: float = 1e-6) -> list[np.ndarray]:
+             q_ref: np.ndarray | None = None, tol: float = 1e-6, refine_above: float = 1e-9) -> list[np.ndarray]:
     """Every IK solution of the tool pose, nearest to ``q_ref`` first.
 
-    The closed-form branches (elbow left/right, wrist turns) seed Pinocchio's damped least
-    squares, which refines them; a branch is kept only if forward kinematics reaches the pose
-    within ``tol`` (m and rad) inside the joint limits.
+    The closed-form branches (elbow left/right, wrist turns) are checked with Pinocchio's
+    forward kinematics; a branch whose residual exceeds ``refine_above`` (e.g. near a limit or
+    the workspace boundary) is refined by Pinocchio's damped least squares. A branch is kept
+    only if it reaches the pose within ``tol`` (m and rad) inside the joint limits.
     """
     out: list[np.ndarray] = []
-    for q in kin.ik(x, y, z, yaw):
-        try:
-            q = kin.ik_dls([x, y, z, yaw], q0=q, tol=1e-10)
-        except ValueError:
-            pass  # keep the closed-form value; the FK check below decides
+    target = np.array([x, y, z])
+
+    def residual(q: np.ndarray) -> float:
         pose = kin.fk(q, check_limits=False)
-        err = max(float(np.max(np.abs(pose[:3] - [x, y, z]))), abs(float(wrap_angle(pose[5] - yaw))))
+        return max(float(np.max(np.abs(pose[:3] - target))), abs(float(wrap_angle(pose[5] - yaw))))
+
+    for q in kin.ik(x, y, z, yaw):
+        err = residual(q)
+        if err > refine_above:
+            try:
+                q = kin.ik_dls([x, y, z, yaw], q0=q, tol=1e-10)
+                err = residual(q)
+            except ValueError:
+                pass  # keep the closed-form value; the residual decides
         if err <= tol and kin.within_limits(q):
             out.append(np.asarray(q, dtype=np.float64))
     if q_ref is not None:
@@ -337,9 +345,10 @@ def cartesian_line(kin: ScaraKinematics, q_start: np.ndarray, target_xyz: np.nda
                    step: float = 0.005) -> np.ndarray:
     """Joint waypoints that move the tool point straight to ``target_xyz`` at heading ``yaw``.
 
-    Each Cartesian sample is solved on the IK branch nearest the previous joints, so the
-    wrist does not flip mid-motion. Raises :class:`PlanningError` (``no_ik``) when a sample
-    is unreachable.
+    Each Cartesian sample is solved in closed form (exact for the SCARA) on the IK branch
+    nearest the previous joints, so the wrist does not flip mid-motion; the end point is
+    refined by :func:`ik_goals`. Raises :class:`PlanningError` (``no_ik``) when a sample is
+    unreachable.
     """
     q_start = np.asarray(q_start, dtype=np.float64)
     p0 = kin.fk(q_start, check_limits=False)[:3]
@@ -348,7 +357,8 @@ def cartesian_line(kin: ScaraKinematics, q_start: np.ndarray, target_xyz: np.nda
     qs = [q_start]
     for k in range(1, n + 1):
         p = p0 + (p1 - p0) * (k / n)
-        sols = ik_goals(kin, *p, yaw, q_ref=qs[-1])
+        sols = ik_goals(kin, *p, yaw, q_ref=qs[-1]) if k == n else kin.ik(*p, yaw)
+        sols = sorted(sols, key=lambda q: float(np.sum(np.abs(q - qs[-1]))))
         if not sols:
             raise PlanningError("no_ik", f"no IK solution on the straight line at {np.round(p, 4).tolist()}")
         q = sols[0]

@@ -8,7 +8,8 @@ if the target moved, re-plan the approach) -> ``approach`` (straight line to the
 point) -> ``close`` -> ``pull`` (back and down to detach) -> ``retreat`` -> done.
 
 It gives up cleanly (``done`` with ``info["reason"]``) when the input is unusable or no plan
-exists: ``no_camera``, ``no_depth``, ``no_ripe_berry``, ``target_out_of_workspace``, ``no_ik``,
+exists: ``no_camera``, ``no_depth``, ``no_ripe_berry``, ``target_not_visible``,
+``target_out_of_workspace``, ``no_ik``,
 ``approach_blocked``, ``no_plan``, ``start_in_collision``, ``internal_error``. It then holds
 its position; no exception escapes ``act``. ``info`` also holds the timings the harness
 records: ``perception_s``, ``ik_s``, ``planning_s``, ``execution_s`` and ``replans``.
@@ -24,10 +25,11 @@ from typing import Any
 
 import numpy as np
 
-from baselines.perceive_plan_pick.collision import (ArmSpheres, CollisionChecker, CollisionConfig,
-                                                    SphereObstacle, VoxelObstacles)
+from baselines.perceive_plan_pick.collision import (ArmSpheres, CascadeChecker, CollisionChecker,
+                                                    CollisionConfig, PointObstacles, SphereObstacle,
+                                                    VoxelObstacles)
 from baselines.perceive_plan_pick.perception import (PerceptionConfig, PerceptionError, SceneEstimate,
-                                                     perceive)
+                                                     distance_to_ray, perceive)
 from baselines.perceive_plan_pick.planner import (Plan, PlannerConfig, PlanningError, cartesian_line,
                                                   ik_goals, plan_joint_motion, time_parameterize)
 from robot.interface import Observation, make_action
@@ -36,7 +38,8 @@ from robot.model import DEFAULT_SPEC, WRIST_UP, ScaraSpec
 
 log = logging.getLogger(__name__)
 
-REASONS: tuple[str, ...] = ("completed", "no_camera", "no_depth", "no_ripe_berry", "target_out_of_workspace",
+REASONS: tuple[str, ...] = ("completed", "no_camera", "no_depth", "no_ripe_berry", "target_not_visible",
+                            "target_out_of_workspace",
                             "no_ik", "approach_blocked", "no_plan", "start_in_collision", "internal_error")
 
 
@@ -56,10 +59,15 @@ class PickConfig:
     pregrasp_distance: float = 0.07
     approach_overshoot: float = 0.004
     heading_span_deg: float = 50.0
-    heading_samples: int = 21
+    heading_samples: int = 15
     heading_change_weight: float = 0.004  # m of clearance worth one radian of heading change
+    grasp_height_offsets: tuple[float, ...] = (0.0, 0.004, 0.008)  # up the stub above the picking point
+    approach_openings: tuple[float, ...] = (0.04, 0.03, 0.022)  # gripper openings tried, widest first
+    target_axis_gate: float = 0.03  # the arm starts facing the target: a ripe berry farther off the
+    # wrist-up optical axis than this is not the target (it is hidden), so the attempt ends
     target_region_radius: float = 0.022  # points this close to the picking point are the target's own
     approach_margin: float = 0.002  # clearance wanted on the final approach (m)
+    approach_hand_cell: float = 0.003  # finer sphere covering of the hand for the approach check
     approach_speed: float = 0.06
     close_time: float = 0.6
     close_dwell: float = 0.15
@@ -68,12 +76,15 @@ class PickConfig:
     pull_time: float = 0.7
     retreat_distance: float = 0.06
     retreat_time: float = 0.6
+    transit_candidates: int = 3  # best approach candidates tried by the transit planner
     replan_distance: float = 0.006  # re-plan the approach if the target moved more than this
     max_replans: int = 2
     settle_tolerance: float = 0.01  # rad / m: joints this close to a plan's end count as there
     settle_timeout: float = 1.0
     soft_obstacles: bool = True
     workspace_margin: float = 0.005
+    roi_half_xy: float = 0.16  # obstacle points kept within this box around the picking point
+    roi_half_z: float = 0.12
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -103,10 +114,15 @@ class PerceivePlanPickPolicy:
         self.spec = spec
         self.config = config
         self.kin = ScaraKinematics(spec)
+        # Coarse sphere model for transit planning (fast), fine one for the final approach.
         self.arm = ArmSpheres(spec, config=config.collision)
+        fine = CollisionConfig(**{**asdict(config.collision), "hand_cell_min": config.approach_hand_cell,
+                                  "hand_cell_max": max(config.approach_hand_cell, 0.008)})
+        self.arm_fine = ArmSpheres(spec, config=fine)
         self.dt = 1.0 / config.control_hz
         self._episode = 0
-        import open3d  # noqa: F401  (warm the import so it does not count as perception time)
+        import open3d  # noqa: F401  (warm the imports so they do not count as perception time)
+        import scipy.ndimage  # noqa: F401
         self.reset()
 
     # ---- Policy ------------------------------------------------------------------------------
@@ -119,6 +135,7 @@ class PerceivePlanPickPolicy:
         self._pending_grasp: list[_Phase] = []
         self._q_hold: np.ndarray | None = None
         self._grip = self.spec.gripper_max_opening
+        self._opening = self.spec.gripper_max_opening
         self._scene: SceneEstimate | None = None
         self._target: dict[str, Any] = {}
         self._episode += 1
@@ -175,7 +192,7 @@ class PerceivePlanPickPolicy:
         if ph.name != "close":
             return ph.plan.gripper
         s = min(1.0, ph.t / self.config.close_time)
-        return (1.0 - s) * self.spec.gripper_max_opening
+        return (1.0 - s) * self._opening
 
     def _finish(self, obs: Observation) -> None:
         if self._phase == "execute" and not self.done:
@@ -205,7 +222,7 @@ class PerceivePlanPickPolicy:
             return None
         t0 = time.perf_counter()
         try:
-            scene = perceive(frame, self.config.perception)
+            scene = perceive(frame, self.config.perception, self_filter=self._self_filter(obs))
         except PerceptionError as exc:
             self.info["perception_s"] += time.perf_counter() - t0
             if fatal:
@@ -213,6 +230,25 @@ class PerceivePlanPickPolicy:
             return None
         self.info["perception_s"] += time.perf_counter() - t0
         return scene
+
+    def _self_filter(self, obs: Observation):  # noqa: ANN202
+        """Points on the arm itself (the fingers are in the wrist-up view), from its sphere model."""
+        centres = self.arm.centres(np.asarray(obs.qpos, dtype=float), float(obs.gripper))
+        radii = self.arm.radii + 0.006
+
+        lo = centres.min(axis=0) - radii.max()
+        hi = centres.max(axis=0) + radii.max()
+
+        def on_arm(points: np.ndarray) -> np.ndarray:
+            out = np.zeros(len(points), dtype=bool)
+            near = np.flatnonzero(np.all((points >= lo) & (points <= hi), axis=1))
+            for k in range(0, len(near), 2048):
+                idx = near[k:k + 2048]
+                d = np.linalg.norm(points[idx, None, :] - centres[None, :, :], axis=2)
+                out[idx] = np.any(d < radii[None, :], axis=1)
+            return out
+
+        return on_arm
 
     # ---- planning --------------------------------------------------------------------------------
     def _perceive_and_plan(self, obs: Observation, first: bool) -> bool:
@@ -222,19 +258,34 @@ class PerceivePlanPickPolicy:
         if scene.target_berry is None:
             self._give_up("no_ripe_berry", "no ripe berry detected in the wrist-up view")
             return False
+        off_axis = float(distance_to_ray(scene.target_berry.picking_point[None], frame_pose[:3, 3],
+                                         frame_pose[:3, 2])[0]) if (frame_pose := scene.camera_pose) is not None else 0.0
+        self.info["target_axis_distance_m"] = round(off_axis, 4)
+        if off_axis > self.config.target_axis_gate:
+            self._give_up("target_not_visible", f"the nearest ripe berry is {off_axis:.3f} m off the optical axis; "
+                          "the faced target is hidden")
+            return False
         self._scene = scene
         target = scene.target_berry
         self.info["n_berries_detected"] = len(scene.berries)
         self.info["target_estimate"] = [round(float(v), 5) for v in target.picking_point]
         return self._plan_pick(obs, scene, target.picking_point, transit=True)
 
+    def _transit_checker(self, scene: SceneEstimate, exclude_target: bool) -> CascadeChecker:
+        """Coarse voxel model first, the fine exact one where it is in doubt (whole scene)."""
+        return CascadeChecker(self._checker(scene, exclude_target=exclude_target, hard_only=False),
+                              self._checker(scene, exclude_target=exclude_target, hard_only=False, exact=True))
+
     def _checker(self, scene: SceneEstimate, exclude_target: bool, hard_only: bool,
-                 margin: float | None = None) -> CollisionChecker:
+                 margin: float | None = None, exact: bool = False) -> CollisionChecker:
+        """The scene's collision model: voxel ESDF (transit) or exact k-d tree + fine arm (approach)."""
         cfg = self.config
         t = scene.target_berry
         assert t is not None
         pts = scene.points
-        keep = np.ones(len(pts), dtype=bool)
+        # Region of interest: the arm only moves near the target (it starts facing it).
+        rel = np.abs(pts - t.picking_point)
+        keep = (rel[:, 0] < cfg.roi_half_xy) & (rel[:, 1] < cfg.roi_half_xy) & (rel[:, 2] < cfg.roi_half_z)
         if exclude_target:
             keep &= scene.point_labels != scene.target
             keep &= np.linalg.norm(pts - t.picking_point, axis=1) > cfg.target_region_radius
@@ -245,8 +296,10 @@ class PerceivePlanPickPolicy:
             keep &= scene.point_labels >= 0  # only berry points; foliage is soft
         spheres = tuple(SphereObstacle(tuple(b.centre), b.radius) for i, b in enumerate(scene.berries)
                         if not (exclude_target and i == scene.target))
-        vox = VoxelObstacles(pts[keep], voxel_size=cfg.collision.voxel_size)
         ccfg = cfg.collision if margin is None else CollisionConfig(**{**asdict(cfg.collision), "margin": margin})
+        if exact:
+            return CollisionChecker(self.arm_fine, PointObstacles(pts[keep]), spheres=spheres, config=ccfg)
+        vox = VoxelObstacles(pts[keep], voxel_size=cfg.collision.voxel_size, padding=0.05)
         return CollisionChecker(self.arm, vox, spheres=spheres, config=ccfg)
 
     def _plan_pick(self, obs: Observation, scene: SceneEstimate, pick: np.ndarray, transit: bool) -> bool:
@@ -261,30 +314,56 @@ class PerceivePlanPickPolicy:
                 r_xy > reach - cfg.workspace_margin or not np.all(np.isfinite(pick)):
             self._give_up("target_out_of_workspace", f"picking point {np.round(pick, 4).tolist()} out of reach")
             return False
-        t_ik = time.perf_counter()
+        t_model = time.perf_counter()
         approach_cc = self._checker(scene, exclude_target=True, hard_only=cfg.soft_obstacles,
-                                    margin=cfg.approach_margin)
-        approach_cc.set_gripper(self.spec.gripper_max_opening)
+                                    margin=cfg.approach_margin, exact=True)
+        self.info["planning_s"] += time.perf_counter() - t_model
         yaw_now = float(self.kin.fk(q_now, check_limits=False)[5])
         ray = math.atan2(pick[1], pick[0])
         span = math.radians(cfg.heading_span_deg)
+        yaws = ray + np.linspace(-span, span, cfg.heading_samples)
         candidates: list[tuple[float, float, np.ndarray, np.ndarray]] = []  # score, yaw, pre q, line
         any_ik = False
-        for yaw in ray + np.linspace(-span, span, cfg.heading_samples):
-            h = np.array([math.cos(yaw), math.sin(yaw), 0.0])
-            pre = pick - cfg.pregrasp_distance * h
-            grasp = pick + cfg.approach_overshoot * h
-            for q_pre in ik_goals(self.kin, *pre, float(yaw), q_ref=q_now):
-                try:
-                    line = cartesian_line(self.kin, q_pre, grasp, float(yaw), step=0.005)
-                except PlanningError:
-                    continue
-                any_ik = True
-                clear = float(np.min(approach_cc.clearance_batch(line)))
-                score = min(clear, 0.02) - cfg.heading_change_weight * abs(float(wrap_angle(yaw - yaw_now)))
-                if clear >= approach_cc.config.margin:
-                    candidates.append((score, float(yaw), q_pre, line))
-        self.info["ik_s"] += time.perf_counter() - t_ik
+        t_ik = 0.0
+        t_check = 0.0
+        lines_by_dz: dict[float, list[tuple[float, np.ndarray, np.ndarray]]] = {}
+        opening = self.spec.gripper_max_opening
+        # Preference cascade: the widest opening, then the lowest grasp on the stub; all headings
+        # are scored at each level and the first level with a free approach wins.
+        for opening in cfg.approach_openings:
+            approach_cc.set_gripper(opening)
+            for dz in cfg.grasp_height_offsets:
+                if dz not in lines_by_dz:
+                    t0 = time.perf_counter()
+                    lines_by_dz[dz] = []
+                    for yaw in yaws:
+                        h = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+                        grasp_pt = pick + np.array([0.0, 0.0, dz])
+                        pre = grasp_pt - cfg.pregrasp_distance * h
+                        grasp = grasp_pt + cfg.approach_overshoot * h
+                        for q_pre in ik_goals(self.kin, *pre, float(yaw), q_ref=q_now):
+                            try:
+                                line = cartesian_line(self.kin, q_pre, grasp, float(yaw), step=0.01)
+                            except PlanningError:
+                                continue
+                            lines_by_dz[dz].append((float(yaw), q_pre, line))
+                    t_ik += time.perf_counter() - t0
+                t1 = time.perf_counter()
+                for yaw, q_pre, line in lines_by_dz[dz]:
+                    any_ik = True
+                    clear = float(np.min(approach_cc.clearance_batch(line)))
+                    score = min(clear, 0.02) - cfg.heading_change_weight * abs(float(wrap_angle(yaw - yaw_now)))
+                    if clear >= approach_cc.config.margin:
+                        candidates.append((score, yaw, q_pre, line))
+                t_check += time.perf_counter() - t1
+                if candidates:
+                    self.info["grasp_height_offset"] = dz
+                    break
+            if candidates:
+                self.info["approach_opening"] = opening
+                break
+        self.info["planning_s"] += t_check
+        self.info["ik_s"] += t_ik
         if not any_ik:
             self._give_up("no_ik", f"no IK solution for a pre-grasp/grasp of {np.round(pick, 4).tolist()}")
             return False
@@ -296,36 +375,52 @@ class PerceivePlanPickPolicy:
         t_plan = time.perf_counter()
         chosen = None
         if transit:
-            transit_cc = self._checker(scene, exclude_target=False, hard_only=False)
+            transit_cc = self._transit_checker(scene, exclude_target=False)
+            q_start = q_now
             if not transit_cc.is_valid(q_now):
-                # Start pose touches the perceived scene (e.g. foliage): plan with the approach model.
-                transit_cc = self._checker(scene, exclude_target=True, hard_only=True)
-                if not transit_cc.is_valid(q_now):
+                # The start pose touches the (inflated) perceived scene: back straight out first.
+                escape = self._escape_line(q_now, transit_cc)
+                if escape is None:
+                    transit_cc = self._transit_checker(scene, exclude_target=True)
+                    escape = self._escape_line(q_now, transit_cc)
+                if escape is None:
                     self.info["planning_s"] += time.perf_counter() - t_plan
                     self._give_up("start_in_collision", "the start pose collides with the perceived scene")
                     return False
+                if len(escape) > 1:
+                    queue.append(_Phase("escape", self._line_plan(escape, 0.08, self.spec.gripper_max_opening,
+                                                                  "escape")))
+                q_start = escape[-1]
             last_error: PlanningError | None = None
-            for _, yaw, q_pre, line in candidates[:4]:
-                try:
-                    self.info["plans"] += 1
-                    path, _ = plan_joint_motion(q_now, [q_pre], transit_cc.is_valid, self.spec.joint_lower,
-                                                self.spec.joint_upper, cfg.planner,
-                                                segment_valid=lambda a, b: transit_cc.segment_valid(
-                                                    a, b, cfg.planner.resolution),
-                                                seed=self._plan_seed + self.info["plans"])
-                except PlanningError as exc:
-                    last_error = exc
-                    continue
-                chosen = (yaw, q_pre, line)
-                queue.append(_Phase("transit", time_parameterize(path, self.spec.joint_velocity, cfg.planner,
-                                                                 gripper=self.spec.gripper_max_opening,
-                                                                 label="transit")))
-                break
+            # The full model first; if the pre-grasp or the path needs it, one without the target
+            # berry itself (the path ends 7 cm in front of it).
+            checkers = [transit_cc]
+            for _, yaw, q_pre, line in candidates[:cfg.transit_candidates]:
+                for k in range(2):
+                    if k == len(checkers):
+                        checkers.append(self._transit_checker(scene, exclude_target=True))
+                    cc = checkers[k]
+                    if not cc.is_valid(q_start):
+                        continue
+                    try:
+                        self.info["plans"] += 1
+                        path, _ = plan_joint_motion(q_start, [q_pre], cc.is_valid, self.spec.joint_lower,
+                                                    self.spec.joint_upper, cfg.planner,
+                                                    segment_valid=lambda a, b, cc=cc: cc.segment_valid(
+                                                        a, b, cfg.planner.resolution),
+                                                    seed=self._plan_seed + self.info["plans"])
+                    except PlanningError as exc:
+                        last_error = exc
+                        continue
+                    chosen = (yaw, q_pre, line)
+                    queue.append(_Phase("transit", time_parameterize(path, self.spec.joint_velocity, cfg.planner,
+                                                                     gripper=opening, label="transit")))
+                    break
+                if chosen is not None:
+                    break
             self.info["planning_s"] += time.perf_counter() - t_plan
             if chosen is None:
-                reason = "no_plan" if last_error is None else last_error.reason
-                reason = reason if reason in REASONS else "no_plan"
-                self._give_up(reason, str(last_error))
+                self._give_up("no_plan", str(last_error))
                 return False
         else:
             _, yaw, q_pre, line = candidates[0]
@@ -337,16 +432,32 @@ class PerceivePlanPickPolicy:
             except PlanningError:
                 corr = np.array([q_now, q_pre])
             self.info["planning_s"] += time.perf_counter() - t0
-            queue.append(_Phase("transit", self._line_plan(corr, 0.08, self.spec.gripper_max_opening, "correct")))
+            queue.append(_Phase("transit", self._line_plan(corr, 0.08, opening, "correct")))
         yaw, q_pre, line = chosen
         h = np.array([math.cos(yaw), math.sin(yaw), 0.0])
         self._target = {"pick": pick.copy(), "yaw": yaw, "heading": h}
         self.info["heading"] = round(yaw, 4)
-        queue += self._grasp_phases(line, yaw, h)
+        self._opening = opening
+        queue += self._grasp_phases(line, yaw, h, opening)
         self._queue = queue
         self._phase = "execute"
         self.info["phase"] = "transit"
         return True
+
+    def _escape_line(self, q_now: np.ndarray, checker: CollisionChecker | CascadeChecker) -> np.ndarray | None:
+        """Joints backing the tool straight out along its heading until the checker is satisfied."""
+        if checker.is_valid(q_now):
+            return np.array([q_now])
+        pose = self.kin.fk(q_now, check_limits=False)
+        back = -np.array([math.cos(pose[5]), math.sin(pose[5]), 0.0])
+        for d in (0.02, 0.04, 0.06, 0.08):
+            try:
+                line = cartesian_line(self.kin, q_now, pose[:3] + d * back, float(pose[5]), step=0.01)
+            except PlanningError:
+                return None
+            if checker.is_valid(line[-1]):
+                return line
+        return None
 
     def _line_plan(self, line: np.ndarray, speed: float, gripper: float, label: str) -> Plan:
         p = np.array([self.kin.fk(q, check_limits=False)[:3] for q in line])
@@ -354,9 +465,8 @@ class PerceivePlanPickPolicy:
         return time_parameterize(line, self.spec.joint_velocity, self.config.planner, gripper=gripper, label=label,
                                  stop_at_waypoints=False, segment_min_time=seg_t)
 
-    def _grasp_phases(self, line: np.ndarray, yaw: float, h: np.ndarray) -> list[_Phase]:
+    def _grasp_phases(self, line: np.ndarray, yaw: float, h: np.ndarray, g_open: float) -> list[_Phase]:
         cfg = self.config
-        g_open = self.spec.gripper_max_opening
         phases = [_Phase("approach", self._line_plan(line, cfg.approach_speed, g_open, "approach"))]
         q_grasp = line[-1]
         hold = Plan(waypoints=np.array([q_grasp, q_grasp]), times=np.array([0.0, cfg.close_time + cfg.close_dwell]),
