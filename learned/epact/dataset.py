@@ -252,13 +252,16 @@ def dataset_info(root: Path | str) -> dict[str, Any]:
     index = DatasetIndex.scan(root)
     lengths = np.array([r.length for r in index.records])
     by_state = Counter(str(r.attrs.get("state", "?")) for r in index.records)
+    len_by_state = {st: float(np.mean([r.length for r in index.records if str(r.attrs.get("state", "?")) == st]))
+                    for st in by_state}
     outcomes = Counter(str(r.attrs.get("outcome", "?")) for r in index.records)
     cams = Counter(f"{c} {h}x{w}" for r in index.records for c, (h, w) in r.frame_hw.items())
     stats = index.stats()
     hz = index.records[0].attrs.get("control_hz")
     return {
         "root": str(index.root), "episodes": len(index.records), "skipped": index.skipped,
-        "episodes_per_state": dict(sorted(by_state.items())), "outcomes": dict(outcomes),
+        "episodes_per_state": dict(sorted(by_state.items())),
+        "mean_length_per_state": dict(sorted(len_by_state.items())), "outcomes": dict(outcomes),
         "cameras": dict(cams), "control_hz": hz,
         "length": {"min": int(lengths.min()), "mean": float(lengths.mean()), "max": int(lengths.max()),
                    "total_steps": int(lengths.sum())},
@@ -269,7 +272,8 @@ def dataset_info(root: Path | str) -> dict[str, Any]:
 def _format_info(info: dict[str, Any]) -> str:
     lines = [f"dataset {info['root']}: {info['episodes']} episodes"
              + (f", {len(info['skipped'])} skipped" if info["skipped"] else "")]
-    lines.append("episodes per state: " + ", ".join(f"{k}: {v}" for k, v in info["episodes_per_state"].items()))
+    lines.append("episodes per state: " + ", ".join(
+        f"{k}: {v} (mean {info['mean_length_per_state'][k]:.0f} steps)" for k, v in info["episodes_per_state"].items()))
     lines.append("outcomes: " + ", ".join(f"{k}: {v}" for k, v in info["outcomes"].items()))
     L = info["length"]
     lines.append(f"length (steps): min {L['min']}, mean {L['mean']:.1f}, max {L['max']}, total {L['total_steps']}"
