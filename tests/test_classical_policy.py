@@ -1,0 +1,122 @@
+"""Classical baseline: the policy's state machine, bad-input endings and picks in the world."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from baselines.perceive_plan_pick.policy import REASONS, PerceivePlanPickPolicy, PickConfig
+from robot.fake import KinematicRobot
+from robot.interface import CameraFrame, Observation, Policy
+from robot.model import DEFAULT_SPEC
+
+from tests.test_classical_perception import RED, _look_at, _render
+
+
+@pytest.fixture(scope="module")
+def policy():
+    return PerceivePlanPickPolicy(DEFAULT_SPEC, PickConfig())
+
+
+def _obs_with(frame: CameraFrame | None, qpos: np.ndarray | None = None) -> Observation:
+    images = {} if frame is None else {"wrist_up": frame}
+    return Observation(qpos=DEFAULT_SPEC.home() if qpos is None else qpos, gripper=0.04, time=0.0, images=images)
+
+
+def _run_until_done(policy, obs: Observation, steps: int = 5) -> list[np.ndarray]:
+    policy.reset()
+    actions = []
+    for _ in range(steps):
+        actions.append(policy.act(obs))
+        if policy.done:
+            break
+    return actions
+
+
+def test_is_a_policy(policy):
+    assert isinstance(policy, Policy)
+    with pytest.raises(ValueError):
+        PickConfig(pregrasp_distance=0)
+
+
+def _check_ended(policy, actions: list[np.ndarray], reason: str, obs: Observation) -> None:
+    assert policy.done
+    assert policy.info["reason"] == reason, policy.info
+    assert reason in REASONS
+    for key in ("perception_s", "ik_s", "planning_s", "execution_s", "replans"):
+        assert key in policy.info
+    a = actions[-1]
+    assert a.shape == (5,) and np.all(np.isfinite(a))
+    np.testing.assert_allclose(a[:4], obs.qpos)  # holds its position
+    again = policy.act(obs)  # stays done and keeps holding
+    np.testing.assert_allclose(again, a)
+
+
+def test_no_ripe_berry_in_view(policy):
+    with KinematicRobot(DEFAULT_SPEC) as robot:  # flat grey frames
+        obs = robot.reset(seed=0)
+    actions = _run_until_done(policy, obs)
+    _check_ended(policy, actions, "no_ripe_berry", obs)
+
+
+def test_empty_or_nan_depth(policy):
+    with KinematicRobot(DEFAULT_SPEC) as robot:
+        obs = robot.reset(seed=0)
+    f = obs.images["wrist_up"]
+    for depth in (np.full(f.depth.shape, np.nan, np.float32), np.zeros(f.depth.shape, np.float32)):
+        bad = _obs_with(CameraFrame(rgb=f.rgb, K=f.K, pose=f.pose, depth=depth), obs.qpos)
+        _check_ended(policy, _run_until_done(policy, bad), "no_depth", bad)
+    no_depth = _obs_with(CameraFrame(rgb=f.rgb, K=f.K, pose=f.pose), obs.qpos)
+    _check_ended(policy, _run_until_done(policy, no_depth), "no_depth", no_depth)
+
+
+def test_missing_camera(policy):
+    obs = _obs_with(None)
+    _check_ended(policy, _run_until_done(policy, obs), "no_camera", obs)
+
+
+def test_target_outside_workspace(policy):
+    berry = np.array([0.9, 0.0, 0.3])  # beyond the arm's 0.645 m reach
+    frame = _render([(tuple(berry), 0.015, RED)], _look_at(np.array([0.62, 0.0, 0.33]), berry))
+    obs = _obs_with(frame)
+    _check_ended(policy, _run_until_done(policy, obs), "target_out_of_workspace", obs)
+
+
+def test_no_ik_solution(policy):
+    berry = np.array([0.09, 0.0, 0.25])  # inside the arm's inner dead zone next to the column
+    frame = _render([(tuple(berry), 0.015, RED)], _look_at(np.array([0.09, -0.25, 0.28]), berry))
+    obs = _obs_with(frame)
+    _check_ended(policy, _run_until_done(policy, obs), "no_ik", obs)
+
+
+def test_no_exception_escapes(policy, monkeypatch):
+    with KinematicRobot(DEFAULT_SPEC) as robot:
+        obs = robot.reset(seed=0)
+
+    def boom(*_a, **_k):
+        raise RuntimeError("simulated failure")
+
+    monkeypatch.setattr(policy, "_perceive_and_plan", boom)
+    _check_ended(policy, _run_until_done(policy, obs), "internal_error", obs)
+    assert "simulated failure" in policy.info["detail"]
+
+
+# ---- in the simulated world ------------------------------------------------------------------
+sim_world = pytest.importorskip("sim.world")
+
+
+@pytest.mark.parametrize("seed", [1000, 1001, 1002])
+def test_state0_picked(seed):
+    from baselines.perceive_plan_pick.evaluate import EvalConfig, run_episode
+    from sim.config import SimConfig
+
+    world = sim_world.StrawberryWorld(SimConfig())
+    try:
+        pol = PerceivePlanPickPolicy(world.spec, PickConfig(control_hz=world.control_hz))
+        rec = run_episode(world, pol, state=0, seed=seed, cfg=EvalConfig(states=(0,), trials=1, seed_base=seed))
+    finally:
+        world.close()
+    assert rec["category"] == "success", rec
+    assert rec["judge"]["detached"] == [0] or rec["judge"]["detached"] == (0,)
+    info = rec["policy"]
+    assert info["planning_s"] > 0 and info["perception_s"] > 0 and info["execution_s"] > 0
