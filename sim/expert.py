@@ -36,10 +36,11 @@ class ExpertConfig:
 
     pregrasp_distance: tuple[float, float] = (0.06, 0.09)
     approach_overshoot: float = 0.004  # push the stub this far past the tool point
-    clearance: float = 0.018  # wanted gap between the tool's path and other berries
+    clearance: float = 0.008  # gap between the tool and other berries beyond which more does not matter
     heading_span_deg: float = 88.0  # headings tried on each side of the base-to-target ray
     heading_samples: int = 45
     approach_openings: tuple[float, ...] = (0.026, 0.019, 0.013)  # jaw gaps tried (the stub is ~6 mm)
+    grasp_heights: tuple[float, ...] = (0.0, -0.005, 0.005)  # offsets from the picking point along the stub
     move_speed: tuple[float, float] = (0.12, 0.17)  # m/s of the tool in free moves
     approach_speed: tuple[float, float] = (0.05, 0.08)
     close_time: tuple[float, float] = (0.45, 0.7)
@@ -230,12 +231,13 @@ class ScriptedExpert:
         d_pre = float(self.rng.uniform(*cfg.pregrasp_distance))
         span = math.radians(cfg.heading_span_deg)
         caps = self._obstacles()
-        candidates = []  # (yaw, opening, clearance)
-        for yaw in ray + np.linspace(-span, span, cfg.heading_samples):
-            for opening in cfg.approach_openings:
-                clear = self._approach_clearance(pick, float(yaw), d_pre, opening, caps)
-                if clear is not None:
-                    candidates.append((float(yaw), float(opening), clear))
+        candidates = []  # (yaw, opening, clearance, grasp height offset)
+        for dz in cfg.grasp_heights:
+            for yaw in ray + np.linspace(-span, span, cfg.heading_samples):
+                for opening in cfg.approach_openings:
+                    clear = self._approach_clearance(pick + [0.0, 0.0, dz], float(yaw), d_pre, opening, caps)
+                    if clear is not None:
+                        candidates.append((float(yaw), float(opening), clear, float(dz)))
         if not candidates:
             self.phase = "hold"
             self.info["reason"] = "no reachable approach heading"
@@ -246,13 +248,15 @@ class ScriptedExpert:
         clear = np.array([min(c[2], cfg.clearance) for c in candidates])
         clear = np.where(clear < 0.0, 3.0 * clear, clear)  # pushing through something costs extra
         # Prefer clear approaches, then wide jaws (forgiving), then little rotation, as people do.
+        dzs = np.array([c[3] for c in candidates])
         score = (clear / cfg.choice_temperature + 60.0 * (openings - max(cfg.approach_openings))
-                 - 0.8 * np.abs(wrap_angle(yaws - yaw0)))
+                 - 0.8 * np.abs(wrap_angle(yaws - yaw0)) - 200.0 * np.abs(dzs))
         prob = np.exp(score - score.max())
         prob /= prob.sum()
         k = int(self.rng.choice(len(yaws), p=prob))
-        yaw, opening = float(yaws[k]), float(openings[k])
+        yaw, opening, dz = float(yaws[k]), float(openings[k]), float(dzs[k])
         h = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+        pick = pick + np.array([0.0, 0.0, dz])
 
         noise = lambda: self.rng.normal(0.0, cfg.waypoint_noise, 3) * np.array([1, 1, 0.5])  # noqa: E731
         pre = pick - d_pre * h + noise()
@@ -272,7 +276,7 @@ class ScriptedExpert:
             if best is None or c > best[0] + 1e-4:
                 best = (c, via)
         waypoints = [back, pre] if best is None else [back, best[1], pre]
-        self.info.update({"heading": yaw, "opening": opening, "clearance": float(candidates[k][2]),
+        self.info.update({"heading": yaw, "opening": opening, "grasp_dz": dz, "clearance": float(candidates[k][2]),
                           "transit_clearance": None if best is None else float(best[0]),
                           "pregrasp_distance": d_pre, "pushed": bool(candidates[k][2] < 0.0)})
         speed = float(self.rng.uniform(*cfg.move_speed))
@@ -283,7 +287,7 @@ class ScriptedExpert:
         def live_grasp() -> np.ndarray:
             # Track the picking point while approaching: a pushed stem swings.
             b = self.priv.berries()[self.priv.target_index]
-            return np.asarray(b.picking_point, dtype=float) + cfg.approach_overshoot * h
+            return np.asarray(b.picking_point, dtype=float) + cfg.approach_overshoot * h + [0.0, 0.0, dz]
 
         segs: list[Segment] = [Segment("grip", grip=opening, duration=0.3)]
         prev = p0
