@@ -2,7 +2,8 @@
 
     python bench/sim_speed.py [--steps 150] [--state 3]
 
-Prints a table; the goal is >= 30 steps/s (real time at 30 Hz) on one core with both cameras at
+Prints a table (wall-clock rate, and the rate per CPU second of this single-threaded process,
+which is what one core delivers even when other jobs share the machine); the goal is >= 30 steps/s (real time at 30 Hz) on one core with both cameras at
 the default resolution. Each row runs a fresh world on the same (state, seed) with a slow
 scripted sweep of the arm in front of the cluster; observe() renders every step when cameras
 are on.
@@ -22,17 +23,18 @@ from sim.config import SimConfig
 from sim.world import StrawberryWorld
 
 
-def measure(cfg: SimConfig, state: int, seed: int, steps: int) -> float:
+def measure(cfg: SimConfig, state: int, seed: int, steps: int) -> tuple[float, float]:
+    """(steps per wall-clock second, steps per CPU second of this process)."""
     with StrawberryWorld(cfg) as w:
         obs = w.reset(seed=seed, state=state)
         q0 = obs.qpos.copy()
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         for k in range(steps):
             q = q0 + np.array([0.08, -0.08, 0.01, 0.0]) * np.sin(2 * np.pi * k / steps)
             w.act(np.append(q, 0.03))
             if cfg.cameras:
                 w.observe()
-        return steps / (time.perf_counter() - t0)
+        return steps / (time.perf_counter() - t0), steps / (time.process_time() - c0)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -49,10 +51,10 @@ def main(argv: list[str] | None = None) -> int:
     ]
     print(f"state {args.state}, seed {args.seed}, {args.steps} control steps at {default.control_hz:g} Hz "
           f"({default.substeps} physics steps each)")
-    print(f"{'configuration':<28} {'steps/s':>9} {'x real time':>12}")
+    print(f"{'configuration':<28} {'steps/s (wall)':>15} {'steps/s (CPU)':>14} {'x real time (CPU)':>18}")
     for name, cfg in rows:
-        rate = measure(cfg, args.state, args.seed, args.steps)
-        print(f"{name:<28} {rate:>9.1f} {rate / cfg.control_hz:>12.2f}")
+        wall, cpu = measure(cfg, args.state, args.seed, args.steps)
+        print(f"{name:<28} {wall:>15.1f} {cpu:>14.1f} {cpu / cfg.control_hz:>18.2f}")
     return 0
 
 

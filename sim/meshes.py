@@ -143,3 +143,20 @@ def merge(*meshes: Mesh) -> Mesh:
         norms += n
         idx += [base + k for k in i]
     return verts, idx, norms
+
+
+def prism_mesh(radius: float, length: float, sides: int = 6) -> Mesh:
+    """A low-poly open prism along local -z from 0 to -length (a stem segment; no end caps)."""
+    verts: list[list[float]] = []
+    norms: list[list[float]] = []
+    idx: list[int] = []
+    for s in range(sides):
+        a = 2.0 * math.pi * s / sides
+        c, si = math.cos(a), math.sin(a)
+        for z in (0.0, -length):
+            verts.append([radius * c, radius * si, z])
+            norms.append([c, si, 0.0])
+    for s in range(sides):
+        a0, a1 = 2 * s, 2 * ((s + 1) % sides)
+        idx += [a0, a0 + 1, a1 + 1, a0, a1 + 1, a1]
+    return verts, idx, norms

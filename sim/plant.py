@@ -164,8 +164,9 @@ class PlantBuilder:
 
         last = -1
         for k, (L, R) in enumerate(zip(lengths, rots)):
-            vis = p.createVisualShape(p.GEOM_CAPSULE, radius=radius, length=L, rgbaColor=color,
-                                      visualFramePosition=[0, 0, -L / 2])
+            # low-poly prism visuals: PyBullet's tessellated capsules cost the tiny renderer far more
+            pv, pi, pn = meshes.prism_mesh(radius, L + radius)
+            vis = p.createVisualShape(p.GEOM_MESH, vertices=pv, indices=pi, normals=pn, rgbaColor=color)
             col = (p.createCollisionShape(p.GEOM_CAPSULE, radius=radius, height=max(L - 2 * radius, 1e-4),
                                           collisionFramePosition=[0, 0, -L / 2]) if physical else -1)
             pos = [0.0, 0.0, 0.0] if k == 0 else [0.0, 0.0, -float(lengths[k - 1])]
@@ -212,8 +213,9 @@ class PlantBuilder:
             collisionFramePositions=[[0, 0, -0.08 * H], [0, 0, -0.42 * H]])  # top at the calyx
         cv, ci, cn = meshes.calyx_mesh(0.95 * R)
         calyx_vis = p.createVisualShape(p.GEOM_MESH, vertices=cv, indices=ci, normals=cn, rgbaColor=CALYX_COLOR)
-        stub_vis = p.createVisualShape(p.GEOM_CAPSULE, radius=STUB_RADIUS, length=STUB_LENGTH, rgbaColor=STEM_COLOR,
-                                       visualFramePosition=[0, 0, STUB_LENGTH / 2])
+        sv, si, sn = meshes.prism_mesh(STUB_RADIUS, STUB_LENGTH)
+        stub_vis = p.createVisualShape(p.GEOM_MESH, vertices=sv, indices=si, normals=sn, rgbaColor=STEM_COLOR,
+                                       visualFramePosition=[0, 0, STUB_LENGTH])
         stub_col = p.createCollisionShape(p.GEOM_CAPSULE, radius=STUB_RADIUS,
                                           height=STUB_LENGTH - 2 * STUB_RADIUS,
                                           collisionFramePosition=[0, 0, STUB_LENGTH / 2])
