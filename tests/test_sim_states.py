@@ -59,11 +59,11 @@ def test_state_builds_with_target_rule(world, state):
 
 # Measured on seeds 0-7 (visible share of the target's fruit, share of a 5 mm disc around its
 # picking point that nothing hides), wrist-up camera at the initial pose:
-#   state 0: 0.94-0.98 / 0.78-0.88   state 1: 0.00-0.17 / 0.14-0.71   state 2: 0.96-0.98 / 0.81-0.92
-#   state 3: 0.80-0.97 / 0.11-0.47   state 4: 0.53-0.87 / 0.00        state 5: 0.93-0.96 / 0.81-0.93
+#   state 0: 0.98-1.00 / 1.00        state 1: 0.00-0.17 / 0.14-1.00   state 2: 0.98-1.00 / 0.94-1.00
+#   state 3: 0.86-1.00 / 0.50-0.69   state 4: 0.53-0.87 / 0.00        state 5: 0.93-0.99 / 1.00
 VISIBILITY = {  # state: (min fruit visible, max fruit visible, max picking-point visibility)
-    0: (0.85, 1.0, 1.0), 1: (0.0, 0.35, 1.0), 2: (0.8, 1.0, 1.0), 3: (0.6, 1.0, 0.6), 4: (0.4, 0.95, 0.15),
-    5: (0.8, 1.0, 1.0),
+    0: (0.9, 1.0, 1.0), 1: (0.0, 0.35, 1.0), 2: (0.85, 1.0, 1.0), 3: (0.7, 1.0, 0.8), 4: (0.4, 0.95, 0.15),
+    5: (0.85, 1.0, 1.0),
 }
 
 
@@ -78,7 +78,7 @@ def test_target_occlusion_from_wrist_up(world, state):
         assert lo <= vis <= hi, f"state {state} seed {seed}: target visible share {vis:.2f}"
         assert ppv <= pp_hi, f"state {state} seed {seed}: picking point visibility {ppv:.2f}"
         if state == 0:
-            assert ppv >= 0.6
+            assert ppv >= 0.9
         masks = pv.segmentation("wrist_up")
         assert masks["arm"].any() and masks["stems"].any()
         assert masks[f"berry_{pv.target_index}"].sum() > 0 or state == 1
