@@ -213,4 +213,4 @@ def test_time_parameterisation_limits_and_validation(kin):
     with pytest.raises(ValueError):
         time_parameterize(np.zeros((3, 3)), spec.joint_velocity)
     with pytest.raises(ValueError):
-        CollisionConfig(margin=-1)
+        CollisionConfig(margin=-0.1)

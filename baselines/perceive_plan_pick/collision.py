@@ -43,7 +43,8 @@ _NEAR_LINK1 = ("hand", "quill")
 class CollisionConfig:
     """Parameters of the collision model.
 
-    ``margin``: clearance (m) required beyond every sphere's radius. ``voxel_size``: edge of
+    ``margin``: clearance (m) required beyond every sphere's radius (a negative value
+    tolerates that much penetration, e.g. brushing fruit that hangs on compliant stems). ``voxel_size``: edge of
     the occupancy voxels (m). ``cell``: target half-size (m) of the cells that the sphere
     covering cuts boxes into (clamped per shape; smaller means tighter and more spheres).
     ``floor_z``: height of the table plane (m) below which nothing may go.
@@ -59,8 +60,8 @@ class CollisionConfig:
     self_collision: bool = True
 
     def __post_init__(self) -> None:
-        if self.margin < 0:
-            raise ValueError(f"margin must be >= 0, got {self.margin}")
+        if not -0.02 <= self.margin <= 0.05:  # negative: tolerated penetration (compliant fruit)
+            raise ValueError(f"margin must lie in [-0.02, 0.05] m, got {self.margin}")
         if self.voxel_size <= 0:
             raise ValueError(f"voxel_size must be positive, got {self.voxel_size}")
         if not (0 < self.cell_min <= self.cell_max and 0 < self.hand_cell_min <= self.hand_cell_max):

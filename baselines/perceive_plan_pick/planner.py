@@ -53,7 +53,7 @@ class PlannerConfig:
     simplify: bool = True
     simplify_time_s: float = 0.1
     resolution: float = 0.01
-    range: float = 0.0  # planner step size in joint space; 0 = OMPL's default
+    range: float = 0.6  # planner step size in joint space (rad or m); 0 = OMPL's default
     velocity_scale: float = 0.7
     accel_scale: float = 3.0
     seed: int = 0

@@ -57,17 +57,19 @@ class PickConfig:
     camera: str = WRIST_UP
     control_hz: float = 30.0
     pregrasp_distance: float = 0.07
-    approach_overshoot: float = 0.004
+    approach_overshoot: float = 0.012  # the stub ends this deep past the tool point (tolerates a push)
     heading_span_deg: float = 50.0
-    heading_samples: int = 15
+    heading_samples: int = 11
     heading_change_weight: float = 0.004  # m of clearance worth one radian of heading change
     grasp_height_offsets: tuple[float, ...] = (0.0, 0.004, 0.008)  # up the stub above the picking point
     approach_openings: tuple[float, ...] = (0.04, 0.03, 0.022)  # gripper openings tried, widest first
     target_axis_gate: float = 0.03  # the arm starts facing the target: a ripe berry farther off the
     # wrist-up optical axis than this is not the target (it is hidden), so the attempt ends
     target_region_radius: float = 0.022  # points this close to the picking point are the target's own
-    approach_margin: float = 0.002  # clearance wanted on the final approach (m)
+    approach_margins: tuple[float, ...] = (0.002, -0.004)  # final approach clearance to other fruit (m),
+    # tried in order; negative = tolerated contact with fruit hanging on compliant stems
     approach_hand_cell: float = 0.003  # finer sphere covering of the hand for the approach check
+    soft_clearance_weight: float = 1.0  # prefer headings that keep the hand off leaves and stems
     approach_speed: float = 0.06
     close_time: float = 0.6
     close_dwell: float = 0.15
@@ -77,6 +79,7 @@ class PickConfig:
     retreat_distance: float = 0.06
     retreat_time: float = 0.6
     transit_candidates: int = 3  # best approach candidates tried by the transit planner
+    via_backoffs: tuple[float, ...] = (0.03, 0.06)  # via points behind the pre-grasp tried before OMPL
     replan_distance: float = 0.006  # re-plan the approach if the target moved more than this
     max_replans: int = 2
     settle_tolerance: float = 0.01  # rad / m: joints this close to a plan's end count as there
@@ -123,6 +126,7 @@ class PerceivePlanPickPolicy:
         self._episode = 0
         import open3d  # noqa: F401  (warm the imports so they do not count as perception time)
         import scipy.ndimage  # noqa: F401
+        import scipy.spatial  # noqa: F401
         self.reset()
 
     # ---- Policy ------------------------------------------------------------------------------
@@ -316,7 +320,10 @@ class PerceivePlanPickPolicy:
             return False
         t_model = time.perf_counter()
         approach_cc = self._checker(scene, exclude_target=True, hard_only=cfg.soft_obstacles,
-                                    margin=cfg.approach_margin, exact=True)
+                                    margin=cfg.approach_margins[0], exact=True)
+        # Foliage clearance only scores headings (brushing a leaf or stem is allowed).
+        soft_cc = (self._checker(scene, exclude_target=True, hard_only=False, margin=0.0, exact=True)
+                   if cfg.soft_obstacles and cfg.soft_clearance_weight > 0 else None)
         self.info["planning_s"] += time.perf_counter() - t_model
         yaw_now = float(self.kin.fk(q_now, check_limits=False)[5])
         ray = math.atan2(pick[1], pick[0])
@@ -327,40 +334,55 @@ class PerceivePlanPickPolicy:
         t_ik = 0.0
         t_check = 0.0
         lines_by_dz: dict[float, list[tuple[float, np.ndarray, np.ndarray]]] = {}
+        clear_cache: dict[tuple[float, float, int], float] = {}
         opening = self.spec.gripper_max_opening
-        # Preference cascade: the widest opening, then the lowest grasp on the stub; all headings
-        # are scored at each level and the first level with a free approach wins.
-        for opening in cfg.approach_openings:
-            approach_cc.set_gripper(opening)
-            for dz in cfg.grasp_height_offsets:
-                if dz not in lines_by_dz:
-                    t0 = time.perf_counter()
-                    lines_by_dz[dz] = []
-                    for yaw in yaws:
-                        h = np.array([math.cos(yaw), math.sin(yaw), 0.0])
-                        grasp_pt = pick + np.array([0.0, 0.0, dz])
-                        pre = grasp_pt - cfg.pregrasp_distance * h
-                        grasp = grasp_pt + cfg.approach_overshoot * h
-                        for q_pre in ik_goals(self.kin, *pre, float(yaw), q_ref=q_now):
-                            try:
-                                line = cartesian_line(self.kin, q_pre, grasp, float(yaw), step=0.01)
-                            except PlanningError:
-                                continue
-                            lines_by_dz[dz].append((float(yaw), q_pre, line))
-                    t_ik += time.perf_counter() - t0
-                t1 = time.perf_counter()
-                for yaw, q_pre, line in lines_by_dz[dz]:
-                    any_ik = True
-                    clear = float(np.min(approach_cc.clearance_batch(line)))
-                    score = min(clear, 0.02) - cfg.heading_change_weight * abs(float(wrap_angle(yaw - yaw_now)))
-                    if clear >= approach_cc.config.margin:
+        # Preference cascade: clear of other fruit if possible, else tolerating slight contact;
+        # then the widest opening, then the lowest grasp on the stub. All headings are scored
+        # at each level and the first level with a feasible approach wins.
+        for margin in cfg.approach_margins:
+            for opening in cfg.approach_openings:
+                approach_cc.set_gripper(opening)
+                if soft_cc is not None:
+                    soft_cc.set_gripper(opening)
+                for dz in cfg.grasp_height_offsets:
+                    if dz not in lines_by_dz:
+                        t0 = time.perf_counter()
+                        lines_by_dz[dz] = []
+                        for yaw in yaws:
+                            h = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+                            grasp_pt = pick + np.array([0.0, 0.0, dz])
+                            pre = grasp_pt - cfg.pregrasp_distance * h
+                            grasp = grasp_pt + cfg.approach_overshoot * h
+                            for q_pre in ik_goals(self.kin, *pre, float(yaw), q_ref=q_now):
+                                try:
+                                    line = cartesian_line(self.kin, q_pre, grasp, float(yaw), step=0.01)
+                                except PlanningError:
+                                    continue
+                                lines_by_dz[dz].append((float(yaw), q_pre, line))
+                        t_ik += time.perf_counter() - t0
+                    t1 = time.perf_counter()
+                    for k, (yaw, q_pre, line) in enumerate(lines_by_dz[dz]):
+                        any_ik = True
+                        key = (opening, dz, k)
+                        if key not in clear_cache:  # clearances do not depend on the margin level
+                            clear_cache[key] = float(np.min(approach_cc.clearance_batch(line)))
+                        clear = clear_cache[key]
+                        if clear < margin:
+                            continue
+                        score = min(clear, 0.02) - cfg.heading_change_weight * abs(float(wrap_angle(yaw - yaw_now)))
+                        if soft_cc is not None:
+                            soft = float(np.min(soft_cc.clearance_batch(line)))
+                            score += cfg.soft_clearance_weight * min(max(soft, -0.02), 0.01)
                         candidates.append((score, yaw, q_pre, line))
-                t_check += time.perf_counter() - t1
+                    t_check += time.perf_counter() - t1
+                    if candidates:
+                        self.info["grasp_height_offset"] = dz
+                        break
                 if candidates:
-                    self.info["grasp_height_offset"] = dz
+                    self.info["approach_opening"] = opening
                     break
             if candidates:
-                self.info["approach_opening"] = opening
+                self.info["approach_margin"] = margin
                 break
         self.info["planning_s"] += t_check
         self.info["ik_s"] += t_ik
@@ -402,16 +424,18 @@ class PerceivePlanPickPolicy:
                     cc = checkers[k]
                     if not cc.is_valid(q_start):
                         continue
-                    try:
-                        self.info["plans"] += 1
-                        path, _ = plan_joint_motion(q_start, [q_pre], cc.is_valid, self.spec.joint_lower,
-                                                    self.spec.joint_upper, cfg.planner,
-                                                    segment_valid=lambda a, b, cc=cc: cc.segment_valid(
-                                                        a, b, cfg.planner.resolution),
-                                                    seed=self._plan_seed + self.info["plans"])
-                    except PlanningError as exc:
-                        last_error = exc
-                        continue
+                    path = self._via_path(q_start, q_pre, yaw, cc)
+                    if path is None:
+                        try:
+                            self.info["plans"] += 1
+                            path, _ = plan_joint_motion(q_start, [q_pre], cc.is_valid, self.spec.joint_lower,
+                                                        self.spec.joint_upper, cfg.planner,
+                                                        segment_valid=lambda a, b, cc=cc: cc.segment_valid(
+                                                            a, b, cfg.planner.resolution),
+                                                        seed=self._plan_seed + self.info["plans"])
+                        except PlanningError as exc:
+                            last_error = exc
+                            continue
                     chosen = (yaw, q_pre, line)
                     queue.append(_Phase("transit", time_parameterize(path, self.spec.joint_velocity, cfg.planner,
                                                                      gripper=opening, label="transit")))
@@ -443,6 +467,28 @@ class PerceivePlanPickPolicy:
         self._phase = "execute"
         self.info["phase"] = "transit"
         return True
+
+    def _via_path(self, q_start: np.ndarray, q_pre: np.ndarray, yaw: float,
+                  cc: CascadeChecker) -> np.ndarray | None:
+        """Cheap paths before sampling: direct, or through a point backed off behind the pre-grasp.
+
+        Most transits are short moves in front of the plant; backing off along the approach
+        heading first (as a person does) clears the fruit in front without a search.
+        """
+        step = self.config.planner.resolution
+        if cc.segment_valid(q_start, q_pre, step):
+            return np.array([q_start, q_pre])
+        p_pre = self.kin.fk(q_pre, check_limits=False)[:3]
+        p_start = self.kin.fk(q_start, check_limits=False)[:3]
+        h = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+        for back in self.config.via_backoffs:
+            via_p = p_pre - back * h
+            for z in (p_pre[2], p_start[2]):
+                sols = ik_goals(self.kin, via_p[0], via_p[1], z, yaw, q_ref=q_pre)
+                for q_via in sols[:2]:
+                    if cc.segment_valid(q_start, q_via, step) and cc.segment_valid(q_via, q_pre, step):
+                        return np.array([q_start, q_via, q_pre])
+        return None
 
     def _escape_line(self, q_now: np.ndarray, checker: CollisionChecker | CascadeChecker) -> np.ndarray | None:
         """Joints backing the tool straight out along its heading until the checker is satisfied."""
