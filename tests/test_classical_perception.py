@@ -5,8 +5,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from baselines.perceive_plan_pick.perception import (PerceptionConfig, PerceptionError, colour_masks, fit_sphere,
-                                                     occlusion_metrics, perceive, select_target, split_instances)
+from baselines.perceive_plan_pick.perception import (
+    PerceptionConfig,
+    PerceptionError,
+    colour_masks,
+    fit_sphere,
+    occlusion_metrics,
+    perceive,
+    select_target,
+    split_instances,
+)
 from robot.interface import CameraFrame
 from robot.model import DEFAULT_SPEC
 

@@ -5,10 +5,21 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from baselines.perceive_plan_pick.collision import (ArmSpheres, CollisionChecker, CollisionConfig,
-                                                    SphereObstacle, VoxelObstacles)
-from baselines.perceive_plan_pick.planner import (PlannerConfig, PlanningError, cartesian_line, ik_goals,
-                                                  plan_joint_motion, time_parameterize)
+from baselines.perceive_plan_pick.collision import (
+    ArmSpheres,
+    CollisionChecker,
+    CollisionConfig,
+    SphereObstacle,
+    VoxelObstacles,
+)
+from baselines.perceive_plan_pick.planner import (
+    PlannerConfig,
+    PlanningError,
+    cartesian_line,
+    ik_goals,
+    plan_joint_motion,
+    time_parameterize,
+)
 from robot.model import URDF_PATH
 
 # A wall between the start and the goal: the arm must go around it.
@@ -131,7 +142,7 @@ def test_planned_path_around_wall_is_collision_free_when_replayed(arm, wall_chec
     goals = ik_goals(kin, 0.45, 0.16, 0.25, 0.0)
     assert wall_checker.is_valid(start)
     assert not wall_checker.segment_valid(start, goals[0])  # the direct move would hit the wall
-    path, t = plan_joint_motion(start, goals, wall_checker.is_valid, spec.joint_lower, spec.joint_upper,
+    path, _ = plan_joint_motion(start, goals, wall_checker.is_valid, spec.joint_lower, spec.joint_upper,
                                 PlannerConfig(seed=3), segment_valid=lambda a, b: wall_checker.segment_valid(a, b))
     assert len(path) >= 3
     plan = time_parameterize(path, spec.joint_velocity)

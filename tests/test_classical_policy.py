@@ -9,7 +9,6 @@ from baselines.perceive_plan_pick.policy import REASONS, PerceivePlanPickPolicy,
 from robot.fake import KinematicRobot
 from robot.interface import CameraFrame, Observation, Policy
 from robot.model import DEFAULT_SPEC
-
 from tests.test_classical_perception import RED, _look_at, _render
 
 

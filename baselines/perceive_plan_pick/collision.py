@@ -4,12 +4,16 @@ Why this design (and not PyBullet ``getClosestPoints`` in a DIRECT client): the 
 is a cloud of thousands of points; as boxes in PyBullet, one validity query of the whole arm
 costs hundreds of microseconds and grows with the cloud. Here the cloud is voxelised once into
 an occupancy grid whose Euclidean distance transform (EDT, a voxblox-style ESDF) turns every
-query into a table look-up: one Pinocchio forward-kinematics pass places about 80 spheres that
+query into a table look-up: one forward-kinematics pass places about 100 spheres that
 conservatively cover the arm's URDF collision geometry, and a state is valid when each sphere
 keeps ``radius + margin`` from the nearest occupied voxel, from analytic obstacles (fitted
 berry spheres, the floor) and from the arm's own column and upper links. One query takes tens
 of microseconds, independent of the cloud size. A test replays planned paths densely in
 PyBullet against the true geometry to check that the approximation is conservative.
+Where millimetres matter (the final approach), :class:`PointObstacles` gives exact distances
+through a k-d tree, and :class:`CascadeChecker` asks the exact model only where the fast one
+is in doubt. The forward kinematics of the sphere centres is a closed-form pass over the
+URDF's joint chain (all rotations about z), checked against Pinocchio in the tests.
 
 The sphere covering is derived from the URDF itself (Pinocchio's collision geometry model):
 every box and cylinder is cut into cells and each cell is covered by its circumscribed sphere.
@@ -160,7 +164,7 @@ class ArmSpheres:
                   self.radii.min(), self.radii.max())
 
     def __len__(self) -> int:
-        return int(len(self.radii))
+        return len(self.radii)
 
     def full_q(self, q: np.ndarray, gripper: float) -> np.ndarray:
         """The full URDF configuration (arm joints plus both finger joints)."""
@@ -324,7 +328,7 @@ class VoxelObstacles:
         if voxel_size <= 0:
             raise ValueError(f"voxel_size must be positive, got {voxel_size}")
         self.voxel_size = float(voxel_size)
-        self.n_points = int(len(pts))
+        self.n_points = len(pts)
         if len(pts) == 0:
             self.origin = np.zeros(3)
             self.shape = (0, 0, 0)
@@ -365,7 +369,7 @@ class PointObstacles:
         self.max_distance = float(max_distance)  # farther distances are reported as +inf
         pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         pts = pts[np.all(np.isfinite(pts), axis=1)]
-        self.n_points = int(len(pts))
+        self.n_points = len(pts)
         self._tree = cKDTree(pts) if len(pts) else None
 
     def distance(self, p: np.ndarray) -> np.ndarray:
@@ -548,7 +552,7 @@ class CollisionChecker:
         """Check a straight joint-space segment at joint steps of at most ``step`` (rad or m)."""
         q0 = np.asarray(q0, dtype=np.float64)
         q1 = np.asarray(q1, dtype=np.float64)
-        n = max(1, int(math.ceil(float(np.max(np.abs(q1 - q0))) / step)))
+        n = max(1, math.ceil(float(np.max(np.abs(q1 - q0))) / step))
         Q = q0 + (q1 - q0) * (np.arange(n + 1) / n)[:, None]
         for k in range(0, n + 1, 64):  # chunks bound memory and stop early on a hit
             if not self.valid_batch(Q[k:k + 64]).all():
@@ -593,7 +597,7 @@ class CascadeChecker:
     def segment_valid(self, q0: np.ndarray, q1: np.ndarray, step: float = 0.01) -> bool:
         q0 = np.asarray(q0, dtype=np.float64)
         q1 = np.asarray(q1, dtype=np.float64)
-        n = max(1, int(math.ceil(float(np.max(np.abs(q1 - q0))) / step)))
+        n = max(1, math.ceil(float(np.max(np.abs(q1 - q0))) / step))
         Q = q0 + (q1 - q0) * (np.arange(n + 1) / n)[:, None]
         for k in range(0, n + 1, 64):
             if not self.valid_batch(Q[k:k + 64]).all():

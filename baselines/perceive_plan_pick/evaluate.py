@@ -60,7 +60,7 @@ def run_episode(world: Any, policy: Any, state: int, seed: int, cfg: EvalConfig)
     obs = world.reset(seed=seed, state=state)
     policy.reset()
     steps = 0
-    grace = int(round(cfg.grace_s * world.control_hz))
+    grace = round(cfg.grace_s * world.control_hz)
     while not world.done and steps < cfg.max_steps:
         world.act(policy.act(obs))
         obs = world.observe()
@@ -105,7 +105,7 @@ class _Runner:
         state, seed = job
         try:
             return run_episode(self.world, self.policy, state, seed, self.cfg)
-        except Exception as exc:  # noqa: BLE001 (a crashed episode is recorded, the run goes on)
+        except Exception as exc:
             log.exception("episode state %d seed %d crashed", state, seed)
             return {"state": state, "seed": seed, "category": "error", "error": f"{type(exc).__name__}: {exc}",
                     "judge": {"time_s": None}, "policy": {}, "steps": 0, "wall_s": 0.0}
@@ -136,10 +136,15 @@ def summarise(records: list[dict[str, Any]], states: tuple[int, ...]) -> dict[st
         timings = {key: _median([r["policy"].get(key) for r in rs]) for key in
                    ("perception_s", "ik_s", "planning_s", "execution_s")}
         cycle = _median([r["judge"]["time_s"] for r in rs if r["category"] == "success"])
+        why: dict[str, int] = {}  # the judge's own words for the failures it judged
+        for r in rs:
+            if r["category"] not in ("success",) and not r["category"].startswith("gave_up"):
+                reason = str(r["judge"].get("reason", r["category"]))
+                why[reason] = why.get(reason, 0) + 1
         lo, hi = wilson(k, n)
         out[str(s)] = {"trials": n, "successes": k, "rate": (k / n if n else 0.0), "ci95": [lo, hi],
-                       "failures": dict(sorted(fails.items())), "median_timings_s": timings,
-                       "median_cycle_time_s": cycle}
+                       "failures": dict(sorted(fails.items())), "judge_reasons": dict(sorted(why.items())),
+                       "median_timings_s": timings, "median_cycle_time_s": cycle}
     return out
 
 

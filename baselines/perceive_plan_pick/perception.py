@@ -23,8 +23,8 @@ from __future__ import annotations
 import logging
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 
@@ -148,7 +148,7 @@ def colour_masks(rgb: np.ndarray, config: PerceptionConfig = PerceptionConfig())
     hsv = cv2.cvtColor(blur, cv2.COLOR_RGB2HSV)
     lab = cv2.cvtColor(blur, cv2.COLOR_RGB2LAB)
     h, s, v = hsv[..., 0].astype(int), hsv[..., 1].astype(int), hsv[..., 2].astype(int)
-    a, b = lab[..., 1].astype(int), lab[..., 2].astype(int)
+    a = lab[..., 1].astype(int)
     c = config
     red_hue = (h <= c.ripe_hue_max) | (h >= 180 - c.ripe_hue_max)
     ripe = red_hue & (s >= c.ripe_s_min) & (v >= c.ripe_v_min) & (a >= c.ripe_a_min)
@@ -159,7 +159,6 @@ def colour_masks(rgb: np.ndarray, config: PerceptionConfig = PerceptionConfig())
     kernel = np.ones((3, 3), np.uint8)
     ripe = cv2.morphologyEx(ripe.astype(np.uint8), cv2.MORPH_OPEN, kernel).astype(bool)
     pale = cv2.morphologyEx(pale.astype(np.uint8), cv2.MORPH_OPEN, kernel).astype(bool)
-    del b
     return {"ripe": ripe, "unripe": pale, "green": green}
 
 
@@ -419,7 +418,7 @@ def occlusion_metrics(scene: SceneEstimate, frame: CameraFrame, neighbour_radius
     pp = inv[:3, :3] @ t.picking_point + inv[:3, 3]
     u = K[0, 0] * pp[0] / pp[2] + K[0, 2]
     v = K[1, 1] * pp[1] / pp[2] + K[1, 2]
-    w = max(2, int(round(r_px)))
+    w = max(2, round(r_px))
     u0, u1 = int(max(0, u - w)), int(min(frame.width, u + w + 1))
     v0, v1 = int(max(0, v - w)), int(min(frame.height, v + w + 1))
     win = scene.green_mask[v0:v1, u0:u1]

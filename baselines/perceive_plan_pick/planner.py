@@ -11,8 +11,8 @@ from __future__ import annotations
 import logging
 import math
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Callable, Sequence
 
 import numpy as np
 
@@ -118,7 +118,7 @@ class Plan:
         return self.waypoints[i] + s * (self.waypoints[i + 1] - self.waypoints[i])
 
     def dense(self, dt: float) -> np.ndarray:
-        n = max(1, int(math.ceil(self.duration / dt)))
+        n = max(1, math.ceil(self.duration / dt))
         return np.array([self.sample(k * dt) for k in range(n + 1)])
 
 
@@ -288,7 +288,7 @@ def _make_motion_validator(si: object, segment_valid: Callable[[np.ndarray, np.n
     from ompl import base as ob
 
     class _BatchMotionValidator(ob.MotionValidator):
-        def checkMotion(self, s1: object, s2: object, *rest: object) -> bool:  # noqa: N802 (OMPL name)
+        def checkMotion(self, s1: object, s2: object, *rest: object) -> bool:
             if rest:
                 raise NotImplementedError("checkMotion with lastValid is not supported")
             a = np.array([s1[0], s1[1], s1[2], s1[3]])
@@ -304,7 +304,7 @@ def _path_array(path: object) -> np.ndarray:
 
 
 def _segment_ok(a: np.ndarray, b: np.ndarray, is_valid: Validity, step: float) -> bool:
-    n = max(1, int(math.ceil(float(np.max(np.abs(b - a))) / step)))
+    n = max(1, math.ceil(float(np.max(np.abs(b - a))) / step))
     return all(is_valid(a + (b - a) * (k / n)) for k in range(1, n + 1))
 
 
@@ -353,7 +353,7 @@ def cartesian_line(kin: ScaraKinematics, q_start: np.ndarray, target_xyz: np.nda
     q_start = np.asarray(q_start, dtype=np.float64)
     p0 = kin.fk(q_start, check_limits=False)[:3]
     p1 = np.asarray(target_xyz, dtype=np.float64)
-    n = max(1, int(math.ceil(float(np.linalg.norm(p1 - p0)) / step)))
+    n = max(1, math.ceil(float(np.linalg.norm(p1 - p0)) / step))
     qs = [q_start]
     for k in range(1, n + 1):
         p = p0 + (p1 - p0) * (k / n)

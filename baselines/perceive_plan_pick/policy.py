@@ -25,13 +25,31 @@ from typing import Any
 
 import numpy as np
 
-from baselines.perceive_plan_pick.collision import (ArmSpheres, CascadeChecker, CollisionChecker,
-                                                    CollisionConfig, PointObstacles, SphereObstacle,
-                                                    VoxelObstacles)
-from baselines.perceive_plan_pick.perception import (PerceptionConfig, PerceptionError, SceneEstimate,
-                                                     distance_to_ray, perceive)
-from baselines.perceive_plan_pick.planner import (Plan, PlannerConfig, PlanningError, cartesian_line,
-                                                  ik_goals, plan_joint_motion, time_parameterize)
+from baselines.perceive_plan_pick.collision import (
+    ArmSpheres,
+    CascadeChecker,
+    CollisionChecker,
+    CollisionConfig,
+    PointObstacles,
+    SphereObstacle,
+    VoxelObstacles,
+)
+from baselines.perceive_plan_pick.perception import (
+    PerceptionConfig,
+    PerceptionError,
+    SceneEstimate,
+    distance_to_ray,
+    perceive,
+)
+from baselines.perceive_plan_pick.planner import (
+    Plan,
+    PlannerConfig,
+    PlanningError,
+    cartesian_line,
+    ik_goals,
+    plan_joint_motion,
+    time_parameterize,
+)
 from robot.interface import Observation, make_action
 from robot.kinematics import ScaraKinematics, wrap_angle
 from robot.model import DEFAULT_SPEC, WRIST_UP, ScaraSpec
@@ -125,7 +143,7 @@ class PerceivePlanPickPolicy:
         self.dt = 1.0 / config.control_hz
         self._episode = 0
         import open3d  # noqa: F401  (warm the imports so they do not count as perception time)
-        import scipy.ndimage  # noqa: F401
+        import scipy.ndimage
         import scipy.spatial  # noqa: F401
         self.reset()
 
@@ -148,7 +166,7 @@ class PerceivePlanPickPolicy:
     def act(self, obs: Observation) -> np.ndarray:
         try:
             return self._act(obs)
-        except Exception as exc:  # noqa: BLE001 (the harness must never see an exception)
+        except Exception as exc:
             log.exception("classical policy failed")
             self._give_up("internal_error", f"{type(exc).__name__}: {exc}")
             return self._hold(obs)
@@ -162,7 +180,7 @@ class PerceivePlanPickPolicy:
             return self._hold(obs)
         if self._phase == "perceive":
             self._grip = self.spec.gripper_max_opening
-            if not self._perceive_and_plan(obs, first=True):
+            if not self._perceive_and_plan(obs):
                 return self._hold(obs)
         if self._phase == "verify":
             self._verify(obs)
@@ -235,7 +253,7 @@ class PerceivePlanPickPolicy:
         self.info["perception_s"] += time.perf_counter() - t0
         return scene
 
-    def _self_filter(self, obs: Observation):  # noqa: ANN202
+    def _self_filter(self, obs: Observation):
         """Points on the arm itself (the fingers are in the wrist-up view), from its sphere model."""
         centres = self.arm.centres(np.asarray(obs.qpos, dtype=float), float(obs.gripper))
         radii = self.arm.radii + 0.006
@@ -255,7 +273,7 @@ class PerceivePlanPickPolicy:
         return on_arm
 
     # ---- planning --------------------------------------------------------------------------------
-    def _perceive_and_plan(self, obs: Observation, first: bool) -> bool:
+    def _perceive_and_plan(self, obs: Observation) -> bool:
         scene = self._perceive(obs)
         if scene is None:
             return False
