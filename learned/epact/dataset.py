@@ -51,15 +51,20 @@ def resize_frame(rgb: np.ndarray, hw: tuple[int, int]) -> np.ndarray:
     return cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA)
 
 
-def end_pose_labels(action: np.ndarray) -> np.ndarray:
-    """FK of the joint targets of ``action`` (T, 5) -> end poses (T, 6), float64."""
-    from robot.torch_fk import TorchFK
+def end_pose_labels(action: np.ndarray, fk: torch.nn.Module | None = None) -> np.ndarray:
+    """FK of the joint targets of ``action`` (T, 5) -> end poses (T, 6), float64.
 
+    ``fk``: a :class:`robot.torch_fk.TorchFK` to reuse (building one parses the URDF).
+    """
+    if fk is None:
+        from robot.torch_fk import TorchFK
+
+        fk = TorchFK()
     action = np.asarray(action, dtype=np.float64)
     if action.ndim != 2 or action.shape[1] < 4:
         raise ValueError(f"action must be (T, >=4), got {action.shape}")
     with torch.no_grad():
-        return TorchFK()(torch.as_tensor(action[:, :4])).numpy()
+        return fk(torch.as_tensor(action[:, :4])).numpy()
 
 
 @dataclass
@@ -99,6 +104,9 @@ class DatasetIndex:
             raise ValueError(f"dataset folder {root} does not exist") from None
         if not paths:
             raise ValueError(f"dataset folder {root} holds no episode_*.hdf5 files")
+        from robot.torch_fk import TorchFK
+
+        fk = TorchFK()
         records: list[EpisodeRecord] = []
         skipped: list[str] = []
         for p in tqdm(paths, desc="index", disable=not progress, leave=False):
@@ -118,7 +126,7 @@ class DatasetIndex:
                     skipped.append(msg)
                     continue
             records.append(EpisodeRecord(path=p, qpos=ep.qpos.astype(np.float32), action=ep.action.astype(np.float32),
-                                         end_pose=end_pose_labels(ep.action).astype(np.float32), frame_hw=hw,
+                                         end_pose=end_pose_labels(ep.action, fk).astype(np.float32), frame_hw=hw,
                                          attrs=ep.attrs))
         if not records:
             raise ValueError(f"dataset folder {root}: no usable episodes ({len(skipped)} skipped: "
