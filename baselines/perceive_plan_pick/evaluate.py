@@ -190,14 +190,17 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.WARNING)
     args.out.mkdir(parents=True, exist_ok=True)
     cfg_path = args.out / "config.json"
+    from baselines.perceive_plan_pick.policy import PickConfig
+
     cfg_d = {**asdict(cfg), "states": list(states)}
+    saved = {**cfg_d, "policy": PickConfig().to_dict()}  # the resolved policy config beside the results
     episodes = args.out / "episodes.jsonl"
     if cfg_path.exists():
         old = json.loads(cfg_path.read_text())
         if {k: v for k, v in old.items() if k not in ("states", "trials")} != \
-                {k: v for k, v in cfg_d.items() if k not in ("states", "trials")}:
+                json.loads(json.dumps({k: v for k, v in saved.items() if k not in ("states", "trials")})):
             parser.error(f"{args.out} holds results of a different configuration; use another --out")
-    cfg_path.write_text(json.dumps(cfg_d, indent=2) + "\n")
+    cfg_path.write_text(json.dumps(saved, indent=2) + "\n")
     done: dict[tuple[int, int], dict[str, Any]] = {}
     if episodes.exists():
         for line in episodes.read_text().splitlines():
@@ -233,7 +236,7 @@ def main(argv: list[str] | None = None) -> int:
     wanted = {(s, args.seed_base + i) for s in states for i in range(args.trials)}
     records = [r for key, r in done.items() if key in wanted]
     summary = summarise(records, states)
-    (args.out / "summary.json").write_text(json.dumps({"config": cfg_d, "states": summary}, indent=2) + "\n")
+    (args.out / "summary.json").write_text(json.dumps({"config": saved, "states": summary}, indent=2) + "\n")
     print(format_table(summary))
     return 0
 
