@@ -40,7 +40,10 @@ class ExpertConfig:
     heading_span_deg: float = 88.0  # headings tried on each side of the base-to-target ray
     heading_samples: int = 45
     approach_openings: tuple[float, ...] = (0.026, 0.019, 0.013)  # jaw gaps tried (the stub is ~6 mm)
-    grasp_heights: tuple[float, ...] = (0.0, -0.005, 0.005)  # offsets from the picking point along the stub
+    track_freeze_distance: float = 0.02
+    # Offsets from the picking point up the stub: the fingers are 2 cm tall and the picking point is
+    # 12 mm above the calyx, so +3 mm centres the jaws on the stub with the calyx 5 mm below them.
+    grasp_heights: tuple[float, ...] = (0.003, 0.0, 0.006)
     move_speed: tuple[float, float] = (0.12, 0.17)  # m/s of the tool in free moves
     approach_speed: tuple[float, float] = (0.05, 0.08)
     close_time: tuple[float, float] = (0.45, 0.7)
@@ -221,6 +224,25 @@ class ScriptedExpert:
             return None
         return self._sweep_clearance(self._line(pre, yaw, grasp, yaw, 12), opening, caps)
 
+    def _jaw_intrusion(self, grasp: np.ndarray, yaw: float, opening: float,
+                       caps: list[tuple[np.ndarray, np.ndarray, float]]) -> bool:
+        """True if another berry's stem, stub or fruit would lie between the fingers at the grasp.
+
+        Closing on it would pick that berry too (a multi-pick), so such approaches are refused.
+        """
+        s = self.spec
+        h = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+        R = np.column_stack([h, [-h[1], h[0], 0.0], [0.0, 0.0, 1.0]])
+        x_lo, x_hi = s.palm_length - s.tcp_offset, s.palm_length + s.finger_length - s.tcp_offset
+        for a, b, radius in caps:
+            pts = a[None, :] + np.linspace(0.0, 1.0, 24)[:, None] * (b - a)[None, :]
+            local = (pts - grasp) @ R  # tool-frame coordinates
+            inside = ((local[:, 0] > x_lo - radius) & (local[:, 0] < x_hi + radius)
+                      & (np.abs(local[:, 1]) < opening / 2 + radius * 0.5) & (np.abs(local[:, 2]) < 0.01 + radius))
+            if inside.any():
+                return True
+        return False
+
     def _plan(self, obs: Observation) -> None:
         cfg = self.config
         target = self.priv.berries()[self.priv.target_index]
@@ -235,8 +257,9 @@ class ScriptedExpert:
         for dz in cfg.grasp_heights:
             for yaw in ray + np.linspace(-span, span, cfg.heading_samples):
                 for opening in cfg.approach_openings:
-                    clear = self._approach_clearance(pick + [0.0, 0.0, dz], float(yaw), d_pre, opening, caps)
-                    if clear is not None:
+                    grasp = pick + [0.0, 0.0, dz]
+                    clear = self._approach_clearance(grasp, float(yaw), d_pre, opening, caps)
+                    if clear is not None and not self._jaw_intrusion(grasp, float(yaw), opening, caps):
                         candidates.append((float(yaw), float(opening), clear, float(dz)))
         if not candidates:
             self.phase = "hold"
@@ -250,7 +273,7 @@ class ScriptedExpert:
         # Prefer clear approaches, then wide jaws (forgiving), then little rotation, as people do.
         dzs = np.array([c[3] for c in candidates])
         score = (clear / cfg.choice_temperature + 60.0 * (openings - max(cfg.approach_openings))
-                 - 0.8 * np.abs(wrap_angle(yaws - yaw0)) - 200.0 * np.abs(dzs))
+                 - 0.8 * np.abs(wrap_angle(yaws - yaw0)) - 200.0 * np.abs(dzs - cfg.grasp_heights[0]))
         prob = np.exp(score - score.max())
         prob /= prob.sum()
         k = int(self.rng.choice(len(yaws), p=prob))
@@ -284,10 +307,18 @@ class ScriptedExpert:
         if candidates[k][2] < 0.0:
             approach_speed *= 0.6  # push gently
 
+        frozen: list[np.ndarray] = []
+
         def live_grasp() -> np.ndarray:
-            # Track the picking point while approaching: a pushed stem swings.
+            # Track the picking point while approaching (a pushed stem swings), but hold the aim
+            # once the jaws are close: chasing a stub the fingers already touch only pushes it on.
+            if frozen:
+                return frozen[0]
             b = self.priv.berries()[self.priv.target_index]
-            return np.asarray(b.picking_point, dtype=float) + cfg.approach_overshoot * h + [0.0, 0.0, dz]
+            aim = np.asarray(b.picking_point, dtype=float) + cfg.approach_overshoot * h + [0.0, 0.0, dz]
+            if np.linalg.norm(self._current_tcp() - aim) < cfg.track_freeze_distance:
+                frozen.append(aim)
+            return aim
 
         segs: list[Segment] = [Segment("grip", grip=opening, duration=0.3)]
         prev = p0

@@ -128,7 +128,7 @@ def test_keyboard_teleop_records_a_readable_episode(tmp_path):
 
         command, episode, outcome = run_teleop_episode(w, 0, 3, teleop, next_events)
         start_x = episode.end_pose[0, 0]
-    assert command == "save" and episode.length == len(script) - 1
+    assert command == "save" and episode.length == len(script)  # the step that pressed ENTER is kept
     assert episode.end_pose[-1, 0] > start_x + 0.01  # W moved the tool forward
     assert episode.action[-1, 4] == 0.0  # G closed the gripper
     path = save_teleop_episode(tmp_path, episode)
