@@ -41,6 +41,7 @@ class ExpertConfig:
     heading_samples: int = 45
     approach_openings: tuple[float, ...] = (0.026, 0.019, 0.013)  # jaw gaps tried (the stub is ~6 mm)
     track_freeze_distance: float = 0.02
+    max_reaims: int = 2  # approaches repeated when the stub is not between the jaws
     # Offsets from the picking point up the stub: the fingers are 2 cm tall and the picking point is
     # 12 mm above the calyx, so +3 mm centres the jaws on the stub with the calyx 5 mm below them.
     grasp_heights: tuple[float, ...] = (0.003, 0.0, 0.006)
@@ -118,6 +119,8 @@ class ScriptedExpert:
         self._segments: list[Segment] = []
         self._t = 0.0
         self._q_cmd: np.ndarray | None = None
+        self._reaims = 0
+        self._grasp_dz = 0.0
         self._grip = self.spec.gripper_max_opening
 
     def act(self, obs: Observation) -> np.ndarray:
@@ -280,6 +283,7 @@ class ScriptedExpert:
         yaw, opening, dz = float(yaws[k]), float(openings[k]), float(dzs[k])
         h = np.array([math.cos(yaw), math.sin(yaw), 0.0])
         pick = pick + np.array([0.0, 0.0, dz])
+        self._grasp_dz = dz
 
         noise = lambda: self.rng.normal(0.0, cfg.waypoint_noise, 3) * np.array([1, 1, 0.5])  # noqa: E731
         pre = pick - d_pre * h + noise()
@@ -329,6 +333,7 @@ class ScriptedExpert:
         segs.append(Segment("move", track=live_grasp, yaw=yaw,
                             duration=max(0.5, (d_pre + cfg.approach_overshoot) / approach_speed),
                             dwell=float(self.rng.uniform(0.05, 0.2))))
+        segs.append(Segment("check", duration=self.dt, yaw=yaw))  # is the stub between the jaws? else re-aim
         segs.append(Segment("grip", grip=0.0, duration=float(self.rng.uniform(*cfg.close_time)), dwell=0.15))
         segs.append(Segment("move", offset=-cfg.pull_distance * h - np.array([0.0, 0.0, cfg.pull_drop]), yaw=yaw,
                             duration=float(self.rng.uniform(*cfg.pull_time))))
@@ -340,8 +345,31 @@ class ScriptedExpert:
     def _current_tcp(self) -> np.ndarray:
         return self.kin.fk(self._q_cmd, check_limits=False)[:3]
 
+    def _stub_in_jaws(self, yaw: float) -> tuple[bool, np.ndarray]:
+        """Whether the target's picking point lies between the open fingers; and its current position."""
+        s = self.spec
+        pick = np.asarray(self.priv.target().picking_point, dtype=float) + [0.0, 0.0, self._grasp_dz]
+        h = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+        local = pick - self._current_tcp()
+        along, lateral = float(local @ h), float(local @ np.array([-h[1], h[0], 0.0]))
+        tip = s.palm_length + s.finger_length - s.tcp_offset
+        ok = (-0.012 < along < tip - 0.004 and abs(lateral) < self._grip / 2 - 0.001 and abs(local[2]) < 0.004)
+        return ok, pick
+
     def _start_segment(self) -> None:
         seg = self._segments[0]
+        while seg.kind == "check":
+            ok, pick = self._stub_in_jaws(seg.yaw)
+            self._segments.pop(0)
+            if not ok and self._reaims < self.config.max_reaims:
+                self._reaims += 1
+                h = np.array([math.cos(seg.yaw), math.sin(seg.yaw), 0.0])
+                aim = pick + self.config.approach_overshoot * h
+                dist = float(np.linalg.norm(aim - self._current_tcp()))
+                self._segments[:0] = [Segment("move", end=aim, yaw=seg.yaw, duration=max(0.3, dist / 0.03)),
+                                      Segment("check", duration=self.dt, yaw=seg.yaw)]
+            self.info["reaims"] = self._reaims
+            seg = self._segments[0]
         if seg.kind == "move":
             pose = self.kin.fk(self._q_cmd, check_limits=False)
             seg.start, seg.yaw0 = pose[:3].copy(), float(pose[5])
