@@ -49,11 +49,21 @@ class CheckpointInfo:
 
 
 def read_checkpoint_info(path: Path) -> CheckpointInfo:
-    """Variant and cameras of a checkpoint folder or file, from the config saved beside it."""
-    from learned.epact.policy import checkpoint_summary
+    """Variant and cameras of a training output folder, from the run config saved beside it.
 
-    info = checkpoint_summary(path)
-    return CheckpointInfo(Path(path), info["variant"], tuple(info["cameras"]))
+    Raises ``ValueError`` when the folder holds no checkpoint (best.pt or last.pt) or no
+    readable run config, so a half-written folder is never taken for a method.
+    """
+    from learned.epact.checkpoint import resolve_checkpoint
+    from learned.epact.config import RunConfig
+
+    folder = Path(path)
+    resolve_checkpoint(folder)  # raises unless best.pt or last.pt is there
+    cfg_path = folder / "config.json"
+    if not cfg_path.is_file():
+        raise ValueError(f"{folder} has no config.json")
+    run = RunConfig.from_dict(json.loads(cfg_path.read_text()))
+    return CheckpointInfo(folder, run.model.variant, tuple(run.model.cameras))
 
 
 def find_checkpoints(root: Path | None) -> list[CheckpointInfo]:

@@ -1,0 +1,109 @@
+"""The comparison harness end to end: a tiny run with every kind of method, resumption, bad input."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from harness.compare import CompareConfig, run_comparison
+from harness.methods import find_checkpoints, resolve_methods
+from harness.results import ConfigMismatch, ResultStore
+
+SIZE = (32, 24)
+
+
+@pytest.fixture(scope="module")
+def tiny_checkpoints(tmp_path_factory) -> Path:
+    """Two demonstrations at the test's image size and a tiny EPACT-EE trained on them."""
+    from learned.epact.config import preset
+    from learned.epact.train import train
+    from sim.collect import CollectConfig, collect
+
+    root = tmp_path_factory.mktemp("e2e")
+    collect(CollectConfig(states=(0,), episodes=2, out=str(root / "demos"), workers=1,
+                          image_width=SIZE[0], image_height=SIZE[1]), progress=False)
+    run = preset("tiny", variant="epact-ee", val_episodes=1, steps=4, val_every=2, ckpt_every=2)
+    train(run, root / "demos", root / "checkpoints" / "epact-ee", progress=False, device="cpu")
+    return root / "checkpoints"
+
+
+def _cfg(out: Path, ckpts: Path, **kw) -> CompareConfig:
+    base = dict(states=(0, 5), methods=("scripted", "classical", "epact-ee", "hybrid"), trials=1, seed=100_000,
+                checkpoints=str(ckpts), workers=1, out=str(out), image_width=SIZE[0], image_height=SIZE[1])
+    base.update(kw)
+    return CompareConfig(**base)
+
+
+def test_tiny_end_to_end_run_and_resume(tmp_path, tiny_checkpoints):
+    out = tmp_path / "cmp"
+    paths = run_comparison(_cfg(out, tiny_checkpoints), progress=False)
+    for key in ("summary", "report", "success_by_state", "failures"):
+        assert paths[key].exists(), key
+    summary = json.loads(paths["summary"].read_text())
+    assert set(summary["methods"]) == {"scripted", "classical", "epact-ee", "hybrid"}
+    for m in summary["methods"].values():
+        for entry in m["states"].values():
+            assert entry["trials"] == 1
+            assert entry["successes"] + sum(entry["failures"].values()) == entry["trials"]
+    lines = (out / "results.jsonl").read_text().splitlines()
+    assert len(lines) == 8
+    rows = [json.loads(x) for x in lines]
+    hybrid = [r for r in rows if r["method"] == "hybrid"]
+    assert all(r["dispatch"] and r["dispatch"]["chosen"] for r in hybrid)
+    assert all("policy_per_step_ms" in r["timings"] for r in rows)
+    assert "| Method | State0 | State5 | Avg. |" in paths["report"].read_text()
+    assert list((out / "pictures").glob("trajectory_epact-ee_state*.png"))  # Fig. 6-style pictures
+
+    # A rerun into the same folder runs nothing new; more trials run only the new ones.
+    before = len(ResultStore(out).load())
+    run_comparison(_cfg(out, tiny_checkpoints), progress=False)
+    assert len(ResultStore(out).load()) == before
+    run_comparison(_cfg(out, tiny_checkpoints, methods=("scripted",), trials=2), progress=False)
+    assert len(ResultStore(out).load()) == before + 2
+
+
+def test_bad_input_is_refused_before_running(tmp_path, tiny_checkpoints):
+    out = tmp_path / "cmp"
+    with pytest.raises(ValueError, match="unknown state"):
+        run_comparison(_cfg(out, tiny_checkpoints, states=(9,)), progress=False)
+    with pytest.raises(ValueError, match="unknown method"):
+        run_comparison(_cfg(out, tiny_checkpoints, methods=("magic",)), progress=False)
+    with pytest.raises(ValueError, match="needs a checkpoint"):
+        run_comparison(_cfg(out, tmp_path / "nothing", methods=("act",)), progress=False)
+    assert not (out / "results.jsonl").exists()  # nothing ran
+    run_comparison(_cfg(out, tiny_checkpoints, methods=("scripted",), states=(0,)), progress=False)
+    with pytest.raises(ConfigMismatch):
+        run_comparison(_cfg(out, tiny_checkpoints, methods=("scripted",), states=(0,), seed=5), progress=False)
+
+
+def test_checkpoint_discovery_and_camera_filter(tiny_checkpoints):
+    found = find_checkpoints(tiny_checkpoints)
+    assert [(c.variant, c.cameras) for c in found] == [("epact-ee", ("wrist_up", "wrist_down"))]
+    names = [m.name for m in resolve_methods(None, found, None)]
+    assert names == ["scripted", "classical", "epact-ee", "hybrid"]
+    with pytest.raises(ValueError, match="needs a checkpoint"):
+        resolve_methods(["epact-ee"], found, "wrist_up")
+
+
+def test_crashing_episode_is_recorded_as_error(tmp_path, monkeypatch):
+    import harness.runner as runner
+
+    def boom(*args, **kwargs):
+        raise RuntimeError("policy exploded")
+
+    monkeypatch.setattr(runner, "build_policy", boom)
+    from harness.methods import MethodSpec
+
+    task = runner.TrialTask(MethodSpec("scripted", "scripted"), 0, 1, 0,
+                            {"image_width": SIZE[0], "image_height": SIZE[1]})
+    result = runner.run_trial(task)
+    assert result.outcome == "error" and "policy exploded" in result.error
+
+
+def test_compare_cli_errors(tmp_path):
+    import compare
+
+    assert compare.main(["--states", "7", "--out", str(tmp_path / "x")]) == 2
+    assert compare.main(["--methods", "nope", "--out", str(tmp_path / "x")]) == 2
