@@ -19,6 +19,8 @@ from harness.results import ResultStore, TrialResult
 
 log = logging.getLogger(__name__)
 
+GRACE_S = 1.5  # sim seconds an episode runs on after its policy says it is done
+
 
 @dataclass(frozen=True)
 class TrialTask:
@@ -76,6 +78,7 @@ def _run_trial(task: TrialTask, t_wall: float) -> TrialResult:
         policy_s = 0.0
         gave_up = False
         steps = 0
+        held_steps = 0
         while not world.done:
             t0 = time.perf_counter()
             action = policy.act(obs)
@@ -86,8 +89,12 @@ def _run_trial(task: TrialTask, t_wall: float) -> TrialResult:
             if recorder is not None:
                 recorder.maybe_record(steps, obs)
             if getattr(policy, "done", False) and not world.done:
-                gave_up = True
-                break
+                # The policy has finished or given up: let the judge see the last moments (a berry
+                # in flight, a grasp settling) while the policy holds, then stop the episode.
+                held_steps += 1
+                if held_steps * world.dt >= GRACE_S:
+                    gave_up = True
+                    break
         outcome = world.outcome()
     info = _policy_info(policy)
     category = outcome.category if outcome.done else "trajectory_error"
