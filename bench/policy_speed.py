@@ -24,10 +24,10 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from learned.epact.config import VARIANTS, preset  # noqa: E402
-from learned.epact.model import EpactModel, count_parameters  # noqa: E402
-from learned.epact.policy import EpactPolicy  # noqa: E402
-from robot.interface import CameraFrame, Observation  # noqa: E402
+from learned.epact.config import VARIANTS, preset
+from learned.epact.model import EpactModel, count_parameters
+from learned.epact.policy import EpactPolicy
+from robot.interface import CameraFrame, Observation
 
 CAMERA_SETS = {"up": ("wrist_up",), "down": ("wrist_down",), "both": ("wrist_up", "wrist_down")}
 FRAME_HW = {"paper": (480, 640), "cpu": (96, 128), "tiny": (32, 40)}

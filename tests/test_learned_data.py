@@ -7,8 +7,14 @@ import json
 import numpy as np
 import pytest
 
-from learned.epact.dataset import (ChunkDataset, DatasetIndex, dataset_info, end_pose_labels, export_episode, main,
-                                   split_episodes)
+from learned.epact.dataset import (
+    ChunkDataset,
+    DatasetIndex,
+    end_pose_labels,
+    export_episode,
+    main,
+    split_episodes,
+)
 from learned.epact.synthetic import write_synthetic_dataset
 from robot.model import CAMERA_NAMES
 

@@ -93,7 +93,7 @@ class DatasetIndex:
 
     @classmethod
     def scan(cls, root: Path | str, cameras: tuple[str, ...] | None = None,
-             progress: bool = False) -> "DatasetIndex":
+             progress: bool = False) -> DatasetIndex:
         """Read every episode's arrays (not its images). Raise ``ValueError`` if none is usable."""
         import h5py
 

@@ -17,8 +17,9 @@ import math
 import sys
 import time
 from collections import Counter
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from tqdm import tqdm
 
@@ -100,11 +101,10 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     try:
+        from learned.epact.policy import EpactPolicy
         from sim.config import SimConfig
         from sim.states import parse_states
         from sim.world import StrawberryWorld
-
-        from learned.epact.policy import EpactPolicy
 
         states = parse_states(args.states)
         policy = EpactPolicy.from_checkpoint(args.checkpoint, device=args.device, variant=args.variant,

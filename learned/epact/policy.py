@@ -87,7 +87,7 @@ class EpactPolicy:
 
     @classmethod
     def from_checkpoint(cls, path: Path | str, device: torch.device | str | None = None, variant: str | None = None,
-                        cameras: str | tuple[str, ...] | None = None, **options: object) -> "EpactPolicy":
+                        cameras: str | tuple[str, ...] | None = None, **options: object) -> EpactPolicy:
         """Load a checkpoint file or run folder; ``variant``/``cameras`` must match it when given."""
         ckpt = load_checkpoint(path)
         model, run = model_from_checkpoint(ckpt, variant=variant, cameras=cameras)
