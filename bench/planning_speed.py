@@ -89,7 +89,7 @@ def bench_wall(planners: list[str], runs: int) -> None:
             except PlanningError:
                 pass
             times.append(time.perf_counter() - t0)
-        print(f"| {name} | {_stats(times)} | {ok}/{runs} |")
+        print(f"| {name} | {_stats(times)} | {ok}/{runs} |", flush=True)
 
 
 def main() -> int:
@@ -100,7 +100,7 @@ def main() -> int:
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--seed-base", type=int, default=100)
     ap.add_argument("--wall-runs", type=int, default=5)
-    ap.add_argument("--planners", default="RRTConnect,RRT,PRM")
+    ap.add_argument("--planners", default="RRTConnect,RRT,BKPIECE1")
     args = ap.parse_args()
     import logging
 

@@ -140,6 +140,8 @@ def summarise(records: list[dict[str, Any]], states: tuple[int, ...]) -> dict[st
         for r in rs:
             if r["category"] not in ("success",) and not r["category"].startswith("gave_up"):
                 reason = str(r["judge"].get("reason", r["category"]))
+                if reason == "in progress":  # the policy finished its pick; the judge saw nothing detach
+                    reason = "target not detached when the policy finished"
                 why[reason] = why.get(reason, 0) + 1
         lo, hi = wilson(k, n)
         out[str(s)] = {"trials": n, "successes": k, "rate": (k / n if n else 0.0), "ci95": [lo, hi],

@@ -23,12 +23,14 @@ log = logging.getLogger(__name__)
 
 Validity = Callable[[np.ndarray], bool]
 
-PLANNER_NAMES: tuple[str, ...] = ("RRTConnect", "RRT", "RRTstar", "PRM", "KPIECE1", "BKPIECE1",
+# PRM is left out: its roadmap thread calls the Python validity checker off the main thread
+# and deadlocks with these bindings (checked with ompl 2.0.1).
+PLANNER_NAMES: tuple[str, ...] = ("RRTConnect", "RRT", "RRTstar", "KPIECE1", "BKPIECE1",
                                   "LBKPIECE1", "InformedRRTstar", "AORRTC")
 # Planners that only call the two-state checkMotion(s1, s2); they can use a batched Python
 # motion validator. The others need checkMotion's "last valid state" form and use OMPL's own
 # discrete validator over the per-state checker.
-_BATCH_MOTION_PLANNERS = frozenset({"RRTConnect", "RRT", "RRTstar", "PRM", "InformedRRTstar"})
+_BATCH_MOTION_PLANNERS = frozenset({"RRTConnect", "RRT", "RRTstar", "InformedRRTstar"})
 
 
 class PlanningError(RuntimeError):

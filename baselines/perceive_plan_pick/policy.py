@@ -236,6 +236,13 @@ class PerceivePlanPickPolicy:
         log.info("classical policy gives up: %s (%s)", reason, detail)
 
     # ---- perception ----------------------------------------------------------------------------
+    def perceive_scene(self, obs: Observation) -> SceneEstimate | None:
+        """Perceive the scene from ``obs`` without ending the attempt on failure (None then).
+
+        The hybrid picker uses it to score the target's occlusion before dispatching.
+        """
+        return self._perceive(obs, fatal=False)
+
     def _perceive(self, obs: Observation, fatal: bool = True) -> SceneEstimate | None:
         frame = obs.images.get(self.config.camera)
         if frame is None:
