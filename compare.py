@@ -36,6 +36,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=2, help="parallel worker processes")
     p.add_argument("--out", default="results/compare", help="output folder (resumed if it exists)")
     p.add_argument("--image-size", type=_parse_size, default=None, help="camera resolution WxH (default: the sim's)")
+    p.add_argument("--timeout", type=float, default=None, help="episode timeout in sim seconds (default: the sim's 20 s)")
     p.add_argument("--hybrid-threshold", type=float, default=None, help="occlusion score above which hybrid uses EPACT")
     p.add_argument("--no-pictures", action="store_true", help="skip the predicted-trajectory pictures")
     p.add_argument("-v", "--verbose", action="store_true")
@@ -56,7 +57,7 @@ def main(argv: list[str] | None = None) -> int:
                             cameras=args.cameras, checkpoints=args.checkpoints, workers=args.workers,
                             out=args.out, image_width=args.image_size[0] if args.image_size else None,
                             image_height=args.image_size[1] if args.image_size else None,
-                            hybrid_threshold=args.hybrid_threshold, pictures=not args.no_pictures)
+                            timeout_s=args.timeout, hybrid_threshold=args.hybrid_threshold, pictures=not args.no_pictures)
         paths = run_comparison(cfg)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)

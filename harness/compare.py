@@ -32,6 +32,7 @@ class CompareConfig:
     out: str = "results/compare"
     image_width: int | None = None  # None: the simulator's default
     image_height: int | None = None
+    timeout_s: float | None = None  # episode timeout in sim seconds; None: the simulator's default
     hybrid_threshold: float | None = None  # None: HybridConfig's default
     pictures: bool = True
 
@@ -53,6 +54,8 @@ def _sim_config(cfg: CompareConfig) -> dict[str, Any]:
         changes["image_width"] = cfg.image_width
     if cfg.image_height is not None:
         changes["image_height"] = cfg.image_height
+    if cfg.timeout_s is not None:
+        changes["timeout_s"] = cfg.timeout_s
     sim = dataclasses.replace(base, **changes)
     return {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(sim).items()}
 

@@ -22,39 +22,67 @@ from robot.interface import Observation
 log = logging.getLogger(__name__)
 
 # Classical give-up reasons after which nothing was moved yet, so the learned policy may try.
-FALLBACK_REASONS = frozenset({"no_plan", "approach_blocked", "no_ik", "start_in_collision", "no_ripe_berry",
+FALLBACK_REASONS = frozenset({"no_plan", "approach_blocked", "no_ik", "start_in_collision", "no_ripe_berry", "target_not_visible",
                               "target_out_of_workspace", "no_depth"})
 
 
 @dataclass(frozen=True)
 class HybridConfig:
-    """Dispatch rule: score = w_hidden·(1 − visible) + w_neighbours·min(1, n/n_sat) + w_leaf·leaf."""
+    """Dispatch rule, a weighted mean of four occlusion cues in [0, 1]:
 
-    threshold: float = 0.35
-    w_hidden: float = 0.5
-    w_neighbours: float = 0.3
-    w_leaf: float = 0.2
+    hidden fraction of the target, neighbouring berries near its picking point (saturating at
+    ``neighbour_saturation``), leaf cover around the picking point in the image, and clutter:
+    scene points within ``clutter_radius`` of the picking point that belong neither to the
+    target's fruit nor to its own stub (crossing stems, leaves, other fruit), saturating at
+    ``clutter_saturation`` points.
+    """
+
+    threshold: float = 0.25
+    w_hidden: float = 0.35
+    w_neighbours: float = 0.2
+    w_leaf: float = 0.05  # the classical planner treats foliage as soft: leaves matter little to it
+    w_clutter: float = 0.4
     neighbour_radius: float = 0.04
     neighbour_saturation: float = 2.0
+    clutter_radius: float = 0.025
+    clutter_saturation: float = 20.0
     fallback: bool = True
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.threshold) and 0.0 <= self.threshold <= 1.0):
             raise ValueError(f"threshold must lie in [0, 1], got {self.threshold}")
-        if min(self.w_hidden, self.w_neighbours, self.w_leaf) < 0 or self.neighbour_saturation <= 0:
-            raise ValueError("weights must be >= 0 and neighbour_saturation > 0")
+        if min(self.w_hidden, self.w_neighbours, self.w_leaf, self.w_clutter) < 0:
+            raise ValueError("weights must be >= 0")
+        if min(self.neighbour_saturation, self.clutter_saturation, self.clutter_radius) <= 0:
+            raise ValueError("saturations and clutter_radius must be positive")
 
 
 def occlusion_score(metrics: dict[str, float], config: HybridConfig = HybridConfig()) -> float:
     """Occlusion score in [0, 1] from perception's metrics (NaN metrics count as fully occluded)."""
     vis, n, leaf = (metrics.get(k, math.nan) for k in ("visible_fraction", "neighbours", "leaf_cover"))
-    if not all(math.isfinite(v) for v in (vis, n, leaf)):
+    clutter = metrics.get("clutter_points", 0.0)
+    if not all(math.isfinite(v) for v in (vis, n, leaf, clutter)):
         return 1.0
-    total = config.w_hidden + config.w_neighbours + config.w_leaf
+    total = config.w_hidden + config.w_neighbours + config.w_leaf + config.w_clutter
     raw = (config.w_hidden * (1.0 - min(1.0, max(0.0, vis)))
            + config.w_neighbours * min(1.0, n / config.neighbour_saturation)
-           + config.w_leaf * min(1.0, max(0.0, leaf)))
+           + config.w_leaf * min(1.0, max(0.0, leaf))
+           + config.w_clutter * min(1.0, clutter / config.clutter_saturation))
     return raw / total if total > 0 else 0.0
+
+
+def clutter_points(scene: Any, radius: float) -> int:
+    """Scene points near the target's picking point that are not the target's fruit or stub."""
+    t = scene.target_berry
+    pts = np.asarray(scene.points, dtype=float)
+    if t is None or len(pts) == 0:
+        return 0
+    pick = np.asarray(t.picking_point, dtype=float)
+    near = np.linalg.norm(pts - pick, axis=1) < radius
+    on_fruit = np.linalg.norm(pts - np.asarray(t.centre), axis=1) < 1.25 * t.radius
+    horizontal = np.linalg.norm((pts - pick)[:, :2], axis=1)
+    on_stub = (horizontal < 0.005) & (pts[:, 2] > t.top[2] - 0.003)
+    return int(np.count_nonzero(near & ~on_fruit & ~on_stub))
 
 
 class HybridPolicy:
@@ -96,6 +124,7 @@ class HybridPolicy:
             return {"chosen": "learned", "score": 1.0, "reason": "classical perception found no target"}
         frame = obs.images[self.classical.config.camera]
         metrics = occlusion_metrics(scene, frame, neighbour_radius=self.config.neighbour_radius)
+        metrics["clutter_points"] = float(clutter_points(scene, self.config.clutter_radius))
         score = occlusion_score(metrics, self.config)
         chosen = "learned" if score > self.config.threshold else "classical"
         return {"chosen": chosen, "score": round(score, 4), **{k: round(float(v), 4) for k, v in metrics.items()},
