@@ -1,0 +1,68 @@
+"""Scripted-expert success per state, with Wilson 95% intervals and failure reasons.
+
+    python bench/expert_success.py --states 0-5 --seeds 100 --seed-base 1000 [--workers 2]
+
+Seeds ``seed_base + 10000*state + i`` (1000+ by default: not the development seeds 0-99 the
+expert was tuned on, and not the collection seeds 10000*state + j of sim.collect). The cameras are
+switched off: the expert reads privileged state only, and physics does not depend on rendering.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import multiprocessing as mp
+import sys
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
+def run_one(args: tuple[int, int]) -> tuple[int, int, str, str]:
+    from sim.config import SimConfig
+    from sim.expert import ScriptedExpert
+    from sim.world import StrawberryWorld
+
+    state, seed = args
+    with StrawberryWorld(SimConfig(cameras=())) as world:
+        obs = world.reset(seed=seed, state=state)
+        expert = ScriptedExpert(world.privileged, world.spec, seed=seed, control_hz=world.control_hz)
+        while not world.done:
+            world.act(expert.act(obs))
+            obs = world.observe()
+            if expert.done and not world.done:
+                break
+        out = world.outcome()
+    category = out.category if out.done else "trajectory_error"
+    return state, seed, category, out.reason if out.done else "expert finished, target not picked"
+
+
+def main(argv: list[str] | None = None) -> int:
+    from harness.stats import wilson_interval
+    from sim.states import parse_states
+
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--states", default="0-5")
+    p.add_argument("--seeds", type=int, default=100)
+    p.add_argument("--seed-base", type=int, default=1000)
+    p.add_argument("--workers", type=int, default=2)
+    args = p.parse_args(argv)
+    states = parse_states(args.states)
+    jobs = [(s, args.seed_base + 10000 * s + i) for s in states for i in range(args.seeds)]
+    with ProcessPoolExecutor(args.workers, mp_context=mp.get_context("spawn")) as pool:
+        results = list(pool.map(run_one, jobs, chunksize=4))
+    print("| state | trials | successes | rate | 95% CI | failures |")
+    print("|---|---|---|---|---|---|")
+    for s in states:
+        rows = [r for r in results if r[0] == s]
+        k = sum(r[2] == "success" for r in rows)
+        lo, hi = wilson_interval(k, len(rows))
+        fails = collections.Counter(f"{r[2]} ({r[3]})" for r in rows if r[2] != "success")
+        text = "; ".join(f"{n}× {c}" for c, n in fails.most_common()) or "–"
+        print(f"| {s} | {len(rows)} | {k} | {100 * k / len(rows):.0f}% | {100 * lo:.0f}–{100 * hi:.0f}% | {text} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
