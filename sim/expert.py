@@ -41,10 +41,11 @@ class ExpertConfig:
     heading_samples: int = 45
     approach_openings: tuple[float, ...] = (0.026, 0.019, 0.013)  # jaw gaps tried (the stub is ~6 mm)
     track_freeze_distance: float = 0.02
-    max_reaims: int = 2  # approaches repeated when the stub is not between the jaws
+    max_reaims: int = 2
+    leaf_weight: float = 0.5  # leaf clearance counts this much against berry and stem clearance  # approaches repeated when the stub is not between the jaws
     # Offsets from the picking point up the stub: the fingers are 2 cm tall and the picking point is
-    # 12 mm above the calyx, so +3 mm centres the jaws on the stub with the calyx 5 mm below them.
-    grasp_heights: tuple[float, ...] = (0.003, 0.0, 0.006)
+    # 12 mm above the calyx, so +4 mm keeps the jaws 6 mm above the calyx (a tilted berry lifts it).
+    grasp_heights: tuple[float, ...] = (0.004, 0.0, 0.007)  # first is preferred
     move_speed: tuple[float, float] = (0.12, 0.17)  # m/s of the tool in free moves
     approach_speed: tuple[float, float] = (0.05, 0.08)
     close_time: tuple[float, float] = (0.45, 0.7)
@@ -177,6 +178,14 @@ class ScriptedExpert:
                 caps.append((a0, a1, 0.0025))
         return caps
 
+    def _leaf_obstacles(self) -> list[tuple[np.ndarray, np.ndarray, float]]:
+        """Physical leaf blades as spheres (centre, centre, radius) of about half a leaflet."""
+        leaves = getattr(self.priv, "leaves", None)
+        if not callable(leaves):
+            return []
+        return [(np.asarray(lf.position, dtype=float), np.asarray(lf.position, dtype=float),
+                 0.5 * float(lf.leaflet_length)) for lf in leaves() if lf.physical]
+
     def _stem_polyline(self, index: int, stub_top: np.ndarray, anchor: np.ndarray) -> list[np.ndarray]:
         """The peduncle's current shape if the simulator offers it, else a straight line."""
         points = getattr(self.priv, "stem_points", None)
@@ -256,14 +265,16 @@ class ScriptedExpert:
         d_pre = float(self.rng.uniform(*cfg.pregrasp_distance))
         span = math.radians(cfg.heading_span_deg)
         caps = self._obstacles()
-        candidates = []  # (yaw, opening, clearance, grasp height offset)
+        leaves = self._leaf_obstacles()
+        candidates = []  # (yaw, opening, clearance, grasp height offset, leaf clearance)
         for dz in cfg.grasp_heights:
             for yaw in ray + np.linspace(-span, span, cfg.heading_samples):
                 for opening in cfg.approach_openings:
                     grasp = pick + [0.0, 0.0, dz]
                     clear = self._approach_clearance(grasp, float(yaw), d_pre, opening, caps)
                     if clear is not None and not self._jaw_intrusion(grasp, float(yaw), opening, caps):
-                        candidates.append((float(yaw), float(opening), clear, float(dz)))
+                        leaf_clear = self._approach_clearance(grasp, float(yaw), d_pre, opening, leaves)
+                        candidates.append((float(yaw), float(opening), clear, float(dz), float(leaf_clear)))
         if not candidates:
             self.phase = "hold"
             self.info["reason"] = "no reachable approach heading"
@@ -273,6 +284,9 @@ class ScriptedExpert:
         openings = np.array([c[1] for c in candidates])
         clear = np.array([min(c[2], cfg.clearance) for c in candidates])
         clear = np.where(clear < 0.0, 3.0 * clear, clear)  # pushing through something costs extra
+        # Leaves give way, but a pushed blade drags on the target's stem: avoid them when it is cheap.
+        leaf_clear = np.array([min(c[4], cfg.clearance) for c in candidates])
+        clear = clear + cfg.leaf_weight * leaf_clear
         # Prefer clear approaches, then wide jaws (forgiving), then little rotation, as people do.
         dzs = np.array([c[3] for c in candidates])
         score = (clear / cfg.choice_temperature + 60.0 * (openings - max(cfg.approach_openings))
