@@ -17,13 +17,14 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import math
 import os
 import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
+
+from harness.stats import wilson_interval as wilson  # one implementation for the project
 
 log = logging.getLogger(__name__)
 
@@ -41,17 +42,6 @@ class EvalConfig:
     def __post_init__(self) -> None:
         if self.trials < 1 or self.max_steps < 1 or self.grace_s < 0:
             raise ValueError("trials and max_steps must be >= 1 and grace_s >= 0")
-
-
-def wilson(successes: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
-    """Wilson score interval for a binomial proportion."""
-    if n <= 0:
-        return (0.0, 1.0)
-    p = successes / n
-    denom = 1.0 + z * z / n
-    centre = (p + z * z / (2 * n)) / denom
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    return (max(0.0, centre - half), min(1.0, centre + half))
 
 
 def run_episode(world: Any, policy: Any, state: int, seed: int, cfg: EvalConfig) -> dict[str, Any]:

@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import math
 import sys
 import time
 from collections import Counter
@@ -25,22 +24,11 @@ from tqdm import tqdm
 
 from robot.interface import Policy, Robot
 
+from harness.stats import wilson_interval  # noqa: F401  (one implementation, re-exported)
+
 log = logging.getLogger(__name__)
 
 DEFAULT_SEED = 900_000
-
-
-def wilson_interval(successes: int, trials: int, z: float = 1.959963984540054) -> tuple[float, float]:
-    """Wilson score interval for a binomial proportion (95% by default)."""
-    if trials <= 0:
-        raise ValueError("trials must be positive")
-    if not 0 <= successes <= trials:
-        raise ValueError(f"successes must lie in [0, {trials}], got {successes}")
-    p = successes / trials
-    den = 1 + z * z / trials
-    centre = (p + z * z / (2 * trials)) / den
-    half = z * math.sqrt(p * (1 - p) / trials + z * z / (4 * trials * trials)) / den
-    return max(0.0, centre - half), min(1.0, centre + half)
 
 
 def run_episode(world: Robot, policy: Policy, max_steps: int, **reset_options: Any) -> dict[str, Any]:
