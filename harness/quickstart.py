@@ -28,11 +28,12 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class QuickstartConfig:
-    demos: int = 60
+    demos: int = 50
     collect_workers: int = 2
-    train_steps: int = 1200
+    train_steps: int = 1000
     variants: tuple[str, ...] = ("act", "epact-ee")
     trials: int = 3
+    timeout_s: float = 12.0  # failing learned episodes run to the timeout; 12 s is ~3x an expert pick
     compare_workers: int = 2
     data: str = "data/quickstart/demos"
     checkpoints: str = "checkpoints/quickstart"
@@ -72,7 +73,8 @@ def run_quickstart(cfg: QuickstartConfig) -> Path:
     _train_in_parallel(cfg)
     print(f"[3/3] comparison -> {cfg.out}", flush=True)
     paths = run_comparison(CompareConfig(states=(0, 1, 2, 3, 4, 5), trials=cfg.trials, checkpoints=cfg.checkpoints,
-                                         workers=cfg.compare_workers, out=cfg.out))
+                                         workers=cfg.compare_workers, out=cfg.out,
+                                         timeout_s=cfg.timeout_s))
     return paths["report"]
 
 
@@ -81,10 +83,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--demos", type=int, default=QuickstartConfig.demos)
     p.add_argument("--train-steps", type=int, default=QuickstartConfig.train_steps)
     p.add_argument("--trials", type=int, default=QuickstartConfig.trials)
+    p.add_argument("--root", default=".", help="folder under which data/, checkpoints/ and results/ go")
     args = p.parse_args(argv)
+    root = Path(args.root)
     logging.basicConfig(level=logging.WARNING)
     try:
-        report = run_quickstart(QuickstartConfig(demos=args.demos, train_steps=args.train_steps, trials=args.trials))
+        report = run_quickstart(QuickstartConfig(
+            demos=args.demos, train_steps=args.train_steps, trials=args.trials,
+            data=str(root / QuickstartConfig.data), checkpoints=str(root / QuickstartConfig.checkpoints),
+            out=str(root / QuickstartConfig.out)))
     except (ValueError, RuntimeError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
