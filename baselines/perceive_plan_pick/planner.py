@@ -53,7 +53,6 @@ class PlannerConfig:
     planner: str = "RRTConnect"
     time_limit_s: float = 1.0
     simplify: bool = True
-    simplify_time_s: float = 0.1
     resolution: float = 0.01
     range: float = 0.6  # planner step size in joint space (rad or m); 0 = OMPL's default
     velocity_scale: float = 0.7
@@ -68,8 +67,8 @@ class PlannerConfig:
                 raise ValueError(f"PlannerConfig.{name} must be positive")
         if self.velocity_scale > 1.0:
             raise ValueError("velocity_scale must be at most 1 (the joint limits)")
-        if self.simplify_time_s < 0 or self.range < 0:
-            raise ValueError("simplify_time_s and range must be >= 0")
+        if self.range < 0:
+            raise ValueError("range must be >= 0")
 
 
 @dataclass(frozen=True, eq=False)
@@ -275,8 +274,11 @@ def plan_joint_motion(start: np.ndarray, goals: Sequence[np.ndarray], is_valid: 
     raw = _path_array(ss.getSolutionPath())
     path = raw
     if config.simplify:
-        ss.simplifySolution(config.simplify_time_s)
-        simplified = _path_array(ss.getSolutionPath())
+        # simplifyMax runs until no improvement, driven by OMPL's seeded RNG: unlike the
+        # time-bounded simplifySolution it gives the same path for the same seed on a loaded machine.
+        solution = ss.getSolutionPath()
+        ss.getPathSimplifier().simplifyMax(solution)
+        simplified = _path_array(solution)
         if all(segment_valid(simplified[i], simplified[i + 1]) for i in range(len(simplified) - 1)):
             path = simplified
         else:
