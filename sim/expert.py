@@ -8,7 +8,10 @@ never available to the policies it teaches — and plans in the tool's task spac
    clear, take the least obstructed one and push through, as people do;
 2. move to a pre-grasp point behind the picking point at its height, fingers open;
 3. approach along the heading while tracking the (possibly swinging) picking point;
-4. close the fingers on the stub above the calyx; pull back and down to detach; retreat.
+4. close the fingers on the stub above the calyx; pull back and down to detach; retreat;
+5. if the berry is still on the plant after the pull (the jaws closed on nothing, or on another
+   stem), open, back off and try again from where the arm is (``max_regrasps`` times), as a
+   demonstrator would.
 
 Durations, the heading choice, pre-grasp distance and small waypoint offsets are drawn from
 the episode's seed, so demonstrations vary as human ones do rather than replaying one path.
@@ -41,8 +44,9 @@ class ExpertConfig:
     heading_samples: int = 45
     approach_openings: tuple[float, ...] = (0.026, 0.019, 0.013)  # jaw gaps tried (the stub is ~6 mm)
     track_freeze_distance: float = 0.02
-    max_reaims: int = 2
-    leaf_weight: float = 0.5  # leaf clearance counts this much against berry and stem clearance  # approaches repeated when the stub is not between the jaws
+    max_reaims: int = 2  # approaches repeated when the stub is not between the jaws
+    max_regrasps: int = 2  # whole new attempts when the berry is still on the plant after the pull
+    leaf_weight: float = 0.5  # leaf clearance counts this much against berry and stem clearance
     # Offsets from the picking point up the stub: the fingers are 2 cm tall and the picking point is
     # 12 mm above the calyx, so +4 mm keeps the jaws 6 mm above the calyx (a tilted berry lifts it).
     grasp_heights: tuple[float, ...] = (0.004, 0.0, 0.007)  # first is preferred
@@ -121,12 +125,15 @@ class ScriptedExpert:
         self._t = 0.0
         self._q_cmd: np.ndarray | None = None
         self._reaims = 0
+        self._regrasps = 0
+        self._qpos_seen: np.ndarray | None = None
         self._grasp_dz = 0.0
         self._grip = self.spec.gripper_max_opening
 
     def act(self, obs: Observation) -> np.ndarray:
         if self._q_cmd is None:
             self._q_cmd = obs.qpos.copy()
+        self._qpos_seen = obs.qpos.copy()
         if self.phase == "plan":
             self._plan(obs)
         if self.phase == "hold" or not self._segments:
@@ -352,12 +359,24 @@ class ScriptedExpert:
         segs.append(Segment("move", offset=-cfg.pull_distance * h - np.array([0.0, 0.0, cfg.pull_drop]), yaw=yaw,
                             duration=float(self.rng.uniform(*cfg.pull_time))))
         segs.append(Segment("move", offset=-cfg.retreat_distance * h, yaw=yaw, duration=0.6))
+        segs.append(Segment("verify", duration=self.dt, yaw=yaw, grip=opening))  # still on the plant? again
         self._segments = segs
         self.phase = "execute"
         self._start_segment()
 
     def _current_tcp(self) -> np.ndarray:
         return self.kin.fk(self._q_cmd, check_limits=False)[:3]
+
+    def _start_regrasp(self, yaw: float, opening: float) -> None:
+        """Open, back off along the heading and plan the approach afresh from there."""
+        self._regrasps += 1
+        self.info["regrasps"] = self._regrasps
+        if self._qpos_seen is not None:
+            self._q_cmd = self._qpos_seen.copy()  # continue from where the arm really is
+        h = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+        self._segments = [Segment("grip", grip=opening, duration=0.3),
+                          Segment("move", offset=-0.05 * h + np.array([0.0, 0.0, 0.01]), yaw=yaw, duration=0.6),
+                          Segment("replan", duration=self.dt, yaw=yaw)]
 
     def _stub_in_jaws(self, yaw: float) -> tuple[bool, np.ndarray]:
         """Whether the target's picking point lies between the open fingers; and its current position."""
@@ -372,6 +391,21 @@ class ScriptedExpert:
 
     def _start_segment(self) -> None:
         seg = self._segments[0]
+        if seg.kind == "verify":
+            self._segments.pop(0)
+            # Pulled and retreated, yet the berry is still on the plant (the jaws closed on nothing,
+            # or on another stem): open, back off and try again, as a demonstrator would.
+            if self.priv.target().attached and self._regrasps < self.config.max_regrasps:
+                self._start_regrasp(seg.yaw, seg.grip)
+            if not self._segments:
+                self.phase = "hold"
+                return
+            seg = self._segments[0]
+        if seg.kind == "replan":
+            self._segments = []
+            self._reaims = 0
+            self.phase = "plan"
+            return
         while seg.kind == "check":
             ok, pick = self._stub_in_jaws(seg.yaw)
             self._segments.pop(0)

@@ -134,3 +134,33 @@ def test_keyboard_teleop_records_a_readable_episode(tmp_path):
     path = save_teleop_episode(tmp_path, episode)
     back = read_episode(path)
     assert back.attrs["source"] == "keyboard_teleop" and np.allclose(back.action, episode.action)
+
+
+def test_expert_tries_again_after_a_miss():
+    """Hold the berry away from the closing jaws: the pull comes back empty, so the expert opens,
+    backs off and picks it on a new try."""
+    import math
+
+    from sim.config import SimConfig
+    from sim.expert import ScriptedExpert
+    from sim.world import StrawberryWorld
+
+    with StrawberryWorld(SimConfig(cameras=())) as w:
+        obs = w.reset(seed=1, state=0)
+        expert = ScriptedExpert(w.privileged, w.spec, seed=1, control_hz=w.control_hz)
+        pushing = pushed = False
+        while not w.done:
+            w.act(expert.act(obs))
+            obs = w.observe()
+            seg = expert._segments[0] if expert._segments else None
+            if not pushed and seg is not None and seg.kind == "grip" and seg.grip == 0.0:
+                yaw = expert.info["heading"]  # push the berry on ahead of the jaws while they close
+                w.privileged.push_berry(w.privileged.target_index, [1.2 * math.cos(yaw), 1.2 * math.sin(yaw), 0.0])
+                pushing = pushed = True
+            elif pushing and expert.info.get("regrasps"):
+                w.privileged.push_berry(w.privileged.target_index, None)
+                pushing = False
+        outcome = w.outcome()
+    assert pushed, outcome.reason
+    assert expert.info.get("regrasps", 0) >= 1, outcome.reason
+    assert outcome.category == "success", outcome.reason
