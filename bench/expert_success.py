@@ -50,8 +50,10 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     states = parse_states(args.states)
     jobs = [(s, args.seed_base + 10000 * s + i) for s in states for i in range(args.seeds)]
+    from tqdm import tqdm
+
     with ProcessPoolExecutor(args.workers, mp_context=mp.get_context("spawn")) as pool:
-        results = list(pool.map(run_one, jobs, chunksize=4))
+        results = list(tqdm(pool.map(run_one, jobs, chunksize=4), total=len(jobs), desc="expert episodes"))
     print("| state | trials | successes | rate | 95% CI | failures |")
     print("|---|---|---|---|---|---|")
     for s in states:
