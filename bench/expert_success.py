@@ -2,8 +2,8 @@
 
     python bench/expert_success.py --states 0-5 --seeds 100 --seed-base 1000 [--workers 2]
 
-Seeds ``seed_base + 10000*state + i`` (1000+ by default: not the development seeds 0-99 the
-expert was tuned on, and not the collection seeds 10000*state + j of sim.collect). The cameras are
+Seeds ``seed_base + 10000*state + i`` (1000+ by default: not the development seeds below 1000
+the expert was tuned on, and not the collection seeds 10000*state + j of sim.collect). The cameras are
 switched off: the expert reads privileged state only, and physics does not depend on rendering.
 """
 
@@ -39,6 +39,8 @@ def run_one(args: tuple[int, int]) -> tuple[int, int, str, str]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from tqdm import tqdm
+
     from harness.stats import wilson_interval
     from sim.states import parse_states
 
@@ -50,8 +52,6 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     states = parse_states(args.states)
     jobs = [(s, args.seed_base + 10000 * s + i) for s in states for i in range(args.seeds)]
-    from tqdm import tqdm
-
     with ProcessPoolExecutor(args.workers, mp_context=mp.get_context("spawn")) as pool:
         results = list(tqdm(pool.map(run_one, jobs, chunksize=4), total=len(jobs), desc="expert episodes"))
     print("| state | trials | successes | rate | 95% CI | failures |")
