@@ -170,9 +170,10 @@ def test_eval_cli_runs_in_the_sim(tmp_path) -> None:
           progress=False)
     out = tmp_path / "eval.json"
     assert main(["--checkpoint", str(tmp_path / "run"), "--states", "0", "--trials", "1", "--no-ensemble",
-                 "--out", str(out), "-q"]) == 0
+                 "--timeout", "1.0", "--out", str(out), "-q"]) == 0
     import json
 
     res = json.loads(out.read_text())
     assert res["states"]["0"]["trials"] == 1 and res["episodes"][0]["category"] in (
         "success", "misidentified", "multi_pick", "trajectory_error")
+    assert res["episodes"][0]["time_s"] <= 1.0 + 1e-6  # --timeout reached the sim

@@ -83,6 +83,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cameras", help="refuse a checkpoint trained on other cameras")
     ap.add_argument("--no-ensemble", action="store_true", help="plain chunk execution instead of temporal ensembling")
     ap.add_argument("--query-every", type=int, help="with --no-ensemble: steps between queries (default: chunk)")
+    ap.add_argument("--m", type=float, default=0.01, help="temporal-ensemble weight exp(-m*i) (default 0.01, as ACT)")
+    ap.add_argument("--timeout", type=float, help="episode timeout in sim seconds (default: the sim's)")
     ap.add_argument("--device")
     ap.add_argument("--out", help="write the results JSON here")
     ap.add_argument("-q", "--quiet", action="store_true")
@@ -97,7 +99,7 @@ def main(argv: list[str] | None = None) -> int:
         states = parse_states(args.states)
         policy = EpactPolicy.from_checkpoint(args.checkpoint, device=args.device, variant=args.variant,
                                              cameras=args.cameras, temporal_ensemble=not args.no_ensemble,
-                                             query_every=args.query_every)
+                                             query_every=args.query_every, m=args.m)
         sizes = set(policy.frame_hw.values())
         if len(sizes) != 1:
             raise ValueError(f"the sim renders every camera at one size; the policy wants {policy.frame_hw}")
@@ -105,6 +107,8 @@ def main(argv: list[str] | None = None) -> int:
         cfg_kwargs: dict[str, Any] = {"cameras": policy.cameras, "image_width": w, "image_height": h}
         if policy.control_hz:
             cfg_kwargs["control_hz"] = float(policy.control_hz)  # run at the demonstrations' rate
+        if args.timeout is not None:
+            cfg_kwargs["timeout_s"] = args.timeout
         cfg = SimConfig(**cfg_kwargs)
         result = evaluate(policy, lambda: StrawberryWorld(cfg), states, args.trials, args.seed,
                           progress=not args.quiet)
