@@ -60,6 +60,7 @@ def run_trial(task: TrialTask) -> TrialResult:
 
 def _run_trial(task: TrialTask, t_wall: float) -> TrialResult:
     from sim.config import SimConfig
+    from sim.grasp_diagnostics import GraspDiagnostics
     from sim.world import StrawberryWorld
 
     hybrid_config = None
@@ -75,6 +76,7 @@ def _run_trial(task: TrialTask, t_wall: float) -> TrialResult:
         policy = build_policy(task.method, world, seed=task.seed, hybrid_config=hybrid_config)
         policy.reset()
         recorder = _PictureRecorder(task, policy) if task.picture_dir else None
+        grasp = GraspDiagnostics(world)
         policy_s = 0.0
         gave_up = False
         steps = 0
@@ -84,6 +86,7 @@ def _run_trial(task: TrialTask, t_wall: float) -> TrialResult:
             action = policy.act(obs)
             policy_s += time.perf_counter() - t0
             world.act(action)
+            grasp.update(action)
             obs = world.observe()
             steps += 1
             if recorder is not None:
@@ -102,7 +105,7 @@ def _run_trial(task: TrialTask, t_wall: float) -> TrialResult:
     timings["policy_total_s"] = policy_s
     timings["policy_per_step_ms"] = 1000.0 * policy_s / max(steps, 1)
     details = {"outcome": outcome.to_dict(), "steps": steps, "gave_up": gave_up,
-               "reason": info.get("reason")}
+               "reason": info.get("reason"), "grasp": grasp.to_dict()}
     if recorder is not None:
         details["pictures"] = recorder.save()
     return TrialResult(method=task.method.name, state=task.state, seed=task.seed, trial=task.trial,

@@ -53,6 +53,11 @@ def test_tiny_end_to_end_run_and_resume(tmp_path, tiny_checkpoints):
     hybrid = [r for r in rows if r["method"] == "hybrid"]
     assert all(r["dispatch"] and r["dispatch"]["chosen"] for r in hybrid)
     assert all("policy_per_step_ms" in r["timings"] for r in rows)
+    scripted = [r for r in rows if r["method"] == "scripted" and r["outcome"] == "success"]
+    assert scripted
+    for r in scripted:  # the expert closes on the stub: its grasp diagnostic must say so
+        g = r["details"]["grasp"]
+        assert g["closes"] >= 1 and g["first_close"]["dist_m"] < 0.01 and g["min_tcp_to_pick_m"] < 0.01
     assert "| Method | State0 | State5 | Avg. |" in paths["report"].read_text()
     assert list((out / "pictures").glob("trajectory_epact-ee_state*.png"))  # Fig. 6-style pictures
 

@@ -177,3 +177,29 @@ def test_eval_cli_runs_in_the_sim(tmp_path) -> None:
     assert res["states"]["0"]["trials"] == 1 and res["episodes"][0]["category"] in (
         "success", "misidentified", "multi_pick", "trajectory_error")
     assert res["episodes"][0]["time_s"] <= 1.0 + 1e-6  # --timeout reached the sim
+    grasp = res["episodes"][0]["grasp"]
+    assert 0.0 <= grasp["min_tcp_to_pick_m"] < 1.0 and grasp["closes"] >= 0
+
+
+def test_grasp_diagnostics_record_where_the_jaws_closed() -> None:
+    """Closest approach, the first close's distance and the count of closes, from a scripted fake."""
+    from types import SimpleNamespace
+
+    from sim.grasp_diagnostics import GraspDiagnostics
+
+    pick = np.array([0.3, 0.0, 0.2])
+    path = [pick + [0.05, 0, 0], pick + [0.01, 0.01, 0], pick + [0.002, 0, 0], pick + [0.02, 0, 0]]
+    grips = [0.02, 0.004, 0.02, 0.0]  # closes at step 1 (1.41 cm away), opens, closes again
+    world = SimpleNamespace(time=0.0, privileged=SimpleNamespace(target=lambda: SimpleNamespace(picking_point=pick)))
+    diag = GraspDiagnostics(world)
+    for i, (p, g) in enumerate(zip(path, grips)):
+        T = np.eye(4)
+        T[:3, 3] = p
+        world.tcp_pose = lambda T=T: T
+        world.time = i / 30
+        diag.update(np.array([0, 0, 0, 0, g]))
+    d = diag.to_dict()
+    assert d["closes"] == 2
+    assert abs(d["min_tcp_to_pick_m"] - 0.002) < 1e-9
+    assert abs(d["first_close"]["dist_m"] - np.sqrt(2) * 0.01) < 1e-9 and d["first_close"]["time_s"] == 1 / 30
+    assert d["first_close"]["offset_cm"] == [1.0, 1.0, 0.0]

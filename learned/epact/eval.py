@@ -20,7 +20,10 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from tqdm import tqdm
+
+from sim.grasp_diagnostics import GraspDiagnostics
 
 from robot.interface import Policy, Robot
 
@@ -32,9 +35,13 @@ DEFAULT_SEED = 900_000
 
 
 def run_episode(world: Robot, policy: Policy, max_steps: int, **reset_options: Any) -> dict[str, Any]:
-    """Reset, then step ``policy`` until the world is done or ``max_steps``; return the outcome dict."""
+    """Reset, then step ``policy`` until the world is done or ``max_steps``; return the outcome dict.
+
+    In a simulated world the record also holds :class:`sim.grasp_diagnostics.GraspDiagnostics` under ``grasp``.
+    """
     obs = world.reset(**reset_options)
     policy.reset()
+    diag = GraspDiagnostics(world) if GraspDiagnostics.supports(world) else None
     steps = 0
     t0 = time.monotonic()
     policy_s = 0.0
@@ -43,11 +50,14 @@ def run_episode(world: Robot, policy: Policy, max_steps: int, **reset_options: A
         action = policy.act(obs)
         policy_s += time.monotonic() - tp
         world.act(action)
+        if diag is not None:
+            diag.update(action)
         obs = world.observe()
         steps += 1
     outcome = world.outcome().to_dict() if hasattr(world, "outcome") else {"category": "unknown"}
+    extra = {"grasp": diag.to_dict()} if diag is not None else {}
     return {**outcome, "steps": steps, "wall_s": time.monotonic() - t0,
-            "policy_ms_per_step": 1000 * policy_s / max(steps, 1)}
+            "policy_ms_per_step": 1000 * policy_s / max(steps, 1), **extra}
 
 
 def evaluate(policy: Policy, make_world: Callable[[], Robot], states: list[int], trials: int,
@@ -69,6 +79,9 @@ def evaluate(policy: Policy, make_world: Callable[[], Robot], states: list[int],
         lo, hi = wilson_interval(wins, len(rs))
         summary[str(state)] = {"trials": len(rs), "successes": wins, "rate": wins / len(rs), "ci95": [lo, hi],
                                "failures": dict(Counter(r["category"] for r in rs if r["category"] != "success"))}
+        closes = [r["grasp"]["first_close"]["dist_m"] for r in rs if (r.get("grasp") or {}).get("first_close")]
+        if closes:
+            summary[str(state)]["median_close_dist_cm"] = 100 * float(np.median(closes))
     rates = [v["rate"] for v in summary.values()]
     return {"states": summary, "avg_rate": sum(rates) / len(rates), "episodes": records}
 
@@ -122,7 +135,9 @@ def main(argv: list[str] | None = None) -> int:
     for s, v in result["states"].items():
         lo, hi = v["ci95"]
         print(f"  state {s}: {v['successes']}/{v['trials']} = {100 * v['rate']:.0f}% "
-              f"(95% CI {100 * lo:.0f}-{100 * hi:.0f}%) failures {v['failures']}")
+              f"(95% CI {100 * lo:.0f}-{100 * hi:.0f}%) failures {v['failures']}"
+              + (f"; jaws closed {v['median_close_dist_cm']:.1f} cm from the picking point (median)"
+                 if "median_close_dist_cm" in v else ""))
     print(f"  average: {100 * result['avg_rate']:.1f}%")
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
