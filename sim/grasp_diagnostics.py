@@ -18,8 +18,9 @@ class GraspDiagnostics:
 
     Per episode: the closest the tool centre came to the target's picking point, and its
     distance (and offset, in cm) at the first step the gripper command fell below
-    :data:`CLOSE_BELOW_M`; ``closes`` counts open-to-closed transitions. Reads the sim's
-    privileged state, never given to the policy.
+    :data:`CLOSE_BELOW_M`; ``closes`` counts open-to-closed transitions; ``min_grip_cmd_m`` is
+    the narrowest gripper command (a policy that squeezes the stub without commanding below
+    the threshold shows here). Reads the sim's privileged state, never given to the policy.
     """
 
     @staticmethod
@@ -32,6 +33,7 @@ class GraspDiagnostics:
         self.min_dist = float("inf")
         self.close: dict[str, Any] | None = None
         self.closes = 0
+        self.min_grip_cmd = float("inf")
         self._was_closed = False
 
     def update(self, action: np.ndarray) -> None:
@@ -39,6 +41,7 @@ class GraspDiagnostics:
         pick = np.asarray(self.world.privileged.target().picking_point, dtype=float)
         d = tcp - pick
         self.min_dist = min(self.min_dist, float(np.linalg.norm(d)))
+        self.min_grip_cmd = min(self.min_grip_cmd, float(action[4]))
         closed = float(action[4]) < CLOSE_BELOW_M
         if closed and not self._was_closed:
             self.closes += 1
@@ -49,4 +52,5 @@ class GraspDiagnostics:
 
     def to_dict(self) -> dict[str, Any]:
         return {"min_tcp_to_pick_m": self.min_dist if np.isfinite(self.min_dist) else None,
-                "first_close": self.close, "closes": self.closes}
+                "first_close": self.close, "closes": self.closes,
+                "min_grip_cmd_m": self.min_grip_cmd if np.isfinite(self.min_grip_cmd) else None}

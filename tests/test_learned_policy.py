@@ -203,3 +203,4 @@ def test_grasp_diagnostics_record_where_the_jaws_closed() -> None:
     assert abs(d["min_tcp_to_pick_m"] - 0.002) < 1e-9
     assert abs(d["first_close"]["dist_m"] - np.sqrt(2) * 0.01) < 1e-9 and d["first_close"]["time_s"] == 1 / 30
     assert d["first_close"]["offset_cm"] == [1.0, 1.0, 0.0]
+    assert d["min_grip_cmd_m"] == 0.0
