@@ -45,7 +45,30 @@ def summarize(results: list[TrialResult], config: dict[str, Any]) -> dict[str, A
             states[str(state)] = entry
         rates = [s["rate"] for s in states.values()]
         methods[method] = {"states": states, "avg_rate": sum(rates) / len(rates) if rates else 0.0}
+        grasp = _grasp_summary([r for rs in by[method].values() for r in rs])
+        if grasp:
+            methods[method]["grasp"] = grasp
     return {"config": config, "methods": methods}
+
+
+def _grasp_summary(results: list[TrialResult]) -> dict[str, Any] | None:
+    """Median distance of the tool from the picking point at the first close, successes vs failures."""
+    with_diag = [r for r in results if isinstance((r.details or {}).get("grasp"), dict)]
+    if not with_diag:
+        return None
+
+    def median_cm(rs: list[TrialResult]) -> float | None:
+        d = sorted(r.details["grasp"]["first_close"]["dist_m"] for r in rs if r.details["grasp"].get("first_close"))
+        if not d:
+            return None
+        mid = len(d) // 2
+        return 100 * (d[mid] if len(d) % 2 else (d[mid - 1] + d[mid]) / 2)
+
+    wins = [r for r in with_diag if r.outcome == SUCCESS]
+    losses = [r for r in with_diag if r.outcome != SUCCESS]
+    return {"episodes": len(with_diag), "median_close_cm_success": median_cm(wins),
+            "median_close_cm_failure": median_cm(losses),
+            "no_close": sum(not r.details["grasp"].get("first_close") for r in with_diag)}
 
 
 def _pct(x: float) -> str:
@@ -90,6 +113,18 @@ def report_markdown(summary: dict[str, Any]) -> str:
         lines += ["## Hybrid dispatch decisions", "", "| Method | State | decisions |", "|---|---|---|"]
         for name, s, d in dispatch_rows:
             lines.append(f"| {name} | {s} | " + ", ".join(f"{k}: {v}" for k, v in d.items()) + " |")
+        lines.append("")
+
+    grasp_rows = [(name, m["grasp"]) for name, m in methods.items() if m.get("grasp")]
+    if grasp_rows:
+        def cm(v: float | None) -> str:
+            return "–" if v is None else f"{v:.1f} cm"
+
+        lines += ["## Grasp precision (tool to picking point when the jaws first closed; median)", "",
+                  "| Method | episodes | successes | failures | never closed |", "|---|---|---|---|---|"]
+        for name, g in grasp_rows:
+            lines.append(f"| {name} | {g['episodes']} | {cm(g['median_close_cm_success'])} | "
+                         f"{cm(g['median_close_cm_failure'])} | {g['no_close']} |")
         lines.append("")
 
     ablation = defaultdict(dict)

@@ -73,3 +73,23 @@ def test_config_mismatch_is_refused(tmp_path):
         check_or_write_config(tmp_path, {"seed": 2}, {}, {})
     with pytest.raises(ConfigMismatch, match="act"):
         check_or_write_config(tmp_path, {"seed": 1}, {"act": {"ckpt": "retrained"}}, {})
+
+
+def test_grasp_precision_summary_and_report():
+    """Median first-close distance split by outcome; episodes that never closed are counted."""
+    from harness.report import report_markdown, summarize
+
+    def g(dist):
+        return {"grasp": {"min_tcp_to_pick_m": 0.0, "closes": int(dist is not None),
+                          "first_close": None if dist is None else {"dist_m": dist, "time_s": 1.0}}}
+
+    results = [_r("epact-ee", 1, 1, "success", details=g(0.004)), _r("epact-ee", 1, 2, "success", details=g(0.008)),
+               _r("epact-ee", 2, 3, "trajectory_error", details=g(0.02)),
+               _r("epact-ee", 2, 4, "trajectory_error", details=g(None)),
+               _r("classical", 1, 1, "success")]  # an old record without the diagnostic
+    summary = summarize(results, {})
+    grasp = summary["methods"]["epact-ee"]["grasp"]
+    assert grasp["episodes"] == 4 and grasp["no_close"] == 1
+    assert abs(grasp["median_close_cm_success"] - 0.6) < 1e-9 and abs(grasp["median_close_cm_failure"] - 2.0) < 1e-9
+    assert "grasp" not in summary["methods"]["classical"]
+    assert "| epact-ee | 4 | 0.6 cm | 2.0 cm | 1 |" in report_markdown(summary)
