@@ -59,6 +59,7 @@ class ExpertConfig:
     retreat_distance: float = 0.06
     waypoint_noise: float = 0.003
     choice_temperature: float = 0.002  # softmax temperature over heading clearance (m)
+    push_penalty: float = 8.0  # a negative clearance (pushing through a stem) counts this many times over
 
     def __post_init__(self) -> None:
         if self.heading_samples < 1 or self.clearance <= 0:
@@ -290,7 +291,7 @@ class ScriptedExpert:
         yaws = np.array([c[0] for c in candidates])
         openings = np.array([c[1] for c in candidates])
         clear = np.array([min(c[2], cfg.clearance) for c in candidates])
-        clear = np.where(clear < 0.0, 3.0 * clear, clear)  # pushing through something costs extra
+        clear = np.where(clear < 0.0, cfg.push_penalty * clear, clear)  # pushing through something costs extra
         # Leaves give way, but a pushed blade drags on the target's stem: avoid them when it is cheap.
         leaf_clear = np.array([min(c[4], cfg.clearance) for c in candidates])
         clear = clear + cfg.leaf_weight * leaf_clear
