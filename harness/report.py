@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import statistics
 from collections import Counter, defaultdict
 from pathlib import Path
 from typing import Any
@@ -58,11 +59,8 @@ def _grasp_summary(results: list[TrialResult]) -> dict[str, Any] | None:
         return None
 
     def median_cm(rs: list[TrialResult]) -> float | None:
-        d = sorted(r.details["grasp"]["first_close"]["dist_m"] for r in rs if r.details["grasp"].get("first_close"))
-        if not d:
-            return None
-        mid = len(d) // 2
-        return 100 * (d[mid] if len(d) % 2 else (d[mid - 1] + d[mid]) / 2)
+        d = [r.details["grasp"]["first_close"]["dist_m"] for r in rs if r.details["grasp"].get("first_close")]
+        return 100 * statistics.median(d) if d else None
 
     wins = [r for r in with_diag if r.outcome == SUCCESS]
     losses = [r for r in with_diag if r.outcome != SUCCESS]

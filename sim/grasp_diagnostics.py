@@ -40,13 +40,14 @@ class GraspDiagnostics:
         tcp = np.asarray(self.world.tcp_pose(), dtype=float)[:3, 3]
         pick = np.asarray(self.world.privileged.target().picking_point, dtype=float)
         d = tcp - pick
-        self.min_dist = min(self.min_dist, float(np.linalg.norm(d)))
+        dist = float(np.linalg.norm(d))
+        self.min_dist = min(self.min_dist, dist)
         self.min_grip_cmd = min(self.min_grip_cmd, float(action[4]))
         closed = float(action[4]) < CLOSE_BELOW_M
         if closed and not self._was_closed:
             self.closes += 1
             if self.close is None:
-                self.close = {"time_s": float(self.world.time), "dist_m": float(np.linalg.norm(d)),
+                self.close = {"time_s": float(self.world.time), "dist_m": dist,
                               "offset_cm": [round(100 * v, 2) for v in d]}
         self._was_closed = closed
 

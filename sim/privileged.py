@@ -64,22 +64,21 @@ class PrivilegedView:
 
     # ---- poses ---------------------------------------------------------------------------
     def berries(self) -> list[BerryState]:
-        w, p = self._w, self._p
-        out = []
-        for bb in w.bodies.berries:
-            pos, orn = p.getBasePositionAndOrientation(bb.berry)
-            R = _matrix(orn)
-            pos_a = np.asarray(pos)
-            held = bb.constraint is None and w._is_held(bb)
-            out.append(BerryState(
-                index=bb.index, ripe=bb.spec.ripe, position=pos_a, orientation=np.asarray(orn),
-                radius=bb.spec.radius, height=bb.spec.height, attached=bb.constraint is not None, held=held,
-                picking_point=pos_a + R @ bb.pick_local, stem_top=np.asarray(bb.spec.stem[0]),
-                stub_top=pos_a + R @ bb.stub_top_local, role=bb.spec.role))
-        return out
+        return [self._berry_state(bb) for bb in self._w.bodies.berries]
 
     def target(self) -> BerryState:
-        return self.berries()[self.target_index]
+        return self._berry_state(self._w.bodies.berries[self.target_index])
+
+    def _berry_state(self, bb) -> BerryState:  # type: ignore[no-untyped-def]
+        pos, orn = self._p.getBasePositionAndOrientation(bb.berry)
+        R = _matrix(orn)
+        pos_a = np.asarray(pos)
+        held = bb.constraint is None and self._w._is_held(bb)
+        return BerryState(
+            index=bb.index, ripe=bb.spec.ripe, position=pos_a, orientation=np.asarray(orn),
+            radius=bb.spec.radius, height=bb.spec.height, attached=bb.constraint is not None, held=held,
+            picking_point=pos_a + R @ bb.pick_local, stem_top=np.asarray(bb.spec.stem[0]),
+            stub_top=pos_a + R @ bb.stub_top_local, role=bb.spec.role)
 
     def _blade_centre(self, lb) -> np.ndarray:  # type: ignore[no-untyped-def]
         ls = self._p.getLinkState(lb.body, lb.n_links - 1, computeForwardKinematics=1)

@@ -23,9 +23,8 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from sim.grasp_diagnostics import GraspDiagnostics
-
 from robot.interface import Policy, Robot
+from sim.grasp_diagnostics import GraspDiagnostics
 
 from harness.stats import wilson_interval  # noqa: F401  (one implementation, re-exported)
 
