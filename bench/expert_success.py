@@ -19,13 +19,13 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
-def run_one(args: tuple[int, int, float | None]) -> tuple[int, int, str, str]:
+def run_one(args: tuple[int, int, dict]) -> tuple[int, int, str, str]:
     from sim.config import SimConfig
     from sim.expert import ExpertConfig, ScriptedExpert
     from sim.world import StrawberryWorld
 
-    state, seed, push_penalty = args
-    config = ExpertConfig() if push_penalty is None else ExpertConfig(push_penalty=push_penalty)
+    state, seed, overrides = args
+    config = ExpertConfig(**overrides)
     with StrawberryWorld(SimConfig(cameras=())) as world:
         obs = world.reset(seed=seed, state=state)
         expert = ScriptedExpert(world.privileged, world.spec, seed=seed, control_hz=world.control_hz, config=config)
@@ -51,9 +51,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed-base", type=int, default=1000)
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--push-penalty", type=float, help="ExpertConfig.push_penalty (default: the expert's own)")
+    p.add_argument("--miss-probability", type=float,
+                   help="ExpertConfig.miss_probability: recovery demonstrations (default: the expert's own, 0)")
     args = p.parse_args(argv)
     states = parse_states(args.states)
-    jobs = [(s, args.seed_base + 10000 * s + i, args.push_penalty) for s in states for i in range(args.seeds)]
+    overrides = {k: v for k, v in (("push_penalty", args.push_penalty), ("miss_probability", args.miss_probability))
+                 if v is not None}
+    jobs = [(s, args.seed_base + 10000 * s + i, overrides) for s in states for i in range(args.seeds)]
     with ProcessPoolExecutor(args.workers, mp_context=mp.get_context("spawn")) as pool:
         results = list(tqdm(pool.map(run_one, jobs, chunksize=4), total=len(jobs), desc="expert episodes"))
     print("| state | trials | successes | rate | 95% CI | failures |")

@@ -42,6 +42,7 @@ class CollectConfig:
     image_height: int | None = None
     record_depth: bool = False
     max_attempts_factor: float = 3.0  # give a state up after this many attempts per wanted episode
+    miss_probability: float = 0.0  # recovery demonstrations: share of episodes that start with a near-miss
 
     def __post_init__(self) -> None:
         if not self.states:
@@ -50,6 +51,8 @@ class CollectConfig:
             raise ValueError("episodes must be at least 1")
         if self.workers < 1:
             raise ValueError("workers must be at least 1")
+        if not 0.0 <= self.miss_probability <= 1.0:
+            raise ValueError(f"miss_probability must lie in [0, 1], got {self.miss_probability}")
         if self.seed_base + 10000 * max(self.states) + 10000 > 100_000:
             raise ValueError("collection seeds must stay below 100000 (reserved for evaluation)")
 
@@ -77,7 +80,7 @@ def run_attempt(cfg: CollectConfig, state: int, j: int) -> dict[str, Any]:
     """Run the expert once and write the attempt under .pending; return its summary."""
     from robot.episodes import write_episode
     from robot.kinematics import ScaraKinematics
-    from sim.expert import ScriptedExpert
+    from sim.expert import ExpertConfig, ScriptedExpert
     from sim.recording import EpisodeRecorder
     from sim.world import StrawberryWorld
 
@@ -86,7 +89,8 @@ def run_attempt(cfg: CollectConfig, state: int, j: int) -> dict[str, Any]:
     t0 = time.perf_counter()
     with StrawberryWorld(sim_cfg) as world:
         obs = world.reset(seed=seed, state=state)
-        expert = ScriptedExpert(world.privileged, world.spec, seed=seed, control_hz=world.control_hz)
+        expert = ScriptedExpert(world.privileged, world.spec, seed=seed, control_hz=world.control_hz,
+                                config=ExpertConfig(miss_probability=cfg.miss_probability))
         expert.reset()
         depth_cams = tuple(c for c in sim_cfg.cameras if cfg.record_depth and world.spec.camera(c).has_depth)
         rec = EpisodeRecorder(ScaraKinematics(world.spec), tuple(sim_cfg.cameras), depth_cams)
@@ -100,7 +104,9 @@ def run_attempt(cfg: CollectConfig, state: int, j: int) -> dict[str, Any]:
         scene = world.scene_description()
     category = outcome.category if outcome.done else "trajectory_error"
     attrs = {"sim": True, "state": state, "seed": seed, "outcome": category, "attempt": j,
-             "control_hz": sim_cfg.control_hz}
+             "control_hz": sim_cfg.control_hz,
+             # first step a trainer should learn from: after a deliberate near-miss, the recovery
+             "train_start": int(expert.info.get("recovery_start", 0))}
     sidecar = {"state": state, "seed": seed, "attempt": j, "outcome": outcome.to_dict(),
                "sim_config": dataclasses.asdict(sim_cfg), "scene": scene,
                "expert": getattr(expert, "info", {})}
@@ -152,8 +158,10 @@ def collect(cfg: CollectConfig, progress: bool = True) -> dict[str, Any]:
     cfg_dict = dataclasses.asdict(cfg)
     if cfg_path.exists():
         old = json.loads(cfg_path.read_text())
-        keys = ("states", "seed_base", "image_width", "image_height", "record_depth")
-        diff = [k for k in keys if old.get(k) != (list(cfg_dict[k]) if isinstance(cfg_dict[k], tuple) else cfg_dict[k])]
+        keys = ("states", "seed_base", "image_width", "image_height", "record_depth", "miss_probability")
+        defaults = dataclasses.asdict(CollectConfig())  # a key missing from an older file had its default
+        diff = [k for k in keys
+                if old.get(k, defaults[k]) != (list(cfg_dict[k]) if isinstance(cfg_dict[k], tuple) else cfg_dict[k])]
         if diff:
             raise ValueError(f"{out} was collected with other settings ({', '.join(diff)}); use another --out")
     cfg_path.write_text(json.dumps({**cfg_dict, "sim_config": dataclasses.asdict(_sim_config(cfg))}, indent=1))
@@ -243,6 +251,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed-base", type=int, default=0)
     p.add_argument("--image-size", default=None, help="WxH (default: the sim's)")
     p.add_argument("--depth", action="store_true", help="also record wrist-up depth")
+    p.add_argument("--miss-probability", type=float, default=0.0,
+                   help="recovery demonstrations: share of episodes whose first grasp is a deliberate near-miss "
+                        "(a trainer learns only the recovery that follows; e.g. 1.0 with --out data/recovery)")
     p.add_argument("-v", "--verbose", action="store_true")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING)
@@ -252,7 +263,7 @@ def main(argv: list[str] | None = None) -> int:
             w, h = (int(v) for v in args.image_size.lower().split("x"))
         cfg = CollectConfig(states=tuple(parse_states(args.states)), episodes=args.episodes, out=args.out,
                             workers=args.workers, seed_base=args.seed_base, image_width=w, image_height=h,
-                            record_depth=args.depth)
+                            record_depth=args.depth, miss_probability=args.miss_probability)
         summary = collect(cfg)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)

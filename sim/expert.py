@@ -13,6 +13,11 @@ never available to the policies it teaches — and plans in the tool's task spac
    stem), open, back off and try again from where the arm is (``max_regrasps`` times), as a
    demonstrator would.
 
+Recovery demonstrations (``miss_probability`` > 0): the first attempt aims ``miss_offset`` beside
+the picking point and closes on air, the way a learned policy's near-miss does; the expert then
+opens, backs off and picks properly. ``info["recovery_start"]`` is the index of the first action of
+the recovery, so a trainer can learn the recovery without learning the deliberate miss.
+
 Durations, the heading choice, pre-grasp distance and small waypoint offsets are drawn from
 the episode's seed, so demonstrations vary as human ones do rather than replaying one path.
 """
@@ -60,10 +65,15 @@ class ExpertConfig:
     waypoint_noise: float = 0.003
     choice_temperature: float = 0.002  # softmax temperature over heading clearance (m)
     push_penalty: float = 8.0  # a negative clearance (pushing through a stem) counts this many times over
+    miss_probability: float = 0.0  # chance that the first attempt is a deliberate near-miss (recovery demos)
+    miss_offset: tuple[float, float] = (0.012, 0.022)  # horizontal aim error of a deliberate miss (m)
+    miss_dwell: tuple[float, float] = (0.2, 0.6)  # still, jaws shut on air, before the recovery starts
 
     def __post_init__(self) -> None:
         if self.heading_samples < 1 or self.clearance <= 0:
             raise ValueError("heading_samples must be >= 1 and clearance positive")
+        if not 0.0 <= self.miss_probability <= 1.0:
+            raise ValueError(f"miss_probability must lie in [0, 1], got {self.miss_probability}")
 
 
 def _min_jerk(s: float) -> float:
@@ -119,6 +129,14 @@ class ScriptedExpert:
     # ---- Policy ---------------------------------------------------------------------------
     def reset(self) -> None:
         self.rng = np.random.default_rng(self.seed + 7919)
+        # Its own stream, so recovery demos leave every other choice of the episode unchanged.
+        miss_rng = np.random.default_rng(self.seed + 104729)
+        self._miss: np.ndarray | None = None  # horizontal aim error of the first attempt, if deliberate
+        if miss_rng.random() < self.config.miss_probability:
+            angle = miss_rng.uniform(0.0, 2.0 * math.pi)
+            self._miss = float(miss_rng.uniform(*self.config.miss_offset)) * np.array([math.cos(angle), math.sin(angle), 0.0])
+        self._miss_dwell = float(miss_rng.uniform(*self.config.miss_dwell))
+        self._steps = 0
         self.phase = "plan"
         self.done = False
         self.info: dict[str, Any] = {"reason": None}
@@ -135,6 +153,7 @@ class ScriptedExpert:
         if self._q_cmd is None:
             self._q_cmd = obs.qpos.copy()
         self._qpos_seen = obs.qpos.copy()
+        self._steps += 1
         if self.phase == "plan":
             self._plan(obs)
         if self.phase == "hold" or not self._segments:
@@ -334,6 +353,9 @@ class ScriptedExpert:
             approach_speed *= 0.6  # push gently
 
         frozen: list[np.ndarray] = []
+        miss = self._miss if self._miss is not None and self._regrasps == 0 else None
+        if miss is not None:
+            self.info["deliberate_miss"] = miss.tolist()
 
         def live_grasp() -> np.ndarray:
             # Track the picking point while approaching (a pushed stem swings), but hold the aim
@@ -342,6 +364,8 @@ class ScriptedExpert:
                 return frozen[0]
             b = self.priv.berries()[self.priv.target_index]
             aim = np.asarray(b.picking_point, dtype=float) + cfg.approach_overshoot * h + [0.0, 0.0, dz]
+            if miss is not None:
+                aim = aim + miss
             if np.linalg.norm(self._current_tcp() - aim) < cfg.track_freeze_distance:
                 frozen.append(aim)
             return aim
@@ -355,6 +379,8 @@ class ScriptedExpert:
         segs.append(Segment("move", track=live_grasp, yaw=yaw,
                             duration=max(0.5, (d_pre + cfg.approach_overshoot) / approach_speed),
                             dwell=float(self.rng.uniform(0.05, 0.2))))
+        if miss is not None:
+            segs.append(Segment("miss", duration=self.dt, yaw=yaw, grip=opening))
         segs.append(Segment("check", duration=self.dt, yaw=yaw))  # is the stub between the jaws? else re-aim
         segs.append(Segment("grip", grip=0.0, duration=float(self.rng.uniform(*cfg.close_time)), dwell=0.15))
         segs.append(Segment("move", offset=-cfg.pull_distance * h - np.array([0.0, 0.0, cfg.pull_drop]), yaw=yaw,
@@ -401,6 +427,20 @@ class ScriptedExpert:
             if not self._segments:
                 self.phase = "hold"
                 return
+            seg = self._segments[0]
+        if seg.kind == "miss":
+            self._segments.pop(0)
+            if not self._stub_in_jaws(seg.yaw)[0]:
+                # A near-miss: close on air, stay still a moment (as a policy that missed does),
+                # then recover: open, back off and plan a proper grasp.
+                self._segments = [Segment("grip", grip=0.0, duration=float(self.rng.uniform(*self.config.close_time)),
+                                          dwell=self._miss_dwell),
+                                  Segment("recover", duration=self.dt, yaw=seg.yaw, grip=seg.grip)]
+            seg = self._segments[0]
+        if seg.kind == "recover":
+            self._segments.pop(0)
+            self.info["recovery_start"] = self._steps  # the next action is the first of the recovery
+            self._start_regrasp(seg.yaw, seg.grip)
             seg = self._segments[0]
         if seg.kind == "replan":
             self._segments = []
