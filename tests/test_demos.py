@@ -164,3 +164,56 @@ def test_expert_tries_again_after_a_miss():
     assert pushed, outcome.reason
     assert expert.info.get("regrasps", 0) >= 1, outcome.reason
     assert outcome.category == "success", outcome.reason
+
+
+def _expert_run(state: int, seed: int, miss_probability: float, steps: int | None = None):
+    from sim.config import SimConfig
+    from sim.expert import ExpertConfig, ScriptedExpert
+    from sim.world import StrawberryWorld
+
+    actions = []
+    with StrawberryWorld(SimConfig(cameras=())) as w:
+        obs = w.reset(seed=seed, state=state)
+        expert = ScriptedExpert(w.privileged, w.spec, seed=seed, control_hz=w.control_hz,
+                                config=ExpertConfig(miss_probability=miss_probability))
+        while not w.done and (steps is None or len(actions) < steps):
+            actions.append(expert.act(obs))
+            w.act(actions[-1])
+            obs = w.observe()
+        return w.outcome(), expert.info, np.array(actions)
+
+
+def test_recovery_demonstration_misses_first_then_picks():
+    """A deliberate near-miss closes on air beside the stub; the expert opens, backs off and picks,
+    and ``recovery_start`` marks the first action of the recovery (the jaws open from there)."""
+    outcome, info, actions = _expert_run(state=2, seed=27000, miss_probability=1.0)
+    assert outcome.category == "success", (outcome.reason, info)
+    assert 0.012 <= np.linalg.norm(info["deliberate_miss"]) <= 0.022
+    start = info["recovery_start"]
+    assert info["regrasps"] >= 1 and 0 < start < len(actions)
+    assert actions[start - 1, 4] < 0.002 and actions[start - 1 - 5:start, 4].max() < 0.002  # shut, still
+    assert actions[start + 9, 4] > actions[start - 1, 4] + 0.005  # opening
+
+
+def test_no_miss_leaves_the_demonstration_unchanged():
+    """The near-miss draws from its own seed stream: with probability 0 an episode is the default one."""
+    _, info_default, a_default = _expert_run(state=1, seed=5, miss_probability=0.0, steps=90)
+    from sim.expert import ExpertConfig
+
+    assert ExpertConfig().miss_probability == 0.0 and "deliberate_miss" not in info_default
+    _, info_miss, a_miss = _expert_run(state=1, seed=5, miss_probability=1.0, steps=90)
+    assert info_miss["heading"] == info_default["heading"]  # same plan; only the aim differs
+    assert not np.allclose(a_default, a_miss)
+
+
+def test_collect_records_train_start_for_recovery_demos(tmp_path):
+    cfg = CollectConfig(states=(2,), episodes=1, out=str(tmp_path / "rec"), workers=1, seed_base=7000,
+                        image_width=32, image_height=24, miss_probability=1.0)
+    summary = collect(cfg, progress=False)
+    assert summary["episodes"] == 1
+    ep = read_episode(list_episodes(tmp_path / "rec")[0], load_images=False)
+    assert 0 < ep.attrs["train_start"] < ep.length
+    assert ep.attrs["train_start"] == ep.sidecar["expert"]["recovery_start"]
+    with pytest.raises(ValueError, match="miss_probability"):
+        collect(CollectConfig(states=(2,), episodes=1, out=str(tmp_path / "rec"), workers=1, seed_base=7000,
+                              image_width=32, image_height=24, miss_probability=0.5), progress=False)

@@ -10,6 +10,7 @@ import pytest
 from learned.epact.dataset import (
     ChunkDataset,
     DatasetIndex,
+    dataset_info,
     end_pose_labels,
     export_episode,
     main,
@@ -114,3 +115,24 @@ def test_bad_input(tmp_path, data_dir) -> None:
     up_only = write_synthetic_dataset(tmp_path / "up", episodes=2, length=10, cameras=("wrist_up",))
     with pytest.raises(ValueError, match="no usable episodes"):
         DatasetIndex.scan(up_only, ("wrist_down",))
+
+
+def test_samples_start_at_train_start_and_folders_combine(tmp_path) -> None:
+    """Recovery episodes (attribute train_start) give samples only from there; several folders read as one."""
+    from robot.episodes import episode_path, read_episode, write_episode
+
+    a = write_synthetic_dataset(tmp_path / "demos", episodes=2, length=20, hw=(32, 40))
+    b = write_synthetic_dataset(tmp_path / "recovery", episodes=2, length=20, hw=(32, 40), seed=1)
+    ep = read_episode(episode_path(b, 1))
+    ep.attrs["train_start"] = 12
+    write_episode(episode_path(b, 1), ep)
+    index = DatasetIndex.scan(f"{a},{b}", CAMERA_NAMES)
+    assert [r.name for r in index.records] == ["demos/episode_0.hdf5", "demos/episode_1.hdf5",
+                                               "recovery/episode_0.hdf5", "recovery/episode_1.hdf5"]
+    assert [r.train_start for r in index.records] == [0, 0, 0, 12]
+    ds = ChunkDataset(index, [2, 3], CAMERA_NAMES, chunk=4, image_hw=(32, 40))
+    assert len(ds) == 20 + 8
+    s = ds[20]  # the first sample of the recovery episode is its step 12
+    np.testing.assert_array_equal(s["qpos"].numpy(), index.records[3].qpos[12])
+    info = dataset_info(b)
+    assert info["recovery_episodes"] == 1 and info["trained_steps"] == 20 + 8

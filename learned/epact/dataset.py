@@ -2,7 +2,10 @@
 
 Samples are (episode, t) pairs: the joint state ``qpos[t]``, the camera frames at t, the
 action chunk ``action[t:t+k]`` (padded past the end with the last action and masked by
-``is_pad``) and its end-pose labels.
+``is_pad``) and its end-pose labels. An episode's ``train_start`` attribute (recovery
+demonstrations, see :mod:`sim.expert`) makes samples start there: the model learns the recovery
+from a near-miss, never the deliberate miss before it. Several folders can be read as one
+dataset (``data/demos,data/recovery``).
 
 End-pose labels are the forward kinematics of the chunk's *joint targets*
 (``action[:, :4]``), computed with :class:`robot.torch_fk.TorchFK`. The paper computes e_{t:t+k}
@@ -28,7 +31,7 @@ import json
 import logging
 import sys
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -77,10 +80,16 @@ class EpisodeRecord:
     end_pose: np.ndarray          # labels: FK of action joint targets
     frame_hw: dict[str, tuple[int, int]]
     attrs: dict[str, Any] = field(default_factory=dict)
+    name: str = ""  # how checkpoints name it: the file name, prefixed by its folder when several are read
 
     @property
     def length(self) -> int:
         return int(self.qpos.shape[0])
+
+    @property
+    def train_start(self) -> int:
+        """First step samples start at (0, or the recovery's start after a deliberate near-miss)."""
+        return min(max(0, int(self.attrs.get("train_start", 0))), self.length - 1)
 
 
 @dataclass
@@ -90,14 +99,29 @@ class DatasetIndex:
     root: Path
     records: list[EpisodeRecord]
     skipped: list[str]
+    roots: tuple[Path, ...] = ()
 
     @classmethod
-    def scan(cls, root: Path | str, cameras: tuple[str, ...] | None = None,
+    def scan(cls, root: Path | str | list[Path | str], cameras: tuple[str, ...] | None = None,
              progress: bool = False) -> DatasetIndex:
-        """Read every episode's arrays (not its images). Raise ``ValueError`` if none is usable."""
+        """Read every episode's arrays (not its images). Raise ``ValueError`` if none is usable.
+
+        ``root`` is a folder, a comma-separated list of folders, or a list of them.
+        """
+        roots = [Path(r) for r in (root if isinstance(root, (list, tuple)) else str(root).split(",")) if str(r)]
+        if len(roots) > 1:
+            parts = [cls.scan(r, cameras=cameras, progress=progress) for r in roots]
+            labels = [r.name if [x.name for x in roots].count(r.name) == 1 else str(r) for r in roots]
+            records = [replace(rec, name=f"{lab}/{rec.path.name}") for part, lab in zip(parts, labels)
+                       for rec in part.records]
+            merged = cls(root=roots[0], records=records, skipped=[m for part in parts for m in part.skipped],
+                         roots=tuple(roots))
+            if cameras is not None:
+                merged._check_frame_sizes(cameras)
+            return merged
         import h5py
 
-        root = Path(root)
+        root = roots[0] if roots else Path(str(root))
         try:
             paths = list_episodes(root)
         except FileNotFoundError:
@@ -127,16 +151,21 @@ class DatasetIndex:
                     continue
             records.append(EpisodeRecord(path=p, qpos=ep.qpos.astype(np.float32), action=ep.action.astype(np.float32),
                                          end_pose=end_pose_labels(ep.action, fk).astype(np.float32), frame_hw=hw,
-                                         attrs=ep.attrs))
+                                         attrs=ep.attrs, name=p.name))
         if not records:
             raise ValueError(f"dataset folder {root}: no usable episodes ({len(skipped)} skipped: "
                              f"{skipped[:2]})")
+        index = cls(root=root, records=records, skipped=skipped, roots=(root,))
         if cameras is not None:
-            for cam in cameras:
-                sizes = {r.frame_hw[cam] for r in records}
-                if len(sizes) > 1:
-                    raise ValueError(f"dataset {root}: camera {cam} has mixed frame sizes {sorted(sizes)}")
-        return cls(root=root, records=records, skipped=skipped)
+            index._check_frame_sizes(cameras)
+        return index
+
+    def _check_frame_sizes(self, cameras: tuple[str, ...]) -> None:
+        for cam in cameras:
+            sizes = {r.frame_hw[cam] for r in self.records}
+            if len(sizes) > 1:
+                where = ",".join(str(r) for r in self.roots) or str(self.root)
+                raise ValueError(f"dataset {where}: camera {cam} has mixed frame sizes {sorted(sizes)}")
 
     def frame_hw(self, camera: str) -> tuple[int, int]:
         return self.records[0].frame_hw[camera]
@@ -204,7 +233,8 @@ class ChunkDataset(Dataset):
         self.cameras = tuple(cameras)
         self.chunk = int(chunk)
         self.image_hw = tuple(image_hw)
-        self.items = np.array([(e, t) for e in self.episodes for t in range(index.records[e].length)], dtype=np.int64)
+        self.items = np.array([(e, t) for e in self.episodes
+                               for t in range(index.records[e].train_start, index.records[e].length)], dtype=np.int64)
         self._files = _FileCache()
         frame_bytes = self.image_hw[0] * self.image_hw[1] * 3 * len(self.cameras)
         need_mb = len(self.items) * frame_bytes / 2**20
@@ -263,11 +293,15 @@ def dataset_info(root: Path | str) -> dict[str, Any]:
     len_by_state = {st: float(np.mean([r.length for r in index.records if str(r.attrs.get("state", "?")) == st]))
                     for st in by_state}
     outcomes = Counter(str(r.attrs.get("outcome", "?")) for r in index.records)
+    recovery = [r for r in index.records if r.train_start > 0]
     cams = Counter(f"{c} {h}x{w}" for r in index.records for c, (h, w) in r.frame_hw.items())
     stats = index.stats()
     hz = index.records[0].attrs.get("control_hz")
     return {
-        "root": str(index.root), "episodes": len(index.records), "skipped": index.skipped,
+        "root": ",".join(str(r) for r in index.roots) or str(index.root), "episodes": len(index.records),
+        "skipped": index.skipped,
+        "recovery_episodes": len(recovery),
+        "trained_steps": int(sum(r.length - r.train_start for r in index.records)),
         "episodes_per_state": dict(sorted(by_state.items())),
         "mean_length_per_state": dict(sorted(len_by_state.items())), "outcomes": dict(outcomes),
         "cameras": dict(cams), "control_hz": hz,
@@ -283,6 +317,9 @@ def _format_info(info: dict[str, Any]) -> str:
     lines.append("episodes per state: " + ", ".join(
         f"{k}: {v} (mean {info['mean_length_per_state'][k]:.0f} steps)" for k, v in info["episodes_per_state"].items()))
     lines.append("outcomes: " + ", ".join(f"{k}: {v}" for k, v in info["outcomes"].items()))
+    if info["recovery_episodes"]:
+        lines.append(f"recovery demonstrations: {info['recovery_episodes']} (samples start after the near-miss; "
+                     f"{info['trained_steps']} of {info['length']['total_steps']} steps are trained on)")
     L = info["length"]
     lines.append(f"length (steps): min {L['min']}, mean {L['mean']:.1f}, max {L['max']}, total {L['total_steps']}"
                  + (f" at {info['control_hz']} Hz" if info["control_hz"] else ""))
@@ -369,8 +406,8 @@ def main(argv: list[str] | None = None) -> int:
         elif args.cmd == "split":
             index = DatasetIndex.scan(args.dir)
             train, val = split_episodes(len(index.records), args.val, args.seed)
-            print(json.dumps({"train": [index.records[i].path.name for i in train],
-                              "val": [index.records[i].path.name for i in val]}, indent=1))
+            print(json.dumps({"train": [index.records[i].name for i in train],
+                              "val": [index.records[i].name for i in val]}, indent=1))
         else:
             print(export_episode(args.dir, args.episode, args.out, every=args.every))
     except ValueError as exc:

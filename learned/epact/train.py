@@ -168,7 +168,7 @@ def train(run: RunConfig, data: Path | str, out: Path | str, resume: bool = True
     if ckpt is not None and ckpt["data"]["frame_hw"] != frame_hw:
         raise ValueError(f"{out} was trained on frames {ckpt['data']['frame_hw']}, the data has {frame_hw}")
     train_idx, val_idx = split_episodes(len(index.records), tc.val_episodes, tc.seed)
-    names = [r.path.name for r in index.records]
+    names = [r.name for r in index.records]
     if ckpt is not None and ckpt["data"].get("val_episodes") != [names[i] for i in val_idx]:
         log.warning("the dataset changed since %s was written: the validation split differs now", last_path)
     log.info("%d episodes: %d train, %d validation", len(index.records), len(train_idx), len(val_idx))
@@ -203,7 +203,7 @@ def train(run: RunConfig, data: Path | str, out: Path | str, resume: bool = True
                            progress) if val_idx else None)
     batches = _Batches(train_ds, tc.batch_size, tc.seed + step, tc.num_workers)
     aug_gen = torch.Generator().manual_seed(tc.seed + 7 + step)
-    meta = {"root": str(index.root), "cameras": list(mc.cameras), "frame_hw": frame_hw,
+    meta = {"root": ",".join(str(r) for r in index.roots), "cameras": list(mc.cameras), "frame_hw": frame_hw,
             "train_episodes": [names[i] for i in train_idx], "val_episodes": [names[i] for i in val_idx],
             "control_hz": index.records[0].attrs.get("control_hz")}
     log.info("model: %s, %.2fM parameters, device %s", mc.variant, count_parameters(model) / 1e6, device)
@@ -279,7 +279,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m learned.epact.train", description=__doc__.split("\n")[0])
     ap.add_argument("--variant", choices=VARIANTS, required=True)
     ap.add_argument("--cameras", default="wrist_up,wrist_down", help="comma list, or both/up/down")
-    ap.add_argument("--data", required=True, help="folder of episode_*.hdf5 files")
+    ap.add_argument("--data", required=True,
+                    help="folder of episode_*.hdf5 files, or several separated by commas (data/demos,data/recovery)")
     ap.add_argument("--preset", choices=PRESETS, default="cpu")
     ap.add_argument("--out", required=True)
     ap.add_argument("--steps", type=int)
