@@ -53,10 +53,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--push-penalty", type=float, help="ExpertConfig.push_penalty (default: the expert's own)")
     p.add_argument("--miss-probability", type=float,
                    help="ExpertConfig.miss_probability: recovery demonstrations (default: the expert's own, 0)")
+    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                   help="any other ExpertConfig field, e.g. --set leaf_weight=2")
     args = p.parse_args(argv)
     states = parse_states(args.states)
     overrides = {k: v for k, v in (("push_penalty", args.push_penalty), ("miss_probability", args.miss_probability))
                  if v is not None}
+    for item in args.set:
+        key, _, value = item.partition("=")
+        overrides[key.strip()] = float(value)
     jobs = [(s, args.seed_base + 10000 * s + i, overrides) for s in states for i in range(args.seeds)]
     with ProcessPoolExecutor(args.workers, mp_context=mp.get_context("spawn")) as pool:
         results = list(tqdm(pool.map(run_one, jobs, chunksize=4), total=len(jobs), desc="expert episodes"))

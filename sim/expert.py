@@ -52,6 +52,7 @@ class ExpertConfig:
     max_reaims: int = 2  # approaches repeated when the stub is not between the jaws
     max_regrasps: int = 2  # whole new attempts when the berry is still on the plant after the pull
     leaf_weight: float = 0.5  # leaf clearance counts this much against berry and stem clearance
+    leaf_push_weight: float = 2.0  # ... and this much where the fingers would push into a leaf blade
     # Offsets from the picking point up the stub: the fingers are 2 cm tall and the picking point is
     # 12 mm above the calyx, so +4 mm keeps the jaws 6 mm above the calyx (a tilted berry lifts it).
     grasp_heights: tuple[float, ...] = (0.004, 0.0, 0.007)  # first is preferred
@@ -311,9 +312,11 @@ class ScriptedExpert:
         openings = np.array([c[1] for c in candidates])
         clear = np.array([min(c[2], cfg.clearance) for c in candidates])
         clear = np.where(clear < 0.0, cfg.push_penalty * clear, clear)  # pushing through something costs extra
-        # Leaves give way, but a pushed blade drags on the target's stem: avoid them when it is cheap.
+        # Leaves give way, but a blade pushed along by the fingers drags the target's stub and can
+        # tear the berry off before the jaws close (State 4's hanging leaf): avoid them when it is
+        # cheap, and pushing into one costs more than passing near it.
         leaf_clear = np.array([min(c[4], cfg.clearance) for c in candidates])
-        clear = clear + cfg.leaf_weight * leaf_clear
+        clear = clear + np.where(leaf_clear < 0.0, cfg.leaf_push_weight, cfg.leaf_weight) * leaf_clear
         # Prefer clear approaches, then wide jaws (forgiving), then little rotation, as people do.
         dzs = np.array([c[3] for c in candidates])
         score = (clear / cfg.choice_temperature + 60.0 * (openings - max(cfg.approach_openings))

@@ -166,7 +166,7 @@ def test_expert_tries_again_after_a_miss():
     assert outcome.category == "success", outcome.reason
 
 
-def _expert_run(state: int, seed: int, miss_probability: float, steps: int | None = None):
+def _expert_run(state: int, seed: int, miss_probability: float = 0.0, steps: int | None = None, **config):
     from sim.config import SimConfig
     from sim.expert import ExpertConfig, ScriptedExpert
     from sim.world import StrawberryWorld
@@ -175,7 +175,7 @@ def _expert_run(state: int, seed: int, miss_probability: float, steps: int | Non
     with StrawberryWorld(SimConfig(cameras=())) as w:
         obs = w.reset(seed=seed, state=state)
         expert = ScriptedExpert(w.privileged, w.spec, seed=seed, control_hz=w.control_hz,
-                                config=ExpertConfig(miss_probability=miss_probability))
+                                config=ExpertConfig(miss_probability=miss_probability, **config))
         while not w.done and (steps is None or len(actions) < steps):
             actions.append(expert.act(obs))
             w.act(actions[-1])
@@ -217,3 +217,13 @@ def test_collect_records_train_start_for_recovery_demos(tmp_path):
     with pytest.raises(ValueError, match="miss_probability"):
         collect(CollectConfig(states=(2,), episodes=1, out=str(tmp_path / "rec"), workers=1, seed_base=7000,
                               image_width=32, image_height=24, miss_probability=0.5), progress=False)
+
+
+def test_expert_avoids_dragging_the_hanging_leaf():
+    """State 4, development seed 40473: with leaf pushes weighted like near passes (the old expert),
+    the fingers push the hanging blade, which drags the stub until the berry tears off and drops;
+    weighting pushes into a blade higher picks it."""
+    old, _, _ = _expert_run(state=4, seed=40473, leaf_push_weight=0.5)
+    assert old.category == "trajectory_error" and "dropped" in old.reason
+    new, info, _ = _expert_run(state=4, seed=40473)
+    assert new.category == "success", (new.reason, info)
