@@ -52,7 +52,8 @@ class ExpertConfig:
     max_reaims: int = 2  # approaches repeated when the stub is not between the jaws
     max_regrasps: int = 2  # whole new attempts when the berry is still on the plant after the pull
     leaf_weight: float = 0.5  # leaf clearance counts this much against berry and stem clearance
-    leaf_push_weight: float = 2.0  # ... and this much where the fingers would push into a leaf blade
+    leaf_push_weight: float = 2.0  # ... and this much where the fingers would push a blade near the stub
+    leaf_drag_radius: float = 0.06  # blades centred this close to the picking point can drag the stub along
     # Offsets from the picking point up the stub: the fingers are 2 cm tall and the picking point is
     # 12 mm above the calyx, so +4 mm keeps the jaws 6 mm above the calyx (a tilted berry lifts it).
     grasp_heights: tuple[float, ...] = (0.004, 0.0, 0.007)  # first is preferred
@@ -294,7 +295,8 @@ class ScriptedExpert:
         span = math.radians(cfg.heading_span_deg)
         caps = self._obstacles()
         leaves = self._leaf_obstacles()
-        candidates = []  # (yaw, opening, clearance, grasp height offset, leaf clearance)
+        near_leaves = [c for c in leaves if float(np.linalg.norm(c[0] - pick)) < cfg.leaf_drag_radius]
+        candidates = []  # (yaw, opening, clearance, grasp height offset, leaf clearance, near-leaf clearance)
         for dz in cfg.grasp_heights:
             for yaw in ray + np.linspace(-span, span, cfg.heading_samples):
                 for opening in cfg.approach_openings:
@@ -302,7 +304,10 @@ class ScriptedExpert:
                     clear = self._approach_clearance(grasp, float(yaw), d_pre, opening, caps)
                     if clear is not None and not self._jaw_intrusion(grasp, float(yaw), opening, caps):
                         leaf_clear = self._approach_clearance(grasp, float(yaw), d_pre, opening, leaves)
-                        candidates.append((float(yaw), float(opening), clear, float(dz), float(leaf_clear)))
+                        near_clear = (self._approach_clearance(grasp, float(yaw), d_pre, opening, near_leaves)
+                                      if near_leaves else math.inf)
+                        candidates.append((float(yaw), float(opening), clear, float(dz), float(leaf_clear),
+                                           float(near_clear)))
         if not candidates:
             self.phase = "hold"
             self.info["reason"] = "no reachable approach heading"
@@ -312,11 +317,12 @@ class ScriptedExpert:
         openings = np.array([c[1] for c in candidates])
         clear = np.array([min(c[2], cfg.clearance) for c in candidates])
         clear = np.where(clear < 0.0, cfg.push_penalty * clear, clear)  # pushing through something costs extra
-        # Leaves give way, but a blade pushed along by the fingers drags the target's stub and can
-        # tear the berry off before the jaws close (State 4's hanging leaf): avoid them when it is
-        # cheap, and pushing into one costs more than passing near it.
+        # Leaves give way: avoid them when it is cheap. But a blade near the stub, pushed along by
+        # the fingers, drags the stub and can tear the berry off before the jaws close (State 4's
+        # hanging leaf), so pushing into one of those costs more.
         leaf_clear = np.array([min(c[4], cfg.clearance) for c in candidates])
-        clear = clear + np.where(leaf_clear < 0.0, cfg.leaf_push_weight, cfg.leaf_weight) * leaf_clear
+        near_pushed = np.array([c[5] < 0.0 for c in candidates])
+        clear = clear + np.where(near_pushed, cfg.leaf_push_weight, cfg.leaf_weight) * leaf_clear
         # Prefer clear approaches, then wide jaws (forgiving), then little rotation, as people do.
         dzs = np.array([c[3] for c in candidates])
         score = (clear / cfg.choice_temperature + 60.0 * (openings - max(cfg.approach_openings))
