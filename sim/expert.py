@@ -102,7 +102,7 @@ class Segment:
     """One piece of the expert's motion: a tool move (to ``end``, tracking ``track`` or by
     ``offset`` from where it starts) or a gripper change to ``grip``, then ``dwell`` seconds still."""
 
-    kind: str  # "move" | "grip"
+    kind: str  # "move" | "grip"; markers of one step: "check", "verify", "replan", "miss", "recover"
     duration: float
     yaw: float = 0.0
     end: np.ndarray | None = None
