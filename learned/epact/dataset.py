@@ -160,12 +160,16 @@ class DatasetIndex:
             index._check_frame_sizes(cameras)
         return index
 
+    @property
+    def label(self) -> str:
+        """The folder, or the folders joined by commas as ``--data`` takes them."""
+        return ",".join(str(r) for r in self.roots) or str(self.root)
+
     def _check_frame_sizes(self, cameras: tuple[str, ...]) -> None:
         for cam in cameras:
             sizes = {r.frame_hw[cam] for r in self.records}
             if len(sizes) > 1:
-                where = ",".join(str(r) for r in self.roots) or str(self.root)
-                raise ValueError(f"dataset {where}: camera {cam} has mixed frame sizes {sorted(sizes)}")
+                raise ValueError(f"dataset {self.label}: camera {cam} has mixed frame sizes {sorted(sizes)}")
 
     def frame_hw(self, camera: str) -> tuple[int, int]:
         return self.records[0].frame_hw[camera]
@@ -237,14 +241,16 @@ class ChunkDataset(Dataset):
                                for t in range(index.records[e].train_start, index.records[e].length)], dtype=np.int64)
         self._files = _FileCache()
         frame_bytes = self.image_hw[0] * self.image_hw[1] * 3 * len(self.cameras)
-        need_mb = len(self.items) * frame_bytes / 2**20
+        # The cache holds whole episodes (steps before a train_start too), so budget for those.
+        self.frames_mb = sum(index.records[e].length for e in self.episodes) * frame_bytes / 2**20
         self.cache: dict[int, np.ndarray] | None = None
-        if need_mb <= cache_mb:
+        if self.frames_mb <= cache_mb:
             self.cache = {}
-            for e in tqdm(self.episodes, desc=f"cache frames ({need_mb:.0f} MB)", disable=not progress, leave=False):
+            for e in tqdm(self.episodes, desc=f"cache frames ({self.frames_mb:.0f} MB)", disable=not progress,
+                          leave=False):
                 self.cache[e] = self._read_episode_frames(e)
         else:
-            log.info("frames need %.0f MB > cache budget %d MB: reading lazily from HDF5", need_mb, cache_mb)
+            log.info("frames need %.0f MB > cache budget %d MB: reading lazily from HDF5", self.frames_mb, cache_mb)
 
     def _read_episode_frames(self, e: int) -> np.ndarray:
         rec = self.index.records[e]
@@ -298,7 +304,7 @@ def dataset_info(root: Path | str) -> dict[str, Any]:
     stats = index.stats()
     hz = index.records[0].attrs.get("control_hz")
     return {
-        "root": ",".join(str(r) for r in index.roots) or str(index.root), "episodes": len(index.records),
+        "root": index.label, "episodes": len(index.records),
         "skipped": index.skipped,
         "recovery_episodes": len(recovery),
         "trained_steps": int(sum(r.length - r.train_start for r in index.records)),

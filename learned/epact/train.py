@@ -199,11 +199,11 @@ def train(run: RunConfig, data: Path | str, out: Path | str, resume: bool = True
     cache_mb = tc.cache_mb
     train_ds = ChunkDataset(index, train_idx, mc.cameras, mc.chunk, mc.image_hw, cache_mb, progress)
     val_ds = (ChunkDataset(index, val_idx, mc.cameras, mc.chunk, mc.image_hw,
-                           max(0, cache_mb - int(len(train_ds) * np.prod(mc.image_hw) * 3 * len(mc.cameras) / 2**20)),
+                           max(0, cache_mb - int(train_ds.frames_mb)),
                            progress) if val_idx else None)
     batches = _Batches(train_ds, tc.batch_size, tc.seed + step, tc.num_workers)
     aug_gen = torch.Generator().manual_seed(tc.seed + 7 + step)
-    meta = {"root": ",".join(str(r) for r in index.roots), "cameras": list(mc.cameras), "frame_hw": frame_hw,
+    meta = {"root": index.label, "cameras": list(mc.cameras), "frame_hw": frame_hw,
             "train_episodes": [names[i] for i in train_idx], "val_episodes": [names[i] for i in val_idx],
             "control_hz": index.records[0].attrs.get("control_hz")}
     log.info("model: %s, %.2fM parameters, device %s", mc.variant, count_parameters(model) / 1e6, device)
