@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import json
 import logging
 from dataclasses import dataclass
 from pathlib import Path
@@ -11,7 +12,7 @@ from typing import Any
 
 from harness.methods import MethodSpec, find_checkpoints, resolve_methods
 from harness.report import write_reports
-from harness.results import ResultStore, check_or_write_config
+from harness.results import ResultStore, TrialResult, check_or_write_config
 from harness.runner import TrialTask, run_tasks, trial_seed
 
 log = logging.getLogger(__name__)
@@ -117,9 +118,20 @@ def run_comparison(cfg: CompareConfig, progress: bool = True) -> dict[str, Path]
     store = ResultStore(out)
     log.info("%d methods x %d states x %d trials -> %s", len(methods), len(cfg.states), cfg.trials, out)
     run_tasks(tasks, store, workers=cfg.workers, progress=progress)
-    wanted = {(t.method.name, t.state, t.seed) for t in tasks}
-    results = [r for r in store.load() if (r.method, r.state, r.seed) in wanted]
+    results = report_results(store.load(), tasks)
+    stored = json.loads((out / "config.json").read_text())["extendable"]
     summary_cfg = {"states": list(cfg.states), "trials": cfg.trials, "seed": cfg.seed, "cameras": cfg.cameras,
-                   "methods": [m.name for m in methods], "sim": identity["fixed"]["sim"],
-                   "hybrid": next((e["hybrid"] for e in identity["extendable"].values() if e["hybrid"]), None)}
+                   "methods": sorted({r.method for r in results}), "run_methods": [m.name for m in methods],
+                   "sim": identity["fixed"]["sim"],
+                   "hybrid": next((e["hybrid"] for e in stored.values() if e.get("hybrid")), None)}
     return write_reports(results, summary_cfg, out)
+
+
+def report_results(stored: list[TrialResult], tasks: list[TrialTask]) -> list[TrialResult]:
+    """The stored results the report covers: every method's, on this run's (state, seed) pairs.
+
+    A run of one method into a folder (``--methods epact-l``) thus leaves a report of every method
+    the folder holds, all on the same seeds (the folder's config pins seeds and simulator).
+    """
+    pairs = {(t.state, t.seed) for t in tasks}
+    return [r for r in stored if (r.state, r.seed) in pairs]

@@ -65,8 +65,14 @@ def test_tiny_end_to_end_run_and_resume(tmp_path, tiny_checkpoints):
     before = len(ResultStore(out).load())
     run_comparison(_cfg(out, tiny_checkpoints), progress=False)
     assert len(ResultStore(out).load()) == before
-    run_comparison(_cfg(out, tiny_checkpoints, methods=("scripted",), trials=2), progress=False)
+    paths = run_comparison(_cfg(out, tiny_checkpoints, methods=("scripted",), trials=2), progress=False)
     assert len(ResultStore(out).load()) == before + 2
+    # The report of a one-method rerun still covers every method in the folder, on the same seeds.
+    summary = json.loads(paths["summary"].read_text())
+    assert set(summary["methods"]) == {"scripted", "classical", "epact-ee", "hybrid"}
+    assert summary["methods"]["scripted"]["states"]["0"]["trials"] == 2
+    assert summary["methods"]["classical"]["states"]["0"]["trials"] == 1
+    assert summary["config"]["run_methods"] == ["scripted"] and summary["config"]["hybrid"]
 
 
 def test_bad_input_is_refused_before_running(tmp_path, tiny_checkpoints):
