@@ -15,6 +15,7 @@ import multiprocessing as mp
 import sys
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
+from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -39,6 +40,34 @@ def run_one(args: tuple[int, int, dict]) -> tuple[int, int, str, str]:
     return state, seed, category, out.reason if out.done else "expert finished, target not picked"
 
 
+def parse_overrides(items: list[str]) -> dict[str, Any]:
+    """``["leaf_weight=2", "some_tuple=[0.1, 0.2]"]`` -> ExpertConfig overrides (JSON values, lists as tuples).
+
+    Unknown fields and malformed items raise ``ValueError`` before any episode runs.
+    """
+    import dataclasses
+    import json
+
+    from sim.expert import ExpertConfig
+
+    known = {f.name for f in dataclasses.fields(ExpertConfig)}
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise ValueError(f"--set wants FIELD=VALUE, got {item!r}")
+        if key not in known:
+            raise ValueError(f"unknown ExpertConfig field {key!r}")
+        try:
+            value = json.loads(text)
+        except json.JSONDecodeError:
+            value = text
+        out[key] = tuple(value) if isinstance(value, list) else value
+    ExpertConfig(**out)  # let the config validate the values now
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     from tqdm import tqdm
 
@@ -59,9 +88,7 @@ def main(argv: list[str] | None = None) -> int:
     states = parse_states(args.states)
     overrides = {k: v for k, v in (("push_penalty", args.push_penalty), ("miss_probability", args.miss_probability))
                  if v is not None}
-    for item in args.set:
-        key, _, value = item.partition("=")
-        overrides[key.strip()] = float(value)
+    overrides.update(parse_overrides(args.set))
     jobs = [(s, args.seed_base + 10000 * s + i, overrides) for s in states for i in range(args.seeds)]
     with ProcessPoolExecutor(args.workers, mp_context=mp.get_context("spawn")) as pool:
         results = list(tqdm(pool.map(run_one, jobs, chunksize=4), total=len(jobs), desc="expert episodes"))
