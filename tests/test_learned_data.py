@@ -57,6 +57,32 @@ def test_cached_and_lazy_frames_agree_and_resize(data_dir) -> None:
     assert cached[0]["images"].shape == (2, 16, 20, 3)
 
 
+def test_fovea_cameras_see_the_central_window_at_full_resolution(data_dir) -> None:
+    from learned.epact.dataset import network_frame, resize_frame
+
+    index = DatasetIndex.scan(data_dir, CAMERA_NAMES)
+    for cache_mb in (100, 0):  # cached and lazy reading alike
+        ds = ChunkDataset(index, [1], CAMERA_NAMES, 4, (16, 20), cache_mb=cache_mb, fovea_cameras=("wrist_up",))
+        import h5py
+
+        with h5py.File(index.records[1].path) as f:
+            up = f["observations/images/wrist_up"][3]
+            down = f["observations/images/wrist_down"][3]
+        images = ds[3]["images"].numpy()
+        np.testing.assert_array_equal(images[CAMERA_NAMES.index("wrist_up")], up[8:24, 10:30])  # 32x40 frame
+        np.testing.assert_array_equal(images[CAMERA_NAMES.index("wrist_down")], resize_frame(down, (16, 20)))
+    small = np.zeros((10, 12, 3), np.uint8)
+    assert network_frame(small, (16, 20), fovea=True).shape == (16, 20, 3)  # too small: resized
+
+
+def test_fovea_camera_must_be_a_model_camera() -> None:
+    from learned.epact.config import preset
+
+    assert preset("tiny", cameras="both", fovea_cameras=["wrist_up"]).model.fovea_cameras == ("wrist_up",)
+    with pytest.raises(ValueError, match="fovea camera"):
+        preset("tiny", cameras="wrist_down", fovea_cameras=("wrist_up",))
+
+
 def test_split_is_fixed_by_seed_and_handles_tiny_sets() -> None:
     tr, va = split_episodes(511, 6, seed=0)
     assert len(va) == 6 and len(tr) == 505 and not set(tr) & set(va)

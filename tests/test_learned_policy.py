@@ -204,3 +204,22 @@ def test_grasp_diagnostics_record_where_the_jaws_closed() -> None:
     assert abs(d["first_close"]["dist_m"] - np.sqrt(2) * 0.01) < 1e-9 and d["first_close"]["time_s"] == 1 / 30
     assert d["first_close"]["offset_cm"] == [1.0, 1.0, 0.0]
     assert d["min_grip_cmd_m"] == 0.0
+
+
+def test_policy_preprocesses_fovea_cameras_as_training_did(tmp_path) -> None:
+    import torch
+
+    from learned.epact.dataset import images_to_float, resize_frame
+
+    data = write_synthetic_dataset(tmp_path / "demos", episodes=3, length=12, hw=(32, 40))
+    run = preset("tiny", "epact-ee", "both", steps=2, val_every=2, ckpt_every=2, val_episodes=1,
+                 image_hw=(16, 20), fovea_cameras=("wrist_up",))
+    train(run, data, tmp_path / "run", progress=False)
+    policy = EpactPolicy.from_checkpoint(tmp_path / "run", device="cpu")
+    assert policy.config.fovea_cameras == ("wrist_up",)
+    robot = KinematicRobot(image_size=(40, 32))
+    obs = robot.reset(seed=0)
+    frames = [obs.images[cam].rgb[8:24, 10:30] if cam == "wrist_up" else resize_frame(obs.images[cam].rgb, (16, 20))
+              for cam in policy.cameras]  # the fovea camera's central window, the other resized
+    expected = images_to_float(torch.from_numpy(np.stack(frames)[None]))
+    torch.testing.assert_close(policy._images(obs), expected)

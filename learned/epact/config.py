@@ -60,6 +60,7 @@ class ModelConfig:
     variant: str = "epact-ee"
     cameras: tuple[str, ...] = CAMERA_NAMES
     image_hw: tuple[int, int] = (96, 128)      # network input (H, W); frames are resized to it
+    fovea_cameras: tuple[str, ...] = ()        # these cameras' input is the frame's central image_hw window
     backbone: str = "resnet18"                 # resnet18 | resnet18-l3 / -l2 (truncated after layer3/2)
     backbone_norm: str = "group"               # group (from scratch) | frozen_bn (ImageNet weights, as ACT)
     pretrained_backbone: str | None = None     # local torchvision resnet18 state_dict file; never downloaded
@@ -82,6 +83,10 @@ class ModelConfig:
             raise ValueError(f"unknown variant {self.variant!r}; choose from {list(VARIANTS)}")
         object.__setattr__(self, "cameras", parse_cameras(self.cameras))
         object.__setattr__(self, "image_hw", tuple(int(v) for v in self.image_hw))
+        object.__setattr__(self, "fovea_cameras", tuple(self.fovea_cameras))
+        for cam in self.fovea_cameras:
+            if cam not in self.cameras:
+                raise ValueError(f"fovea camera {cam!r} is not among the model's cameras {list(self.cameras)}")
         if len(self.image_hw) != 2 or min(self.image_hw) < 16:
             raise ValueError(f"image_hw must be (H, W) with both >= 16, got {self.image_hw}")
         if self.backbone not in BACKBONES:
@@ -109,6 +114,7 @@ class ModelConfig:
         d = dataclasses.asdict(self)
         d["cameras"] = list(self.cameras)
         d["image_hw"] = list(self.image_hw)
+        d["fovea_cameras"] = list(self.fovea_cameras)
         return d
 
     @classmethod

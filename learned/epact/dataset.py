@@ -14,8 +14,9 @@ than the measured ``qpos`` (whose FK is the file's ``/observations/end_pose``), 
 measured joints lag the commands by the servo tracking delay: with target labels the MLP
 "IK" module learns an exact function e -> a[:4] instead of also having to model that lag.
 
-Frames are resized once to the network's input size (``cv2.INTER_AREA``, the same function
-the policy uses at run time) and cached in RAM as uint8 when they fit ``cache_mb``;
+Frames are resized once to the network's input size (``cv2.INTER_AREA``; or, for the
+model's ``fovea_cameras``, cropped to their central window; the same function the policy uses
+at run time) and cached in RAM as uint8 when they fit ``cache_mb``;
 otherwise they are read lazily per sample from the HDF5 files (one handle per file and
 process). The command line::
 
@@ -52,6 +53,19 @@ def resize_frame(rgb: np.ndarray, hw: tuple[int, int]) -> np.ndarray:
     if rgb.shape[:2] == (h, w):
         return rgb
     return cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA)
+
+
+def network_frame(rgb: np.ndarray, hw: tuple[int, int], fovea: bool = False) -> np.ndarray:
+    """A camera frame as the network sees it: the whole frame resized to ``hw``, or, with
+    ``fovea``, its central ``hw`` window at full resolution (finer detail of what lies between
+    the jaws, less context). A frame smaller than ``hw`` in either side is resized instead.
+    Dataset and policy both call this, so training and run time see the same pixels.
+    """
+    h, w = hw
+    if fovea and rgb.shape[0] >= h and rgb.shape[1] >= w:
+        top, left = (rgb.shape[0] - h) // 2, (rgb.shape[1] - w) // 2
+        return np.ascontiguousarray(rgb[top:top + h, left:left + w])
+    return resize_frame(rgb, hw)
 
 
 def end_pose_labels(action: np.ndarray, fk: torch.nn.Module | None = None) -> np.ndarray:
@@ -229,7 +243,8 @@ class ChunkDataset(Dataset):
     """(episode, t) samples of selected episodes as uint8 frames plus float32 arrays."""
 
     def __init__(self, index: DatasetIndex, episodes: list[int], cameras: tuple[str, ...], chunk: int,
-                 image_hw: tuple[int, int], cache_mb: int = 0, progress: bool = False) -> None:
+                 image_hw: tuple[int, int], cache_mb: int = 0, progress: bool = False,
+                 fovea_cameras: tuple[str, ...] = ()) -> None:
         if not episodes:
             raise ValueError("ChunkDataset needs at least one episode")
         self.index = index
@@ -237,6 +252,7 @@ class ChunkDataset(Dataset):
         self.cameras = tuple(cameras)
         self.chunk = int(chunk)
         self.image_hw = tuple(image_hw)
+        self.fovea = tuple(cam in fovea_cameras for cam in self.cameras)
         self.items = np.array([(e, t) for e in self.episodes
                                for t in range(index.records[e].train_start, index.records[e].length)], dtype=np.int64)
         self._files = _FileCache()
@@ -259,7 +275,7 @@ class ChunkDataset(Dataset):
         for c, cam in enumerate(self.cameras):
             ds = f["observations/images"][cam]
             for t in range(rec.length):
-                frames[t, c] = resize_frame(ds[t], self.image_hw)
+                frames[t, c] = network_frame(ds[t], self.image_hw, self.fovea[c])
         self._files.files.pop(rec.path).close()
         return frames
 
@@ -267,7 +283,8 @@ class ChunkDataset(Dataset):
         if self.cache is not None:
             return self.cache[e][t]
         f = self._files.get(self.index.records[e].path)
-        return np.stack([resize_frame(f["observations/images"][cam][t], self.image_hw) for cam in self.cameras])
+        return np.stack([network_frame(f["observations/images"][cam][t], self.image_hw, fov)
+                         for cam, fov in zip(self.cameras, self.fovea)])
 
     def __len__(self) -> int:
         return len(self.items)

@@ -28,7 +28,7 @@ import torch
 
 from learned.epact.checkpoint import load_checkpoint, model_from_checkpoint
 from learned.epact.config import RunConfig
-from learned.epact.dataset import images_to_float, resize_frame
+from learned.epact.dataset import images_to_float, network_frame
 from learned.epact.model import EpactModel
 from robot.interface import Observation
 
@@ -119,7 +119,7 @@ class EpactPolicy:
                 raise ValueError(f"camera {cam}: image is {rgb.shape[0]}x{rgb.shape[1]} but the policy was trained "
                                  f"on {self.frame_hw[cam][0]}x{self.frame_hw[cam][1]} frames "
                                  "(render at that size, or pass allow_resize=True)")
-            frames.append(resize_frame(rgb, self.config.image_hw))
+            frames.append(network_frame(rgb, self.config.image_hw, cam in self.config.fovea_cameras))
         return images_to_float(torch.from_numpy(np.stack(frames)[None]).to(self.device))
 
     def predict_chunk(self, obs: Observation) -> dict[str, np.ndarray]:

@@ -197,10 +197,11 @@ def train(run: RunConfig, data: Path | str, out: Path | str, resume: bool = True
         return {"step": step, "best_val": best, "out": str(out), "trained_steps": 0}
 
     cache_mb = tc.cache_mb
-    train_ds = ChunkDataset(index, train_idx, mc.cameras, mc.chunk, mc.image_hw, cache_mb, progress)
+    train_ds = ChunkDataset(index, train_idx, mc.cameras, mc.chunk, mc.image_hw, cache_mb, progress,
+                            fovea_cameras=mc.fovea_cameras)
     val_ds = (ChunkDataset(index, val_idx, mc.cameras, mc.chunk, mc.image_hw,
                            max(0, cache_mb - int(train_ds.frames_mb)),
-                           progress) if val_idx else None)
+                           progress, fovea_cameras=mc.fovea_cameras) if val_idx else None)
     batches = _Batches(train_ds, tc.batch_size, tc.seed + step, tc.num_workers)
     aug_gen = torch.Generator().manual_seed(tc.seed + 7 + step)
     meta = {"root": index.label, "cameras": list(mc.cameras), "frame_hw": frame_hw,
