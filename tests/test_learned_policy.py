@@ -223,3 +223,26 @@ def test_policy_preprocesses_fovea_cameras_as_training_did(tmp_path) -> None:
               for cam in policy.cameras]  # the fovea camera's central window, the other resized
     expected = images_to_float(torch.from_numpy(np.stack(frames)[None]))
     torch.testing.assert_close(policy._images(obs), expected)
+
+
+def test_eval_workers_give_the_same_episodes_as_one_process(tmp_path) -> None:
+    """--workers 2 runs the same seeds and, the sim being deterministic, the same episodes."""
+    pytest.importorskip("sim.world")
+    import json
+
+    from learned.epact.eval import main
+
+    data = write_synthetic_dataset(tmp_path / "demos", episodes=3, length=12, hw=(24, 32))
+    train(preset("tiny", "epact-ee", "both", steps=2, val_every=2, ckpt_every=2, image_hw=(24, 32)), data,
+          tmp_path / "run", progress=False)
+    results = {}
+    for workers in (1, 2):
+        out = tmp_path / f"eval{workers}.json"
+        assert main(["--checkpoint", str(tmp_path / "run"), "--states", "0,5", "--trials", "2", "--timeout", "0.4",
+                     "--workers", str(workers), "--device", "cpu", "--out", str(out), "-q"]) == 0
+        results[workers] = json.loads(out.read_text())
+    timing = ("wall_s", "policy_ms_per_step")
+    strip = [[{k: v for k, v in r.items() if k not in timing} for r in res["episodes"]] for res in results.values()]
+    assert strip[0] == strip[1] and len(strip[0]) == 4
+    assert results[1]["states"] == results[2]["states"]
+    assert main(["--checkpoint", str(tmp_path / "run"), "--workers", "0"]) == 2

@@ -1,6 +1,6 @@
 """Evaluate a trained policy in the simulated world, per state, with Wilson 95% intervals.
 
-    python -m learned.epact.eval --checkpoint checkpoints/epact-ee --states all --trials 10
+    python -m learned.epact.eval --checkpoint checkpoints/epact-ee --states all --trials 10 [--workers 2]
 
 Seeds are ``--seed + 1000*state + trial`` (default base 900000, far from the seeds used for
 collection and development). The world renders the checkpoint's cameras at the frame size
@@ -68,9 +68,18 @@ def evaluate(policy: Policy, make_world: Callable[[], Robot], states: list[int],
     with make_world() as world:
         pairs = [(s, i) for s in states for i in range(trials)]
         for state, trial in tqdm(pairs, desc="eval", disable=not progress):
-            ep_seed = seed + 1000 * state + trial
-            rec = run_episode(world, policy, max_steps, seed=ep_seed, state=state)
-            records.append({"state": state, "trial": trial, "seed": ep_seed, **rec})
+            records.append(_episode_record(world, policy, max_steps, seed, state, trial))
+    return summarize_records(records, states)
+
+
+def _episode_record(world: Robot, policy: Policy, max_steps: int, seed: int, state: int, trial: int) -> dict[str, Any]:
+    ep_seed = seed + 1000 * state + trial
+    return {"state": state, "trial": trial, "seed": ep_seed, **run_episode(world, policy, max_steps, seed=ep_seed,
+                                                                            state=state)}
+
+
+def summarize_records(records: list[dict[str, Any]], states: list[int]) -> dict[str, Any]:
+    """Per-state successes, Wilson intervals, failures and median close distance of episode records."""
     summary: dict[str, Any] = {}
     for state in states:
         rs = [r for r in records if r["state"] == state]
@@ -83,6 +92,35 @@ def evaluate(policy: Policy, make_world: Callable[[], Robot], states: list[int],
             summary[str(state)]["median_close_dist_cm"] = 100 * float(np.median(closes))
     rates = [v["rate"] for v in summary.values()]
     return {"states": summary, "avg_rate": sum(rates) / len(rates), "episodes": records}
+
+
+def _run_one_in_worker(job: tuple[dict[str, Any], dict[str, Any], int, int, int]) -> dict[str, Any]:
+    """One episode in a worker process: its own policy (one torch thread) and its own world."""
+    import torch
+
+    from learned.epact.policy import EpactPolicy
+    from sim.config import SimConfig
+    from sim.world import StrawberryWorld
+
+    policy_kwargs, sim_kwargs, seed, state, trial = job
+    torch.set_num_threads(1)
+    policy = EpactPolicy.from_checkpoint(**policy_kwargs)
+    with StrawberryWorld(SimConfig(**sim_kwargs)) as world:
+        return _episode_record(world, policy, 100_000, seed, state, trial)
+
+
+def evaluate_parallel(policy_kwargs: dict[str, Any], sim_kwargs: dict[str, Any], states: list[int], trials: int,
+                      seed: int, workers: int, progress: bool = True) -> dict[str, Any]:
+    """:func:`evaluate` over ``workers`` processes, one episode per task (same seeds, same records)."""
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    if trials <= 0:
+        raise ValueError("trials must be positive")
+    jobs = [(policy_kwargs, sim_kwargs, seed, s, i) for s in states for i in range(trials)]
+    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
+        records = list(tqdm(pool.map(_run_one_in_worker, jobs), total=len(jobs), desc="eval", disable=not progress))
+    return summarize_records(records, states)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -98,6 +136,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--m", type=float, default=0.01, help="temporal-ensemble weight exp(-m*i) (default 0.01, as ACT)")
     ap.add_argument("--timeout", type=float, help="episode timeout in sim seconds (default: the sim's)")
     ap.add_argument("--device")
+    ap.add_argument("--workers", type=int, default=1, help="episodes in parallel processes (one torch thread each)")
     ap.add_argument("--out", help="write the results JSON here")
     ap.add_argument("-q", "--quiet", action="store_true")
     args = ap.parse_args(argv)
@@ -109,9 +148,11 @@ def main(argv: list[str] | None = None) -> int:
         from sim.world import StrawberryWorld
 
         states = parse_states(args.states)
-        policy = EpactPolicy.from_checkpoint(args.checkpoint, device=args.device, variant=args.variant,
-                                             cameras=args.cameras, temporal_ensemble=not args.no_ensemble,
-                                             query_every=args.query_every, m=args.m)
+        if args.workers < 1:
+            raise ValueError(f"--workers must be at least 1, got {args.workers}")
+        policy_kwargs = dict(path=args.checkpoint, device=args.device, variant=args.variant, cameras=args.cameras,
+                             temporal_ensemble=not args.no_ensemble, query_every=args.query_every, m=args.m)
+        policy = EpactPolicy.from_checkpoint(**policy_kwargs)  # checks the checkpoint before any episode
         sizes = set(policy.frame_hw.values())
         if len(sizes) != 1:
             raise ValueError(f"the sim renders every camera at one size; the policy wants {policy.frame_hw}")
@@ -121,9 +162,13 @@ def main(argv: list[str] | None = None) -> int:
             cfg_kwargs["control_hz"] = float(policy.control_hz)  # run at the demonstrations' rate
         if args.timeout is not None:
             cfg_kwargs["timeout_s"] = args.timeout
-        cfg = SimConfig(**cfg_kwargs)
-        result = evaluate(policy, lambda: StrawberryWorld(cfg), states, args.trials, args.seed,
-                          progress=not args.quiet)
+        if args.workers > 1:
+            result = evaluate_parallel(policy_kwargs, cfg_kwargs, states, args.trials, args.seed, args.workers,
+                                       progress=not args.quiet)
+        else:
+            cfg = SimConfig(**cfg_kwargs)
+            result = evaluate(policy, lambda: StrawberryWorld(cfg), states, args.trials, args.seed,
+                              progress=not args.quiet)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
