@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import json
 import logging
 from dataclasses import dataclass
 from pathlib import Path
@@ -114,16 +113,15 @@ def run_comparison(cfg: CompareConfig, progress: bool = True) -> dict[str, Path]
     methods, tasks, identity = plan_comparison(cfg)
     out = Path(cfg.out)
     full = {**dataclasses.asdict(cfg), "resolved_methods": [m.to_dict() for m in methods]}
-    check_or_write_config(out, identity["fixed"], identity["extendable"], full)
+    method_entries = check_or_write_config(out, identity["fixed"], identity["extendable"], full)
     store = ResultStore(out)
     log.info("%d methods x %d states x %d trials -> %s", len(methods), len(cfg.states), cfg.trials, out)
     run_tasks(tasks, store, workers=cfg.workers, progress=progress)
     results = report_results(store.load(), tasks)
-    stored = json.loads((out / "config.json").read_text())["extendable"]
     summary_cfg = {"states": list(cfg.states), "trials": cfg.trials, "seed": cfg.seed, "cameras": cfg.cameras,
                    "methods": sorted({r.method for r in results}), "run_methods": [m.name for m in methods],
                    "sim": identity["fixed"]["sim"],
-                   "hybrid": next((e["hybrid"] for e in stored.values() if e.get("hybrid")), None)}
+                   "hybrid": next((e["hybrid"] for e in method_entries.values() if e.get("hybrid")), None)}
     return write_reports(results, summary_cfg, out)
 
 

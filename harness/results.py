@@ -59,12 +59,13 @@ class TrialResult:
 
 
 def check_or_write_config(out_dir: Path, fixed: dict[str, Any], extendable: dict[str, Any],
-                          full: dict[str, Any]) -> None:
+                          full: dict[str, Any]) -> dict[str, Any]:
     """Write ``config.json`` on first use; on reuse, require compatible settings.
 
     ``fixed`` settings (seeds, simulator) must equal the stored ones. ``extendable`` entries
     (one per method, e.g. its checkpoint) may be added, but an entry already stored must not
-    change. ``full`` is the whole resolved configuration, stored for readers.
+    change. ``full`` is the whole resolved configuration, stored for readers. Returns the stored
+    ``extendable`` entries (this run's merged with the folder's).
     """
     out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / CONFIG_FILE
@@ -82,6 +83,7 @@ def check_or_write_config(out_dir: Path, fixed: dict[str, Any], extendable: dict
     tmp = path.with_name(f".{path.name}.tmp")
     tmp.write_text(json.dumps({"fixed": fixed, "extendable": merged, "full": full}, indent=1, sort_keys=True))
     os.replace(tmp, path)
+    return merged
 
 
 class ResultStore:

@@ -58,13 +58,13 @@ def test_cached_and_lazy_frames_agree_and_resize(data_dir) -> None:
 
 
 def test_fovea_cameras_see_the_central_window_at_full_resolution(data_dir) -> None:
+    import h5py
+
     from learned.epact.dataset import network_frame, resize_frame
 
     index = DatasetIndex.scan(data_dir, CAMERA_NAMES)
     for cache_mb in (100, 0):  # cached and lazy reading alike
         ds = ChunkDataset(index, [1], CAMERA_NAMES, 4, (16, 20), cache_mb=cache_mb, fovea_cameras=("wrist_up",))
-        import h5py
-
         with h5py.File(index.records[1].path) as f:
             up = f["observations/images/wrist_up"][3]
             down = f["observations/images/wrist_down"][3]

@@ -31,6 +31,7 @@ from harness.stats import wilson_interval  # noqa: F401  (one implementation, re
 log = logging.getLogger(__name__)
 
 DEFAULT_SEED = 900_000
+MAX_STEPS = 100_000  # a safety cap; the sim's own timeout ends episodes first
 
 
 def run_episode(world: Robot, policy: Policy, max_steps: int, **reset_options: Any) -> dict[str, Any]:
@@ -60,7 +61,7 @@ def run_episode(world: Robot, policy: Policy, max_steps: int, **reset_options: A
 
 
 def evaluate(policy: Policy, make_world: Callable[[], Robot], states: list[int], trials: int,
-             seed: int = DEFAULT_SEED, max_steps: int = 100_000, progress: bool = True) -> dict[str, Any]:
+             seed: int = DEFAULT_SEED, max_steps: int = MAX_STEPS, progress: bool = True) -> dict[str, Any]:
     """Run ``trials`` episodes per state; return per-episode records and a per-state summary."""
     if trials <= 0:
         raise ValueError("trials must be positive")
@@ -106,7 +107,7 @@ def _run_one_in_worker(job: tuple[dict[str, Any], dict[str, Any], int, int, int]
     torch.set_num_threads(1)
     policy = EpactPolicy.from_checkpoint(**policy_kwargs)
     with StrawberryWorld(SimConfig(**sim_kwargs)) as world:
-        return _episode_record(world, policy, 100_000, seed, state, trial)
+        return _episode_record(world, policy, MAX_STEPS, seed, state, trial)
 
 
 def evaluate_parallel(policy_kwargs: dict[str, Any], sim_kwargs: dict[str, Any], states: list[int], trials: int,
