@@ -2,6 +2,8 @@
 
     python bench/policy_speed.py                      # both presets, CPU (and CUDA when present)
     python bench/policy_speed.py --presets cpu --train  # also training throughput at the preset's batch
+    python bench/policy_speed.py --presets cpu --variants epact-ee --cameras both --train \
+        --set backbone=resnet18-l2 --set image_hw=[64,86]   # a variant of the preset
 
 Latency is one ``EpactPolicy.act`` call (preprocessing, network query, temporal ensembling)
 on observations at the frames the preset expects (sim 96x128 for ``cpu``, 480x640 for
@@ -27,15 +29,16 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from learned.epact.config import VARIANTS, preset
 from learned.epact.model import EpactModel, count_parameters
 from learned.epact.policy import EpactPolicy
+from learned.epact.train import parse_set_value
 from robot.interface import CameraFrame, Observation
 
 CAMERA_SETS = {"up": ("wrist_up",), "down": ("wrist_down",), "both": ("wrist_up", "wrist_down")}
 FRAME_HW = {"paper": (480, 640), "cpu": (96, 128), "tiny": (32, 40)}
 
 
-def _model(preset_name: str, variant: str, cams: tuple[str, ...]) -> EpactModel:
+def _model(preset_name: str, variant: str, cams: tuple[str, ...], overrides: dict | None = None) -> EpactModel:
     torch.manual_seed(0)
-    m = EpactModel(preset(preset_name, variant, cams).model)
+    m = EpactModel(preset(preset_name, variant, cams, **(overrides or {})).model)
     m.normalizer.fit({k: {"mean": np.zeros(n), "std": np.ones(n)} for k, n in (("qpos", 4), ("action", 5),
                                                                              ("end_pose", 6))})
     return m
@@ -100,8 +103,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--paper-reps-cpu", type=int, default=3, help="timed calls for the paper preset on a CPU")
     ap.add_argument("--threads", type=int, help="torch CPU threads (default: torch's)")
     ap.add_argument("--train", action="store_true", help="also measure training samples/s at the preset's batch")
+    ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                    help="override a model field of the presets (JSON value), e.g. --set backbone=resnet18-l2")
     ap.add_argument("--json", help="write the rows here")
     args = ap.parse_args(argv)
+    overrides = {k.strip(): parse_set_value(v) for k, _, v in (item.partition("=") for item in args.set)}
     if args.threads:
         torch.set_num_threads(args.threads)
     devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() else []) if args.devices == "auto" else \
@@ -118,7 +124,7 @@ def main(argv: list[str] | None = None) -> int:
         for variant in args.variants.split(","):
             for cname in args.cameras.split(","):
                 cams = CAMERA_SETS[cname]
-                model = _model(pname, variant, cams)
+                model = _model(pname, variant, cams, overrides)
                 n = count_parameters(model)
                 obs = _obs(cams, FRAME_HW[pname], rng)
                 for dev in devices:

@@ -269,7 +269,8 @@ def train(run: RunConfig, data: Path | str, out: Path | str, resume: bool = True
             "elapsed_s": time.monotonic() - t_start, "train_episodes": len(train_idx), "val_episodes": len(val_idx)}
 
 
-def _parse_value(text: str) -> Any:
+def parse_set_value(text: str) -> Any:
+    """A `--set FIELD=VALUE` value: JSON where it parses (numbers, lists, booleans), else the text."""
     try:
         return json.loads(text)
     except json.JSONDecodeError:
@@ -313,7 +314,7 @@ def main(argv: list[str] | None = None) -> int:
         if "=" not in item:
             ap.error(f"--set expects FIELD=VALUE, got {item!r}")
         k, v = item.split("=", 1)
-        overrides[k.strip()] = _parse_value(v)
+        overrides[k.strip()] = parse_set_value(v)
     if args.pretrained_backbone:
         overrides.setdefault("backbone_norm", "frozen_bn")
     try:
