@@ -90,6 +90,62 @@ def test_epact_l_decodes_all_dims_from_end_pose_and_context() -> None:
     assert not torch.allclose(out["action"][..., 4], out2["action"][..., 4])  # gripper sees the end pose too
 
 
+def _fitted_physical(cfg: ModelConfig) -> EpactModel:
+    """A model whose normaliser has statistics like the real demonstrations' (physical units)."""
+    torch.manual_seed(0)
+    m = EpactModel(cfg)
+    m.normalizer.fit({"qpos": {"mean": np.array([-0.49, 1.05, 0.22, -0.47]), "std": np.array([0.31, 0.54, 0.0125, 1.2])},
+                      "action": {"mean": np.zeros(5), "std": np.ones(5)},
+                      "end_pose": {"mean": np.array([0.50, 0.0, 0.34, 0.0, 0.0, 0.1]),
+                                   "std": np.array([0.05, 0.05, 0.0124, 0.0, 0.0, 0.98])}})
+    return m
+
+
+@pytest.mark.parametrize("variant", ["epact-l", "epact-ee"])
+def test_tool_frame_offsets_compose_with_forward_kinematics(variant: str) -> None:
+    from robot.kinematics import ScaraKinematics
+    kin = ScaraKinematics()
+    m = _fitted_physical(preset("tiny", variant, CAMERA_NAMES, end_pose_frame="tool").model)
+    q = torch.tensor([[-0.5, 1.0, 0.22, -0.4], [0.2, 1.8, 0.25, 1.0]])
+    q_n = m.normalizer.normalize("qpos", q)
+    offsets = torch.zeros(2, 3, 6)
+    offsets[:, 1, 0] = 1.0   # one std (5 cm) along the tool's x axis
+    offsets[:, 2, 1] = -0.5  # 2.5 cm against the tool's y axis
+    offsets[:, 2, 5] = 0.2   # and turned by 0.2 std of yaw
+    with torch.no_grad():
+        e = m.normalizer.unnormalize("end_pose", m.tool_frame_to_base(offsets, q_n)).double().numpy()
+    for i, qi in enumerate(q.numpy()):
+        now = kin.fk(qi)
+        T = kin.frame_transform(qi, "tcp")
+        np.testing.assert_allclose(e[i, 0], now, atol=1e-5)  # zero offset: the current pose
+        np.testing.assert_allclose(e[i, 1, :3], now[:3] + 0.05 * T[:3, 0], atol=1e-5)
+        np.testing.assert_allclose(e[i, 2, :3], now[:3] - 0.025 * T[:3, 1], atol=1e-5)
+        assert e[i, 2, 5] == pytest.approx(now[5] + 0.2 * 0.98, abs=1e-5)
+
+
+def test_tool_frame_model_trains_and_round_trips_its_config() -> None:
+    cfg = preset("tiny", "epact-ee", CAMERA_NAMES, end_pose_frame="tool").model
+    assert ModelConfig.from_dict(cfg.to_dict()) == cfg
+    m = _fitted_physical(cfg)
+    b = _batch(cfg, B=4)
+    b["is_pad"][:] = False
+    b["qpos"] = torch.tensor([[-0.5, 1.0, 0.22, -0.4]]).repeat(4, 1)
+    b["end_pose"] = torch.tensor([0.52, 0.01, 0.33, 0.0, 0.0, 0.2]).repeat(4, cfg.chunk, 1)
+    opt = torch.optim.Adam(m.parameters(), lr=3e-3)
+    losses = []
+    for _ in range(25):
+        loss = m.loss(b)["end_pose"]
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(float(loss.detach()))
+    assert np.mean(losses[-5:]) < 0.6 * np.mean(losses[:3])
+    with pytest.raises(ValueError, match="EPACT variants only"):
+        preset("tiny", "act", CAMERA_NAMES, end_pose_frame="tool")
+    with pytest.raises(ValueError, match="unknown end_pose_frame"):
+        preset("tiny", "epact-ee", CAMERA_NAMES, end_pose_frame="camera")
+
+
 def test_padded_steps_do_not_change_loss() -> None:
     cfg = preset("tiny", "epact-ee", ("wrist_up",), dropout=0.0).model
     m = _fitted(cfg).eval()

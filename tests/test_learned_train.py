@@ -60,9 +60,11 @@ def test_resume_refuses_a_different_model(data_dir, tmp_path) -> None:
         train(preset("tiny", "epact-l", "wrist_up", steps=4), data_dir, out, progress=False)
 
 
-def test_save_load_round_trip_reproduces_actions(data_dir, tmp_path) -> None:
+@pytest.mark.parametrize("variant,frame", [("epact-l", "base"), ("epact-ee", "tool")])
+def test_save_load_round_trip_reproduces_actions(data_dir, tmp_path, variant, frame) -> None:
     out = tmp_path / "run"
-    train(preset("tiny", "epact-l", "both", steps=6, val_every=3, ckpt_every=3), data_dir, out, progress=False)
+    train(preset("tiny", variant, "both", steps=6, val_every=3, ckpt_every=3, end_pose_frame=frame), data_dir, out,
+          progress=False)
     ck = load_checkpoint(out / "last.pt")
     from learned.epact.checkpoint import model_from_checkpoint
 

@@ -34,6 +34,12 @@ VARIANTS: tuple[str, ...] = ("act", "epact-l", "epact-ee")
 BACKBONES: tuple[str, ...] = ("resnet18", "resnet18-l3", "resnet18-l2")
 NORMS: tuple[str, ...] = ("group", "frozen_bn")
 PRESETS: tuple[str, ...] = ("paper", "cpu", "tiny")
+# ``base``: the end-pose head outputs absolute poses in the robot's base frame (the paper).
+# ``tool``: it outputs each chunk step's offset from the current tool pose, with x/y in the
+# current tool frame; the model adds it to FK(qpos), so the absolute poses (labels, loss, IK
+# module input, drawn trajectory) are unchanged. A wrist-camera cue ("the stub is 1 cm left of
+# the jaws") then maps to an output that does not depend on where the arm is.
+END_POSE_FRAMES: tuple[str, ...] = ("base", "tool")
 
 
 def parse_cameras(text: str | tuple[str, ...] | list[str]) -> tuple[str, ...]:
@@ -77,6 +83,7 @@ class ModelConfig:
     gamma: float = 1.0                         # end-pose L1 weight (EPACT only)
     ik_hidden: int = 256                       # the MLP "inverse kinematics" module
     ik_layers: int = 2                         # hidden layers of that MLP
+    end_pose_frame: str = "base"               # EPACT end-pose head: base (absolute, the paper) | tool (see below)
 
     def __post_init__(self) -> None:
         if self.variant not in VARIANTS:
@@ -103,6 +110,10 @@ class ModelConfig:
             raise ValueError("ik_layers must be at least 1")
         if not 0.0 <= self.dropout < 1.0:
             raise ValueError(f"dropout must lie in [0, 1), got {self.dropout}")
+        if self.end_pose_frame not in END_POSE_FRAMES:
+            raise ValueError(f"unknown end_pose_frame {self.end_pose_frame!r}; choose from {list(END_POSE_FRAMES)}")
+        if self.end_pose_frame != "base" and self.variant == "act":
+            raise ValueError("end_pose_frame applies to the EPACT variants only (ACT has no end-pose head)")
         if self.beta < 0 or self.gamma < 0:
             raise ValueError("beta and gamma must be non-negative")
 
@@ -218,7 +229,7 @@ def preset(name: str, variant: str = "epact-ee", cameras: str | tuple[str, ...] 
                             hidden=128, heads=4, ff=512, enc_layers=2, dec_layers=2, cvae_layers=2,
                             chunk=40, beta=10.0, gamma=1.0, ik_hidden=128, ik_layers=2, dropout=0.1)
         train = TrainConfig(steps=4000, batch_size=16, lr=2e-4, lr_backbone=2e-4, val_every=500,
-                            ckpt_every=250, cache_mb=1024, augment=True, lr_schedule="cosine",
+                            ckpt_every=250, cache_mb=1536, augment=True, lr_schedule="cosine",
                             warmup_steps=200)
     else:  # tiny
         model = ModelConfig(variant=variant, cameras=cams, image_hw=(32, 40), backbone="resnet18-l2",

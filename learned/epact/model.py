@@ -14,6 +14,11 @@ Heads on the decoder's hidden states ``h`` (B, k, d):
 * ``epact-ee``: ``e = Linear(h)``, ``a[:4] = IK(e)`` (arm joints from the end pose only),
   ``a[4] = Linear(h)`` (the gripper in a parallel branch).
 
+With ``end_pose_frame="tool"`` (an option, not the paper's) the end-pose head's output is an
+offset from the current tool pose FK(qpos), x/y in the current tool frame; it is composed with
+FK(qpos) into absolute poses before the loss and the IK module, which see the same quantities
+as in the base-frame form.
+
 Everything is in normalised units (see :mod:`learned.epact.normalizer`, a sub-module here so
 its statistics travel in ``state_dict``). Deviations from ACT, on purpose: no ``is_pad`` head
 (ACT computes it but never trains it); a learned per-camera embedding added to each camera's
@@ -195,6 +200,9 @@ class EpactModel(nn.Module):
             self.action_head = nn.Linear(d, ACTION_DIM)
         else:
             self.end_pose_head = nn.Linear(d, END_POSE_DIM)
+            if c.end_pose_frame == "tool":
+                from robot.torch_fk import TorchFK
+                self.fk = TorchFK()
             if c.variant == "epact-l":
                 self.ik = mlp(END_POSE_DIM + d, c.ik_hidden, ACTION_DIM, c.ik_layers)
             else:
@@ -238,12 +246,29 @@ class EpactModel(nn.Module):
             x = layer(x, query_pos, memory, pos)
         return self.decoder_norm(x)
 
-    def heads(self, hs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+    def tool_frame_to_base(self, offsets: torch.Tensor, qpos_n: torch.Tensor) -> torch.Tensor:
+        """Normalised absolute end poses (B, k, 6) from the head's tool-frame offsets (B, k, 6).
+
+        ``offsets`` are in units of the end-pose std: x/y along the current tool frame's axes,
+        z, roll, pitch and yaw added to the current pose FK(qpos).
+        """
+        nz = self.normalizer
+        now = self.fk(nz.unnormalize("qpos", qpos_n))[:, None]  # (B, 1, 6)
+        d = offsets * nz.end_pose_std
+        cy, sy = torch.cos(now[..., 5]), torch.sin(now[..., 5])
+        x = now[..., 0] + cy * d[..., 0] - sy * d[..., 1]
+        y = now[..., 1] + sy * d[..., 0] + cy * d[..., 1]
+        rest = now[..., 2:] + d[..., 2:]
+        return nz.normalize("end_pose", torch.cat([x[..., None], y[..., None], rest], dim=-1))
+
+    def heads(self, hs: torch.Tensor, qpos_n: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
         """Normalised (action (B, k, 5), end pose (B, k, 6) or None for ACT)."""
         v = self.config.variant
         if v == "act":
             return self.action_head(hs), None
         e = self.end_pose_head(hs)
+        if self.config.end_pose_frame == "tool":
+            e = self.tool_frame_to_base(e, qpos_n)
         if v == "epact-l":
             return self.ik(torch.cat([e, hs], dim=-1)), e
         return torch.cat([self.ik(e), self.gripper_head(hs)], dim=-1), e
@@ -260,7 +285,7 @@ class EpactModel(nn.Module):
             z = mu + torch.exp(0.5 * logvar) * torch.randn_like(mu)
         else:
             z = torch.zeros(B, self.config.latent_dim, device=qpos_n.device, dtype=qpos_n.dtype)
-        action, end_pose = self.heads(self.decode(qpos_n, images, z))
+        action, end_pose = self.heads(self.decode(qpos_n, images, z), qpos_n)
         return {"action": action, "end_pose": end_pose, "mu": mu, "logvar": logvar}
 
     # -- training objective and inference --------------------------------------------------
