@@ -94,7 +94,7 @@ def test_collection_killed_and_resumed(tmp_path):
            "--workers", "1", "--image-size", "32x24"]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                             start_new_session=True)
-    deadline = time.time() + 120
+    deadline = time.time() + 300  # generous: a loaded machine may take long for the first episode
     while time.time() < deadline and not list(out.glob("episode_*.hdf5")):
         time.sleep(0.2)
     os.killpg(proc.pid, signal.SIGKILL)  # mid-way: one episode done, the next one in progress

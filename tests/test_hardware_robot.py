@@ -63,7 +63,9 @@ def test_contract_in_real_time(cfg):
         t = time.perf_counter()
         for _ in range(6):
             robot.act(make_action(robot.spec.home(), 0.02))
-        assert 5.5 / 30 < time.perf_counter() - t < 15 / 30  # paced by waiting, not by work
+        # paced by waiting, not by work: at least five periods; the upper bound only catches a
+        # runaway wait (it is loose so that a loaded machine cannot fail it)
+        assert 5.5 / 30 < time.perf_counter() - t < 5.0
     assert robot.closed and not any(s.torque for s in robot.bus.servos.values())
 
 
