@@ -37,8 +37,10 @@ class MethodSpec:
                 "cameras": list(self.cameras), "options": dict(self.options)}
 
 
-def method_name(variant: str, cameras: tuple[str, ...]) -> str:
-    return variant if tuple(cameras) == BOTH_CAMERAS else f"{variant}@{'+'.join(cameras)}"
+def method_name(variant: str, cameras: tuple[str, ...], end_pose_frame: str = "base") -> str:
+    """``epact-ee``, ``epact-ee@wrist_up``; a tool-frame EPACT (not the paper's form) adds ``-tool``."""
+    base = variant if end_pose_frame == "base" else f"{variant}-{end_pose_frame}"
+    return base if tuple(cameras) == BOTH_CAMERAS else f"{base}@{'+'.join(cameras)}"
 
 
 @dataclass(frozen=True)
@@ -46,6 +48,7 @@ class CheckpointInfo:
     path: Path
     variant: str
     cameras: tuple[str, ...]
+    end_pose_frame: str = "base"
 
 
 def read_checkpoint_info(path: Path) -> CheckpointInfo:
@@ -63,7 +66,7 @@ def read_checkpoint_info(path: Path) -> CheckpointInfo:
     if not cfg_path.is_file():
         raise ValueError(f"{folder} has no config.json")
     run = RunConfig.from_dict(json.loads(cfg_path.read_text()))
-    return CheckpointInfo(folder, run.model.variant, tuple(run.model.cameras))
+    return CheckpointInfo(folder, run.model.variant, tuple(run.model.cameras), run.model.end_pose_frame)
 
 
 def find_checkpoints(root: Path | None) -> list[CheckpointInfo]:
@@ -108,14 +111,17 @@ def resolve_methods(requested: list[str] | None, checkpoints: list[CheckpointInf
                                  + (f", cameras {cameras}" if cameras else "") + ") and none was found")
             seen: set[str] = set()
             for c in matches:
-                name = method_name(n, c.cameras)
+                name = method_name(n, c.cameras, c.end_pose_frame)
                 if name in seen:
                     log.warning("several %s checkpoints; using %s", name, [m.checkpoint for m in specs if m.name == name])
                     continue
                 seen.add(name)
                 specs.append(MethodSpec(name, "learned", str(c.path), n, c.cameras))
         elif n == "hybrid":
-            learned = ([c for c in usable if c.variant == "epact-ee" and c.cameras == BOTH_CAMERAS]
+            # the paper's EPACT-EE (base-frame end poses, both cameras) first
+            learned = ([c for c in usable if c.variant == "epact-ee" and c.cameras == BOTH_CAMERAS
+                        and c.end_pose_frame == "base"]
+                       or [c for c in usable if c.variant == "epact-ee" and c.cameras == BOTH_CAMERAS]
                        or [c for c in usable if c.variant == "epact-ee"]
                        or [c for c in usable if c.variant in LEARNED_VARIANTS])
             if not learned:

@@ -98,6 +98,19 @@ def test_checkpoint_discovery_and_camera_filter(tiny_checkpoints):
         resolve_methods(["epact-ee"], found, "wrist_up")
 
 
+def test_tool_frame_checkpoints_get_their_own_name_and_hybrid_keeps_the_paper_form():
+    from harness.methods import CheckpointInfo
+
+    both = ("wrist_up", "wrist_down")
+    found = [CheckpointInfo(Path("c/epact-ee-tool"), "epact-ee", both, "tool"),  # sorts first, as on disk
+             CheckpointInfo(Path("c/epact-ee"), "epact-ee", both, "base"),
+             CheckpointInfo(Path("c/epact-ee-tool-up"), "epact-ee", ("wrist_up",), "tool")]
+    specs = {m.name: m for m in resolve_methods(["epact-ee", "hybrid"], found, None)}
+    assert set(specs) == {"epact-ee-tool", "epact-ee", "epact-ee-tool@wrist_up", "hybrid"}
+    assert specs["hybrid"].checkpoint == str(Path("c/epact-ee"))
+    assert specs["epact-ee-tool"].checkpoint == str(Path("c/epact-ee-tool"))
+
+
 def test_crashing_episode_is_recorded_as_error(tmp_path, monkeypatch):
     import harness.runner as runner
 
