@@ -58,8 +58,14 @@ def test_ensembler_weights_oldest_first() -> None:
     ens.add(1, np.array([[100.0], [200.0], [300.0]]))
     w = np.exp(-np.arange(2))
     np.testing.assert_allclose(ens.step(1), (10.0 * w[0] + 100.0 * w[1]) / w.sum())
+    newest_first = TemporalEnsembler(chunk=3, m=-1.0)  # a negative m weighs the newest most
+    newest_first.add(0, np.array([[0.0], [10.0], [20.0]]))
+    newest_first.add(1, np.array([[100.0], [200.0], [300.0]]))
+    np.testing.assert_allclose(newest_first.step(1), (10.0 + 100.0 * np.e) / (1 + np.e))
     with pytest.raises(RuntimeError):
         TemporalEnsembler(2).step(0)
+    with pytest.raises(ValueError):
+        TemporalEnsembler(2, m=float("nan"))
 
 
 def test_plain_chunk_execution_queries_every_k(runs) -> None:

@@ -134,7 +134,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cameras", help="refuse a checkpoint trained on other cameras")
     ap.add_argument("--no-ensemble", action="store_true", help="plain chunk execution instead of temporal ensembling")
     ap.add_argument("--query-every", type=int, help="with --no-ensemble: steps between queries (default: chunk)")
-    ap.add_argument("--m", type=float, default=0.01, help="temporal-ensemble weight exp(-m*i) (default 0.01, as ACT)")
+    ap.add_argument("--m", type=float, default=0.01, help="temporal-ensemble weight exp(-m*i), i = 0 for the oldest prediction (default 0.01, as ACT; "
+                         "negative: the newest weighs most)")
     ap.add_argument("--timeout", type=float, help="episode timeout in sim seconds (default: the sim's)")
     ap.add_argument("--device")
     ap.add_argument("--workers", type=int, default=1, help="episodes in parallel processes (one torch thread each)")

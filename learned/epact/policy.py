@@ -36,11 +36,15 @@ log = logging.getLogger(__name__)
 
 
 class TemporalEnsembler:
-    """ACT's temporal ensemble over overlapping chunk predictions."""
+    """ACT's temporal ensemble over overlapping chunk predictions.
+
+    The i-th prediction for a step, oldest first, weighs exp(-m*i): ACT's m = 0.01 weighs the
+    oldest slightly most; a negative m weighs the newest most (an option, not ACT's).
+    """
 
     def __init__(self, chunk: int, m: float = 0.01) -> None:
-        if chunk <= 0 or m < 0:
-            raise ValueError("chunk must be positive and m non-negative")
+        if chunk <= 0 or not np.isfinite(m):
+            raise ValueError("chunk must be positive and m finite")
         self.chunk, self.m = chunk, m
         self.chunks: list[tuple[int, np.ndarray]] = []  # (start step, (k, D) predictions), oldest first
 
