@@ -29,7 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from learned.epact.config import VARIANTS, preset
 from learned.epact.model import EpactModel, count_parameters
 from learned.epact.policy import EpactPolicy
-from learned.epact.train import parse_set_value
+from learned.epact.train import parse_set_items
 from robot.interface import CameraFrame, Observation
 
 CAMERA_SETS = {"up": ("wrist_up",), "down": ("wrist_down",), "both": ("wrist_up", "wrist_down")}
@@ -107,7 +107,10 @@ def main(argv: list[str] | None = None) -> int:
                     help="override a model field of the presets (JSON value), e.g. --set backbone=resnet18-l2")
     ap.add_argument("--json", help="write the rows here")
     args = ap.parse_args(argv)
-    overrides = {k.strip(): parse_set_value(v) for k, _, v in (item.partition("=") for item in args.set)}
+    try:
+        overrides = parse_set_items(args.set)
+    except ValueError as exc:
+        ap.error(str(exc))
     if args.threads:
         torch.set_num_threads(args.threads)
     devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() else []) if args.devices == "auto" else \

@@ -25,3 +25,12 @@ def test_expert_bench_overrides_parse_numbers_tuples_and_refuse_unknown_fields()
         parse(["no_such_field=1"])
     with pytest.raises(ValueError, match="FIELD=VALUE"):
         parse(["leaf_push_weight"])
+
+
+def test_policy_bench_set_parses_json_and_refuses_items_without_a_value():
+    from learned.epact.train import parse_set_items
+
+    assert parse_set_items(["chunk=60", "image_hw=[96,128]", "backbone=resnet18-l2"]) == {
+        "chunk": 60, "image_hw": [96, 128], "backbone": "resnet18-l2"}
+    with pytest.raises(SystemExit):  # argparse error before any model is built
+        _load("policy_speed").main(["--set", "chunk"])

@@ -16,13 +16,34 @@ CAMERA_SETS = [("wrist_up",), ("wrist_down",), CAMERA_NAMES]
 VARIANTS = ["act", "epact-l", "epact-ee"]
 
 
-def _fitted(cfg: ModelConfig) -> EpactModel:
+UNIT_STATS = {"qpos": {"mean": np.zeros(4), "std": np.ones(4)},
+              "action": {"mean": np.zeros(5), "std": np.ones(5)},
+              "end_pose": {"mean": np.zeros(6), "std": np.ones(6)}}
+# statistics like the real demonstrations' (physical units), for tests that need real poses
+PHYSICAL_STATS = {"qpos": {"mean": np.array([-0.49, 1.05, 0.22, -0.47]), "std": np.array([0.31, 0.54, 0.0125, 1.2])},
+                  "action": {"mean": np.zeros(5), "std": np.ones(5)},
+                  "end_pose": {"mean": np.array([0.50, 0.0, 0.34, 0.0, 0.0, 0.1]),
+                               "std": np.array([0.05, 0.05, 0.0124, 0.0, 0.0, 0.98])}}
+
+
+def _fitted(cfg: ModelConfig, stats: dict = UNIT_STATS) -> EpactModel:
     torch.manual_seed(0)
     m = EpactModel(cfg)
-    m.normalizer.fit({"qpos": {"mean": np.zeros(4), "std": np.ones(4)},
-                      "action": {"mean": np.zeros(5), "std": np.ones(5)},
-                      "end_pose": {"mean": np.zeros(6), "std": np.ones(6)}})
+    m.normalizer.fit(stats)
     return m
+
+
+def _loss_curve(m: EpactModel, batch: dict[str, torch.Tensor], key: str = "loss", steps: int = 25) -> list[float]:
+    """``key`` of the loss after each of ``steps`` Adam steps on one fixed batch."""
+    opt = torch.optim.Adam(m.parameters(), lr=3e-3)
+    losses = []
+    for _ in range(steps):
+        loss = m.loss(batch)[key]
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(float(loss.detach()))
+    return losses
 
 
 def _batch(cfg: ModelConfig, B: int = 3) -> dict[str, torch.Tensor]:
@@ -90,22 +111,11 @@ def test_epact_l_decodes_all_dims_from_end_pose_and_context() -> None:
     assert not torch.allclose(out["action"][..., 4], out2["action"][..., 4])  # gripper sees the end pose too
 
 
-def _fitted_physical(cfg: ModelConfig) -> EpactModel:
-    """A model whose normaliser has statistics like the real demonstrations' (physical units)."""
-    torch.manual_seed(0)
-    m = EpactModel(cfg)
-    m.normalizer.fit({"qpos": {"mean": np.array([-0.49, 1.05, 0.22, -0.47]), "std": np.array([0.31, 0.54, 0.0125, 1.2])},
-                      "action": {"mean": np.zeros(5), "std": np.ones(5)},
-                      "end_pose": {"mean": np.array([0.50, 0.0, 0.34, 0.0, 0.0, 0.1]),
-                                   "std": np.array([0.05, 0.05, 0.0124, 0.0, 0.0, 0.98])}})
-    return m
-
-
 @pytest.mark.parametrize("variant", ["epact-l", "epact-ee"])
 def test_tool_frame_offsets_compose_with_forward_kinematics(variant: str) -> None:
     from robot.kinematics import ScaraKinematics
     kin = ScaraKinematics()
-    m = _fitted_physical(preset("tiny", variant, CAMERA_NAMES, end_pose_frame="tool").model)
+    m = _fitted(preset("tiny", variant, CAMERA_NAMES, end_pose_frame="tool").model, PHYSICAL_STATS)
     q = torch.tensor([[-0.5, 1.0, 0.22, -0.4], [0.2, 1.8, 0.25, 1.0]])
     q_n = m.normalizer.normalize("qpos", q)
     offsets = torch.zeros(2, 3, 6)
@@ -126,19 +136,12 @@ def test_tool_frame_offsets_compose_with_forward_kinematics(variant: str) -> Non
 def test_tool_frame_model_trains_and_round_trips_its_config() -> None:
     cfg = preset("tiny", "epact-ee", CAMERA_NAMES, end_pose_frame="tool").model
     assert ModelConfig.from_dict(cfg.to_dict()) == cfg
-    m = _fitted_physical(cfg)
+    m = _fitted(cfg, PHYSICAL_STATS)
     b = _batch(cfg, B=4)
     b["is_pad"][:] = False
     b["qpos"] = torch.tensor([[-0.5, 1.0, 0.22, -0.4]]).repeat(4, 1)
     b["end_pose"] = torch.tensor([0.52, 0.01, 0.33, 0.0, 0.0, 0.2]).repeat(4, cfg.chunk, 1)
-    opt = torch.optim.Adam(m.parameters(), lr=3e-3)
-    losses = []
-    for _ in range(25):
-        loss = m.loss(b)["end_pose"]
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        losses.append(float(loss.detach()))
+    losses = _loss_curve(m, b, "end_pose")
     assert np.mean(losses[-5:]) < 0.6 * np.mean(losses[:3])
     with pytest.raises(ValueError, match="EPACT variants only"):
         preset("tiny", "act", CAMERA_NAMES, end_pose_frame="tool")
@@ -165,14 +168,7 @@ def test_loss_falls_on_a_fixed_batch() -> None:
     m = _fitted(cfg)
     b = _batch(cfg, B=4)
     b["is_pad"][:] = False
-    opt = torch.optim.Adam(m.parameters(), lr=3e-3)
-    losses = []
-    for _ in range(25):
-        loss = m.loss(b)["loss"]
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        losses.append(float(loss.detach()))
+    losses = _loss_curve(m, b)
     assert np.mean(losses[-5:]) < 0.6 * np.mean(losses[:3])
 
 

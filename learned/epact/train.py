@@ -277,6 +277,20 @@ def parse_set_value(text: str) -> Any:
         return text
 
 
+def parse_set_items(items: list[str]) -> dict[str, Any]:
+    """``["chunk=60", "image_hw=[96,128]"]`` -> ``{"chunk": 60, "image_hw": [96, 128]}``.
+
+    Raises ``ValueError`` for an item without ``=``; field names are checked by :func:`preset`.
+    """
+    overrides: dict[str, Any] = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        if not sep or not key.strip():
+            raise ValueError(f"--set expects FIELD=VALUE, got {item!r}")
+        overrides[key.strip()] = parse_set_value(text)
+    return overrides
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m learned.epact.train", description=__doc__.split("\n")[0])
     ap.add_argument("--variant", choices=VARIANTS, required=True)
@@ -310,11 +324,10 @@ def main(argv: list[str] | None = None) -> int:
             overrides[name] = val
     if args.lr is not None:
         overrides["lr_backbone"] = args.lr
-    for item in args.set:
-        if "=" not in item:
-            ap.error(f"--set expects FIELD=VALUE, got {item!r}")
-        k, v = item.split("=", 1)
-        overrides[k.strip()] = parse_set_value(v)
+    try:
+        overrides.update(parse_set_items(args.set))
+    except ValueError as exc:
+        ap.error(str(exc))
     if args.pretrained_backbone:
         overrides.setdefault("backbone_norm", "frozen_bn")
     try:
