@@ -232,7 +232,11 @@ def test_policy_preprocesses_fovea_cameras_as_training_did(tmp_path) -> None:
 
 
 def test_eval_workers_give_the_same_episodes_as_one_process(tmp_path) -> None:
-    """--workers 2 runs the same seeds and, the sim being deterministic, the same episodes."""
+    """--workers 2 runs the same seeds and, the sim being deterministic, the same episodes.
+
+    Workers run one torch thread each, so the one-process run does too: float32 reductions with
+    another thread count differ in the last digits, and so would the records' float fields.
+    """
     pytest.importorskip("sim.world")
     import json
 
@@ -245,10 +249,11 @@ def test_eval_workers_give_the_same_episodes_as_one_process(tmp_path) -> None:
     for workers in (1, 2):
         out = tmp_path / f"eval{workers}.json"
         assert main(["--checkpoint", str(tmp_path / "run"), "--states", "0,5", "--trials", "2", "--timeout", "0.4",
-                     "--workers", str(workers), "--device", "cpu", "--out", str(out), "-q"]) == 0
+                     "--workers", str(workers), "--threads", "1", "--device", "cpu", "--out", str(out), "-q"]) == 0
         results[workers] = json.loads(out.read_text())
     timing = ("wall_s", "policy_ms_per_step")
     strip = [[{k: v for k, v in r.items() if k not in timing} for r in res["episodes"]] for res in results.values()]
     assert strip[0] == strip[1] and len(strip[0]) == 4
     assert results[1]["states"] == results[2]["states"]
     assert main(["--checkpoint", str(tmp_path / "run"), "--workers", "0"]) == 2
+    assert main(["--checkpoint", str(tmp_path / "run"), "--threads", "0"]) == 2

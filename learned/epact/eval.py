@@ -95,32 +95,50 @@ def summarize_records(records: list[dict[str, Any]], states: list[int]) -> dict[
     return {"states": summary, "avg_rate": sum(rates) / len(rates), "episodes": records}
 
 
-def _run_one_in_worker(job: tuple[dict[str, Any], dict[str, Any], int, int, int]) -> dict[str, Any]:
-    """One episode in a worker process: its own policy (one torch thread) and its own world."""
-    import torch
+class _WorkerEpisodes:
+    """One worker process's policy and world, built once by :meth:`start` and reused for every episode."""
 
-    from learned.epact.policy import EpactPolicy
-    from sim.config import SimConfig
-    from sim.world import StrawberryWorld
+    policy: Policy | None = None
+    world: Robot | None = None
 
-    policy_kwargs, sim_kwargs, seed, state, trial = job
-    torch.set_num_threads(1)
-    policy = EpactPolicy.from_checkpoint(**policy_kwargs)
-    with StrawberryWorld(SimConfig(**sim_kwargs)) as world:
-        return _episode_record(world, policy, MAX_STEPS, seed, state, trial)
+    @classmethod
+    def start(cls, policy_kwargs: dict[str, Any], sim_kwargs: dict[str, Any]) -> None:
+        import atexit
+
+        import torch
+
+        from learned.epact.policy import EpactPolicy
+        from sim.config import SimConfig
+        from sim.world import StrawberryWorld
+
+        torch.set_num_threads(1)
+        cls.policy = EpactPolicy.from_checkpoint(**policy_kwargs)
+        cls.world = StrawberryWorld(SimConfig(**sim_kwargs))
+        atexit.register(cls.world.close)
+
+    @classmethod
+    def run(cls, job: tuple[int, int, int]) -> dict[str, Any]:
+        assert cls.policy is not None and cls.world is not None, "worker not started"
+        seed, state, trial = job
+        return _episode_record(cls.world, cls.policy, MAX_STEPS, seed, state, trial)
 
 
 def evaluate_parallel(policy_kwargs: dict[str, Any], sim_kwargs: dict[str, Any], states: list[int], trials: int,
                       seed: int, workers: int, progress: bool = True) -> dict[str, Any]:
-    """:func:`evaluate` over ``workers`` processes, one episode per task (same seeds, same records)."""
+    """:func:`evaluate` over ``workers`` processes (same seeds, same records).
+
+    Each worker loads the policy and builds its world once, then runs episodes one task at a time
+    (``reset`` gives every episode the same start whatever ran before in that world).
+    """
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
 
     if trials <= 0:
         raise ValueError("trials must be positive")
-    jobs = [(policy_kwargs, sim_kwargs, seed, s, i) for s in states for i in range(trials)]
-    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
-        records = list(tqdm(pool.map(_run_one_in_worker, jobs), total=len(jobs), desc="eval", disable=not progress))
+    jobs = [(seed, s, i) for s in states for i in range(trials)]
+    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_WorkerEpisodes.start,
+                             initargs=(policy_kwargs, sim_kwargs)) as pool:
+        records = list(tqdm(pool.map(_WorkerEpisodes.run, jobs), total=len(jobs), desc="eval", disable=not progress))
     return summarize_records(records, states)
 
 
@@ -139,6 +157,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--timeout", type=float, help="episode timeout in sim seconds (default: the sim's)")
     ap.add_argument("--device")
     ap.add_argument("--workers", type=int, default=1, help="episodes in parallel processes (one torch thread each)")
+    ap.add_argument("--threads", type=int, help="torch threads of a one-process run (default: torch's); float32 "
+                         "results differ in the last digits between thread counts")
     ap.add_argument("--out", help="write the results JSON here")
     ap.add_argument("-q", "--quiet", action="store_true")
     args = ap.parse_args(argv)
@@ -152,6 +172,12 @@ def main(argv: list[str] | None = None) -> int:
         states = parse_states(args.states)
         if args.workers < 1:
             raise ValueError(f"--workers must be at least 1, got {args.workers}")
+        if args.threads is not None:
+            if args.threads < 1:
+                raise ValueError(f"--threads must be at least 1, got {args.threads}")
+            import torch
+
+            torch.set_num_threads(args.threads)
         policy_kwargs = dict(path=args.checkpoint, device=args.device, variant=args.variant, cameras=args.cameras,
                              temporal_ensemble=not args.no_ensemble, query_every=args.query_every, m=args.m)
         policy = EpactPolicy.from_checkpoint(**policy_kwargs)  # checks the checkpoint before any episode
