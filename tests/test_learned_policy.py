@@ -52,6 +52,27 @@ def test_temporal_ensembling_equals_offline_weighted_average(runs) -> None:
     assert isinstance(policy, Policy)
 
 
+def test_several_checkpoints_average_their_chunks(runs, tmp_path) -> None:
+    """Training replicates load as one policy whose chunk is the mean of theirs; other configs are refused."""
+    replicate = tmp_path / "epact-ee-seed1"
+    train(preset("tiny", "epact-ee", "both", steps=4, val_every=4, ckpt_every=4, seed=1),
+          runs["epact-ee"].parent / "demos", replicate, progress=False)
+    both = EpactPolicy.from_checkpoint(f"{runs['epact-ee']},{replicate}", device="cpu")
+    singles = [EpactPolicy.from_checkpoint(p, device="cpu") for p in (runs["epact-ee"], replicate)]
+    assert len(both.models) == 2
+    obs = KinematicRobot(image_size=(40, 32)).reset(seed=3)
+    preds = [p.predict_chunk(obs) for p in singles]
+    assert not np.allclose(preds[0]["action"], preds[1]["action"])  # the replicates do differ
+    mean = both.predict_chunk(obs)
+    for key in ("action", "end_pose"):
+        np.testing.assert_allclose(mean[key], (preds[0][key] + preds[1][key]) / 2, rtol=0, atol=1e-6)
+    assert both.act(obs).shape == (5,)
+    with pytest.raises(ValueError, match="share one configuration"):
+        EpactPolicy.from_checkpoint([runs["epact-ee"], runs["act"]], device="cpu")
+    with pytest.raises(ValueError, match="no checkpoint"):
+        EpactPolicy.from_checkpoint(" , ", device="cpu")
+
+
 def test_ensembler_weights_oldest_first() -> None:
     ens = TemporalEnsembler(chunk=3, m=1.0)
     ens.add(0, np.array([[0.0], [10.0], [20.0]]))

@@ -144,7 +144,8 @@ def evaluate_parallel(policy_kwargs: dict[str, Any], sim_kwargs: dict[str, Any],
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m learned.epact.eval", description=__doc__.split("\n")[0])
-    ap.add_argument("--checkpoint", required=True, help="run folder (best.pt, else last.pt) or a .pt file")
+    ap.add_argument("--checkpoint", required=True, help="run folder (best.pt, else last.pt) or a .pt file; several, "
+                    "separated by commas (training replicates of one config), make one policy averaging their chunks")
     ap.add_argument("--states", default="all", help='"all", "0,2,5" or "1-5"')
     ap.add_argument("--trials", type=int, default=10)
     ap.add_argument("--seed", type=int, default=DEFAULT_SEED)

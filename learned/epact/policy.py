@@ -9,6 +9,9 @@
 * plain chunk execution (``temporal_ensemble=False``): query every ``query_every`` steps
   (default: the chunk size) and play the chunk open-loop in between.
 
+Several checkpoints of one model configuration (training replicates with other seeds) make one
+policy that averages their predicted chunks at every query (``from_checkpoint("a,b")``).
+
 After each query, :attr:`future_end_poses` holds the predicted end poses for the chunk's
 steps (base frame, ``{x, y, z, roll, pitch, yaw}``): the EPACT end-pose head's output, or,
 for ACT, the forward kinematics of its predicted joints. Draw them with :func:`project_end_poses`.
@@ -21,6 +24,7 @@ resizes it to the network input, which changes the image statistics the network 
 from __future__ import annotations
 
 import logging
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -67,14 +71,23 @@ class TemporalEnsembler:
 class EpactPolicy:
     """ACT / EPACT-L / EPACT-EE policy (implements :class:`robot.interface.Policy`)."""
 
-    def __init__(self, model: EpactModel, frame_hw: dict[str, tuple[int, int]], temporal_ensemble: bool = True,
-                 m: float = 0.01, query_every: int | None = None, allow_resize: bool = False,
-                 device: torch.device | str | None = None, run: RunConfig | None = None,
+    def __init__(self, model: EpactModel | Sequence[EpactModel], frame_hw: dict[str, tuple[int, int]],
+                 temporal_ensemble: bool = True, m: float = 0.01, query_every: int | None = None,
+                 allow_resize: bool = False, device: torch.device | str | None = None, run: RunConfig | None = None,
                  control_hz: float | None = None) -> None:
         self.device = torch.device(device) if device is not None else torch.device(
             "cuda" if torch.cuda.is_available() else "cpu")
-        self.model = model.to(self.device).eval()
-        self.config = model.config
+        models = [model] if isinstance(model, EpactModel) else list(model)
+        if not models:
+            raise ValueError("a policy needs at least one model")
+        for other in models[1:]:
+            if other.config != models[0].config:
+                first, this = models[0].config.to_dict(), other.config.to_dict()
+                diff = {k: (v, this[k]) for k, v in first.items() if this[k] != v}
+                raise ValueError(f"models averaged into one policy must share one configuration; they differ in {diff}")
+        self.models = [net.to(self.device).eval() for net in models]
+        self.model = self.models[0]
+        self.config = self.model.config
         self.run = run
         self.control_hz = control_hz  # the demonstrations' control rate, when known
         self.cameras = self.config.cameras
@@ -90,14 +103,28 @@ class EpactPolicy:
         self.reset()
 
     @classmethod
-    def from_checkpoint(cls, path: Path | str, device: torch.device | str | None = None, variant: str | None = None,
-                        cameras: str | tuple[str, ...] | None = None, **options: object) -> EpactPolicy:
-        """Load a checkpoint file or run folder; ``variant``/``cameras`` must match it when given."""
-        ckpt = load_checkpoint(path)
-        model, run = model_from_checkpoint(ckpt, variant=variant, cameras=cameras)
-        frame_hw = {c: tuple(v) for c, v in ckpt["data"]["frame_hw"].items()}
-        return cls(model, frame_hw, device=device, run=run, control_hz=ckpt["data"].get("control_hz"),
-                   **options)  # type: ignore[arg-type]
+    def from_checkpoint(cls, path: Path | str | Sequence[Path | str], device: torch.device | str | None = None,
+                        variant: str | None = None, cameras: str | tuple[str, ...] | None = None,
+                        **options: object) -> EpactPolicy:
+        """Load a checkpoint file or run folder; ``variant``/``cameras`` must match it when given.
+
+        Several paths (a sequence, or one string separated by commas) load one model each and make
+        one policy averaging their chunks; their configurations and training frames must agree.
+        """
+        paths = split_checkpoint_paths(path)
+        models, frame_hw, control_hz, run = [], None, None, None
+        for p in paths:
+            ckpt = load_checkpoint(p)
+            model, run_p = model_from_checkpoint(ckpt, variant=variant, cameras=cameras)
+            hw = {c: tuple(v) for c, v in ckpt["data"]["frame_hw"].items()}
+            hz = ckpt["data"].get("control_hz")
+            if models and (hw != frame_hw or hz != control_hz):
+                raise ValueError(f"{ckpt['path']} was trained on frames {hw} at {hz} Hz, "
+                                 f"{paths[0]} on {frame_hw} at {control_hz} Hz: they cannot be averaged")
+            models.append(model)
+            frame_hw, control_hz, run = hw, hz, run or run_p
+        assert frame_hw is not None
+        return cls(models, frame_hw, device=device, run=run, control_hz=control_hz, **options)  # type: ignore[arg-type]
 
     @property
     def variant(self) -> str:
@@ -130,10 +157,10 @@ class EpactPolicy:
         """One network query: action chunk (k, 5) and end poses (k, 6) in physical units."""
         images = self._images(obs)
         qpos = torch.as_tensor(obs.qpos, dtype=torch.float32, device=self.device)[None]
-        out = self.model.predict(qpos, images)
-        action = out["action"][0].double().cpu().numpy()
-        if out["end_pose"] is not None:
-            end_pose = out["end_pose"][0].double().cpu().numpy()
+        outs = [model.predict(qpos, images) for model in self.models]
+        action = np.mean([out["action"][0].double().cpu().numpy() for out in outs], axis=0)
+        if outs[0]["end_pose"] is not None:
+            end_pose = np.mean([out["end_pose"][0].double().cpu().numpy() for out in outs], axis=0)
         else:
             end_pose = self._fk_of(action[:, :4])
         return {"action": action, "end_pose": end_pose}
@@ -161,6 +188,15 @@ class EpactPolicy:
             action = self._chunk[t - self._chunk_t0].copy()
         self.t += 1
         return action
+
+
+def split_checkpoint_paths(path: Path | str | Sequence[Path | str]) -> list[Path]:
+    """One checkpoint path, or several (a sequence or one comma-separated string), as a list."""
+    items = path.split(",") if isinstance(path, str) else [path] if isinstance(path, Path) else list(path)
+    paths = [Path(str(p).strip()) for p in items if str(p).strip()]
+    if not paths:
+        raise ValueError("no checkpoint given")
+    return paths
 
 
 def project_end_poses(end_poses: np.ndarray, K: np.ndarray, camera_pose: np.ndarray) -> np.ndarray:
