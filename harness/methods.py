@@ -2,7 +2,8 @@
 
 Method names: ``scripted``, ``classical``, ``act``, ``epact-l``, ``epact-ee``, ``hybrid``;
 a learned method trained on a camera subset other than both cameras carries a suffix,
-e.g. ``epact-ee@wrist_up``.
+e.g. ``epact-ee@wrist_up``; one of N averaged training replicates (``train --replicates N``)
+another, ``epact-ee-x2``.
 """
 
 from __future__ import annotations
@@ -37,9 +38,12 @@ class MethodSpec:
                 "cameras": list(self.cameras), "options": dict(self.options)}
 
 
-def method_name(variant: str, cameras: tuple[str, ...], end_pose_frame: str = "base") -> str:
-    """``epact-ee``, ``epact-ee@wrist_up``; a tool-frame EPACT (not the paper's form) adds ``-tool``."""
+def method_name(variant: str, cameras: tuple[str, ...], end_pose_frame: str = "base", replicates: int = 1) -> str:
+    """``epact-ee``, ``epact-ee@wrist_up``; a tool-frame EPACT (not the paper's form) adds ``-tool``,
+    N averaged replicates ``-xN``."""
     base = variant if end_pose_frame == "base" else f"{variant}-{end_pose_frame}"
+    if replicates > 1:
+        base = f"{base}-x{replicates}"
     return base if tuple(cameras) == BOTH_CAMERAS else f"{base}@{'+'.join(cameras)}"
 
 
@@ -49,18 +53,29 @@ class CheckpointInfo:
     variant: str
     cameras: tuple[str, ...]
     end_pose_frame: str = "base"
+    replicates: int = 1
 
 
 def read_checkpoint_info(path: Path) -> CheckpointInfo:
     """Variant and cameras of a training output folder, from the run config saved beside it.
 
-    Raises ``ValueError`` when the folder holds no checkpoint (best.pt or last.pt) or no
-    readable run config, so a half-written folder is never taken for a method.
+    A replicates folder (``train --replicates N``) is read from its members, which must all be
+    complete and of one configuration. Raises ``ValueError`` when a folder holds no checkpoint
+    (best.pt or last.pt) or no readable run config, so a half-written folder is never taken
+    for a method.
     """
     from learned.epact.checkpoint import resolve_checkpoint
     from learned.epact.config import RunConfig
+    from learned.epact.replicates import replicate_members
 
     folder = Path(path)
+    members = replicate_members(folder)
+    if members is not None:
+        infos = [read_checkpoint_info(m) for m in members]
+        kinds = {(i.variant, i.cameras, i.end_pose_frame) for i in infos}
+        if len(kinds) != 1:
+            raise ValueError(f"{folder}: its replicates differ in variant, cameras or end-pose frame: {sorted(kinds)}")
+        return CheckpointInfo(folder, infos[0].variant, infos[0].cameras, infos[0].end_pose_frame, len(infos))
     resolve_checkpoint(folder)  # raises unless best.pt or last.pt is there
     cfg_path = folder / "config.json"
     if not cfg_path.is_file():
@@ -70,11 +85,22 @@ def read_checkpoint_info(path: Path) -> CheckpointInfo:
 
 
 def find_checkpoints(root: Path | None) -> list[CheckpointInfo]:
-    """Every learned checkpoint under ``root`` (each training output folder counts once)."""
+    """Every learned checkpoint under ``root`` (each training output folder counts once; the members
+    of a replicates folder count only as that folder)."""
+    from learned.epact.replicates import REPLICATES_FILE
+
     if root is None or not Path(root).exists():
         return []
     found: list[CheckpointInfo] = []
+    ensembles = sorted(p.parent for p in Path(root).rglob(REPLICATES_FILE))
+    for folder in ensembles:
+        try:
+            found.append(read_checkpoint_info(folder))
+        except (ValueError, FileNotFoundError, KeyError, json.JSONDecodeError, ImportError) as exc:
+            log.warning("skipping replicates folder %s: %s", folder, exc)
     for cfg in sorted(Path(root).rglob("config.json")):
+        if any(cfg.parent.is_relative_to(e) for e in ensembles):
+            continue
         try:
             info = read_checkpoint_info(cfg.parent)
         except (ValueError, FileNotFoundError, KeyError, json.JSONDecodeError, ImportError) as exc:
@@ -111,16 +137,17 @@ def resolve_methods(requested: list[str] | None, checkpoints: list[CheckpointInf
                                  + (f", cameras {cameras}" if cameras else "") + ") and none was found")
             seen: set[str] = set()
             for c in matches:
-                name = method_name(n, c.cameras, c.end_pose_frame)
+                name = method_name(n, c.cameras, c.end_pose_frame, c.replicates)
                 if name in seen:
                     log.warning("several %s checkpoints; using %s", name, [m.checkpoint for m in specs if m.name == name])
                     continue
                 seen.add(name)
                 specs.append(MethodSpec(name, "learned", str(c.path), n, c.cameras))
         elif n == "hybrid":
-            # the paper's EPACT-EE (base-frame end poses, both cameras) first
-            learned = ([c for c in usable if c.variant == "epact-ee" and c.cameras == BOTH_CAMERAS
-                        and c.end_pose_frame == "base"]
+            # the paper's EPACT-EE (base-frame end poses, both cameras) first, averaged replicates before one
+            paper_form = [c for c in usable if c.variant == "epact-ee" and c.cameras == BOTH_CAMERAS
+                          and c.end_pose_frame == "base"]
+            learned = (sorted(paper_form, key=lambda c: -c.replicates)
                        or [c for c in usable if c.variant == "epact-ee" and c.cameras == BOTH_CAMERAS]
                        or [c for c in usable if c.variant == "epact-ee"]
                        or [c for c in usable if c.variant in LEARNED_VARIANTS])

@@ -131,3 +131,25 @@ def test_compare_cli_errors(tmp_path):
 
     assert compare.main(["--states", "7", "--out", str(tmp_path / "x")]) == 2
     assert compare.main(["--methods", "nope", "--out", str(tmp_path / "x")]) == 2
+
+
+def test_replicates_folder_is_one_method_and_hybrid_prefers_it(tiny_checkpoints, tmp_path):
+    """A replicates folder (train --replicates) counts once, as ``epact-ee-x2``; its members do not count."""
+    import shutil
+
+    from learned.epact.policy import EpactPolicy
+    from learned.epact.replicates import write_replicates
+
+    root = tmp_path / "ckpts"
+    shutil.copytree(tiny_checkpoints / "epact-ee", root / "epact-ee")
+    for i in range(2):
+        shutil.copytree(tiny_checkpoints / "epact-ee", root / "epact-ee-x2" / f"replicate-{i}")
+    write_replicates(root / "epact-ee-x2", [0, 1])
+    found = find_checkpoints(root)
+    assert sorted((c.path.name, c.replicates) for c in found) == [("epact-ee", 1), ("epact-ee-x2", 2)]
+    specs = {m.name: m for m in resolve_methods(["epact-ee", "hybrid"], found, None)}
+    assert set(specs) == {"epact-ee", "epact-ee-x2", "hybrid"}
+    assert specs["hybrid"].checkpoint == str(root / "epact-ee-x2")
+    assert len(EpactPolicy.from_checkpoint(specs["epact-ee-x2"].checkpoint, device="cpu").models) == 2
+    shutil.rmtree(root / "epact-ee-x2" / "replicate-1")  # a half-trained replicates folder is no method
+    assert [c.path.name for c in find_checkpoints(root)] == ["epact-ee"]

@@ -124,3 +124,36 @@ def test_cli_trains_with_overrides(data_dir, tmp_path, capsys) -> None:
     ck = load_checkpoint(tmp_path / "o")
     assert ck["run"]["model"]["chunk"] == 6 and ck["run"]["model"]["cameras"] == ["wrist_down"]
     assert ck["data"]["frame_hw"] == {"wrist_down": [32, 40]}
+
+
+def test_replicates_train_side_by_side_and_load_as_one_policy(data_dir, tmp_path) -> None:
+    """--replicates 2 trains seeds 5 and 6 into OUT/replicate-<i>; OUT loads as one averaging policy."""
+    out = tmp_path / "x2"
+    rc = main(["--variant", "epact-ee", "--data", str(data_dir), "--preset", "tiny", "--out", str(out),
+               "--steps", "3", "--set", "val_every=3", "--seed", "5", "--threads", "2", "--replicates", "2", "-q"])
+    assert rc == 0
+    seeds = [load_checkpoint(out / f"replicate-{i}")["run"]["train"]["seed"] for i in range(2)]
+    assert seeds == [5, 6]
+    policy = EpactPolicy.from_checkpoint(out, device="cpu")
+    assert len(policy.models) == 2
+    assert policy.act(KinematicRobot(image_size=(40, 32)).reset(seed=0)).shape == (5,)
+    # rerun with other seeds into the same folder: refused, the members would be mixed
+    assert main(["--variant", "epact-ee", "--data", str(data_dir), "--preset", "tiny", "--out", str(out),
+                 "--steps", "3", "--seed", "9", "--replicates", "2", "-q"]) == 2
+    assert main(["--variant", "epact-ee", "--data", str(data_dir), "--preset", "tiny", "--out", str(tmp_path / "o"),
+                 "--replicates", "0", "-q"]) == 2
+
+
+def test_replicates_refuse_an_empty_dataset_before_starting(tmp_path, capsys) -> None:
+    (tmp_path / "empty").mkdir()
+    rc = main(["--variant", "act", "--data", str(tmp_path / "empty"), "--preset", "tiny", "--out", str(tmp_path / "o"),
+               "--replicates", "2", "-q"])
+    assert rc == 2 and "no episode" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+
+
+def test_strip_options_removes_values_in_both_spellings() -> None:
+    from learned.epact.replicates import strip_options
+
+    argv = ["--variant", "act", "--out", "a", "--seed=3", "-q", "--set", "chunk=6", "--threads", "2"]
+    assert strip_options(argv, ("--out", "--seed", "--threads"), ("-q",)) == ["--variant", "act", "--set", "chunk=6"]

@@ -191,9 +191,16 @@ class EpactPolicy:
 
 
 def split_checkpoint_paths(path: Path | str | Sequence[Path | str]) -> list[Path]:
-    """One checkpoint path, or several (a sequence or one comma-separated string), as a list."""
+    """One checkpoint path, or several (a sequence or one comma-separated string), as a list.
+
+    A replicates folder (``train --replicates N``) stands for its members.
+    """
+    from learned.epact.replicates import replicate_members
+
     items = path.split(",") if isinstance(path, str) else [path] if isinstance(path, Path) else list(path)
-    paths = [Path(str(p).strip()) for p in items if str(p).strip()]
+    paths: list[Path] = []
+    for item in (Path(str(p).strip()) for p in items if str(p).strip()):
+        paths.extend(replicate_members(item) or [item])
     if not paths:
         raise ValueError("no checkpoint given")
     return paths

@@ -311,6 +311,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--device", help="cuda or cpu (default: cuda if available)")
     ap.add_argument("--threads", type=int, help="torch CPU threads")
     ap.add_argument("--no-resume", action="store_true")
+    ap.add_argument("--replicates", type=int, default=1,
+                    help="train this many seeds (--seed, --seed+1, ...) side by side into OUT/replicate-<i>, "
+                         "used as one policy averaging them (learned/epact/replicates.py)")
     ap.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
@@ -332,6 +335,15 @@ def main(argv: list[str] | None = None) -> int:
         overrides.setdefault("backbone_norm", "frozen_bn")
     try:
         run = preset(args.preset, args.variant, args.cameras, **overrides)
+        if args.replicates < 1:
+            raise ValueError(f"--replicates must be at least 1, got {args.replicates}")
+        if args.replicates > 1:
+            from learned.epact.replicates import train_replicates
+
+            DatasetIndex.scan(args.data, cameras=run.model.cameras)  # a bad dataset fails here, before any work
+            return train_replicates(sys.argv[1:] if argv is None else list(argv), args.out, args.replicates,
+                                    run.train.seed, threads=args.threads, steps=run.train.steps,
+                                    progress=not args.quiet)
         summary = train(run, args.data, args.out, resume=not args.no_resume, device=args.device,
                         progress=not args.quiet)
     except ValueError as exc:

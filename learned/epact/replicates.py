@@ -1,0 +1,127 @@
+"""Training replicates: one configuration trained with several seeds, used as one averaged policy.
+
+    python -m learned.epact.train --variant epact-ee --data data/demos --preset cpu \
+        --out checkpoints/epact-ee-x2 --replicates 2
+
+trains seeds ``seed, seed+1, ...`` side by side, one process each (``OUT/replicate-<i>/``, each a
+normal run folder that resumes on its own), and writes ``OUT/replicates.json`` naming them.
+:meth:`learned.epact.policy.EpactPolicy.from_checkpoint` given ``OUT`` loads every member and
+averages their chunks; the harness treats ``OUT`` as one method (``epact-ee-x2``).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from tqdm import tqdm
+
+log = logging.getLogger(__name__)
+
+REPLICATES_FILE = "replicates.json"
+FORMAT = "epact-replicates/1"
+
+
+def member_name(index: int) -> str:
+    return f"replicate-{index}"
+
+
+def write_replicates(out: Path | str, seeds: list[int]) -> Path:
+    """Write ``OUT/replicates.json`` for members ``replicate-0 .. replicate-<n-1>`` trained with ``seeds``."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / REPLICATES_FILE
+    payload = {"format": FORMAT, "members": [member_name(i) for i in range(len(seeds))], "seeds": list(seeds)}
+    if path.is_file():
+        previous = json.loads(path.read_text())
+        if previous.get("members") != payload["members"] or previous.get("seeds") != payload["seeds"]:
+            raise ValueError(f"{out} already holds replicates {previous.get('seeds')}, not {seeds}; use another --out")
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    tmp.write_text(json.dumps(payload, indent=1))
+    os.replace(tmp, path)
+    return path
+
+
+def replicate_members(folder: Path | str) -> list[Path] | None:
+    """The member run folders of a replicates folder, or None when ``folder`` is not one."""
+    path = Path(folder) / REPLICATES_FILE
+    if not path.is_file():
+        return None
+    try:
+        payload = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path}: unreadable ({exc})") from None
+    if payload.get("format") != FORMAT or not payload.get("members"):
+        raise ValueError(f"{path}: not a replicates file of format {FORMAT}")
+    return [Path(folder) / name for name in payload["members"]]
+
+
+def strip_options(argv: list[str], options: tuple[str, ...], flags: tuple[str, ...] = ()) -> list[str]:
+    """``argv`` without the given options (``--x V`` or ``--x=V``) and flags."""
+    kept: list[str] = []
+    skip = False
+    for item in argv:
+        if skip:
+            skip = False
+            continue
+        name = item.split("=", 1)[0]
+        if name in options:
+            skip = "=" not in item
+            continue
+        if item in flags:
+            continue
+        kept.append(item)
+    return kept
+
+
+def _last_step(run_folder: Path) -> int:
+    """The last step logged in a run folder's ``losses.csv`` (0 before the first)."""
+    path = run_folder / "losses.csv"
+    if not path.is_file():
+        return 0
+    lines = path.read_text().strip().splitlines()
+    try:
+        return int(lines[-1].split(",", 1)[0]) if len(lines) > 1 else 0
+    except ValueError:
+        return 0
+
+
+def train_replicates(argv: list[str], out: Path | str, replicates: int, base_seed: int,
+                     threads: int | None = None, steps: int | None = None, progress: bool = True) -> int:
+    """Train ``replicates`` seeds of the command line ``argv`` side by side; 0 when all succeed.
+
+    ``argv`` is the training command's arguments; its ``--out``, ``--seed``, ``--threads``,
+    ``--replicates`` and ``-q`` are replaced per member. Each member gets ``threads // replicates``
+    torch threads (at least one; ``threads`` defaults to the CPU count).
+    """
+    if replicates < 2:
+        raise ValueError(f"replicates must be at least 2, got {replicates}")
+    seeds = [base_seed + i for i in range(replicates)]
+    write_replicates(out, seeds)
+    each = max(1, (threads or os.cpu_count() or 1) // replicates)
+    common = strip_options(argv, ("--out", "--seed", "--threads", "--replicates"), ("-q", "--quiet"))
+    procs = []
+    for i, seed in enumerate(seeds):
+        member = Path(out) / member_name(i)
+        member.mkdir(parents=True, exist_ok=True)
+        cmd = [sys.executable, "-m", "learned.epact.train", *common, "--out", str(member), "--seed", str(seed),
+               "--threads", str(each), "-q"]
+        log.info("replicate %d (seed %d): %s", i, seed, " ".join(cmd))
+        with open(member / "train.log", "a") as logfile:
+            procs.append(subprocess.Popen(cmd, stdout=logfile, stderr=subprocess.STDOUT))
+    members = [Path(out) / member_name(i) for i in range(replicates)]
+    with tqdm(total=(steps or 0) * replicates or None, desc=f"{replicates} replicates", unit="step",
+              disable=not progress) as bar:
+        while any(p.poll() is None for p in procs):
+            time.sleep(5.0)
+            bar.update(sum(_last_step(m) for m in members) - bar.n)
+    codes = [p.wait() for p in procs]
+    for i, code in enumerate(codes):
+        if code != 0:
+            log.error("replicate %d failed (exit %d); see %s", i, code, Path(out) / member_name(i) / "train.log")
+    return 0 if all(c == 0 for c in codes) else 1
