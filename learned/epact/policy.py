@@ -112,19 +112,17 @@ class EpactPolicy:
         one policy averaging their chunks; their configurations and training frames must agree.
         """
         paths = split_checkpoint_paths(path)
-        models, frame_hw, control_hz, run = [], None, None, None
-        for p in paths:
-            ckpt = load_checkpoint(p)
-            model, run_p = model_from_checkpoint(ckpt, variant=variant, cameras=cameras)
-            hw = {c: tuple(v) for c, v in ckpt["data"]["frame_hw"].items()}
-            hz = ckpt["data"].get("control_hz")
-            if models and (hw != frame_hw or hz != control_hz):
-                raise ValueError(f"{ckpt['path']} was trained on frames {hw} at {hz} Hz, "
-                                 f"{paths[0]} on {frame_hw} at {control_hz} Hz: they cannot be averaged")
-            models.append(model)
-            frame_hw, control_hz, run = hw, hz, run or run_p
-        assert frame_hw is not None
-        return cls(models, frame_hw, device=device, run=run, control_hz=control_hz, **options)  # type: ignore[arg-type]
+        ckpts = [load_checkpoint(p) for p in paths]
+        loaded = [model_from_checkpoint(c, variant=variant, cameras=cameras) for c in ckpts]
+        frames = [({c: tuple(v) for c, v in ck["data"]["frame_hw"].items()}, ck["data"].get("control_hz"))
+                  for ck in ckpts]
+        for ck, (hw, hz) in zip(ckpts[1:], frames[1:]):
+            if (hw, hz) != frames[0]:
+                raise ValueError(f"{ck['path']} was trained on frames {hw} at {hz} Hz, {paths[0]} on "
+                                 f"{frames[0][0]} at {frames[0][1]} Hz: they cannot be averaged")
+        frame_hw, control_hz = frames[0]
+        return cls([model for model, _ in loaded], frame_hw, device=device, run=loaded[0][1], control_hz=control_hz,
+                   **options)  # type: ignore[arg-type]
 
     @property
     def variant(self) -> str:

@@ -105,16 +105,15 @@ def train_replicates(argv: list[str], out: Path | str, replicates: int, base_see
     write_replicates(out, seeds)
     each = max(1, (threads or os.cpu_count() or 1) // replicates)
     common = strip_options(argv, ("--out", "--seed", "--threads", "--replicates"), ("-q", "--quiet"))
+    members = [Path(out) / member_name(i) for i in range(replicates)]
     procs = []
-    for i, seed in enumerate(seeds):
-        member = Path(out) / member_name(i)
+    for i, (member, seed) in enumerate(zip(members, seeds)):
         member.mkdir(parents=True, exist_ok=True)
         cmd = [sys.executable, "-m", "learned.epact.train", *common, "--out", str(member), "--seed", str(seed),
                "--threads", str(each), "-q"]
         log.info("replicate %d (seed %d): %s", i, seed, " ".join(cmd))
         with open(member / "train.log", "a") as logfile:
             procs.append(subprocess.Popen(cmd, stdout=logfile, stderr=subprocess.STDOUT))
-    members = [Path(out) / member_name(i) for i in range(replicates)]
     with tqdm(total=(steps or 0) * replicates or None, desc=f"{replicates} replicates", unit="step",
               disable=not progress) as bar:
         while any(p.poll() is None for p in procs):
@@ -123,5 +122,5 @@ def train_replicates(argv: list[str], out: Path | str, replicates: int, base_see
     codes = [p.wait() for p in procs]
     for i, code in enumerate(codes):
         if code != 0:
-            log.error("replicate %d failed (exit %d); see %s", i, code, Path(out) / member_name(i) / "train.log")
+            log.error("replicate %d failed (exit %d); see %s", i, code, members[i] / "train.log")
     return 0 if all(c == 0 for c in codes) else 1
