@@ -43,6 +43,11 @@ class CollectConfig:
     record_depth: bool = False
     max_attempts_factor: float = 3.0  # give a state up after this many attempts per wanted episode
     miss_probability: float = 0.0  # recovery demonstrations: share of episodes that start with a near-miss
+    # Keep recording the expert's pull and retreat this long after the judge's success, as a
+    # teleoperated demonstration goes on past the moment the stem breaks. Without it the record
+    # ends while the jaws close (the squeeze alone usually breaks the stem in the sim), so a
+    # policy never sees a pull and stalls, closed, when its squeeze does not break the stem.
+    follow_through_s: float = 1.0
 
     def __post_init__(self) -> None:
         if not self.states:
@@ -53,6 +58,8 @@ class CollectConfig:
             raise ValueError("workers must be at least 1")
         if not 0.0 <= self.miss_probability <= 1.0:
             raise ValueError(f"miss_probability must lie in [0, 1], got {self.miss_probability}")
+        if self.follow_through_s < 0:
+            raise ValueError(f"follow_through_s must be >= 0, got {self.follow_through_s}")
         if self.seed_base + 10000 * max(self.states) + 10000 > 100_000:
             raise ValueError("collection seeds must stay below 100000 (reserved for evaluation)")
 
@@ -101,10 +108,18 @@ def run_attempt(cfg: CollectConfig, state: int, j: int) -> dict[str, Any]:
             if getattr(expert, "done", False) and not world.done:
                 break
         outcome = world.outcome()
+        done_step = len(rec)
+        if outcome.done and outcome.category == "success":
+            # the judge no longer changes the outcome; the record goes on with the pull and retreat
+            for _ in range(round(cfg.follow_through_s * world.control_hz)):
+                if getattr(expert, "done", False):
+                    break
+                rec.add(obs, world.act(expert.act(obs)))
+                obs = world.observe()
         scene = world.scene_description()
     category = outcome.category if outcome.done else "trajectory_error"
     attrs = {"sim": True, "state": state, "seed": seed, "outcome": category, "attempt": j,
-             "control_hz": sim_cfg.control_hz,
+             "control_hz": sim_cfg.control_hz, "done_step": done_step,
              # first step a trainer should learn from: after a deliberate near-miss, the recovery
              "train_start": int(expert.info.get("recovery_start", 0))}
     sidecar = {"state": state, "seed": seed, "attempt": j, "outcome": outcome.to_dict(),
@@ -158,8 +173,10 @@ def collect(cfg: CollectConfig, progress: bool = True) -> dict[str, Any]:
     cfg_dict = dataclasses.asdict(cfg)
     if cfg_path.exists():
         old = json.loads(cfg_path.read_text())
-        keys = ("states", "seed_base", "image_width", "image_height", "record_depth", "miss_probability")
-        defaults = dataclasses.asdict(CollectConfig())  # a key missing from an older file had its default
+        keys = ("states", "seed_base", "image_width", "image_height", "record_depth", "miss_probability",
+                "follow_through_s")
+        # a key missing from an older file had its default, except the follow-through (absent: none)
+        defaults = {**dataclasses.asdict(CollectConfig()), "follow_through_s": 0.0}
         diff = [k for k in keys
                 if old.get(k, defaults[k]) != (list(cfg_dict[k]) if isinstance(cfg_dict[k], tuple) else cfg_dict[k])]
         if diff:
@@ -254,6 +271,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--miss-probability", type=float, default=0.0,
                    help="recovery demonstrations: share of episodes whose first grasp is a deliberate near-miss "
                         "(a trainer learns only the recovery that follows; e.g. 1.0 with --out data/recovery)")
+    p.add_argument("--follow-through", type=float, default=CollectConfig.follow_through_s,
+                   help="seconds of the expert's pull and retreat recorded after the pick succeeds (default %(default)s; "
+                        "0 ends each record at the success)")
     p.add_argument("-v", "--verbose", action="store_true")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING)
@@ -263,7 +283,8 @@ def main(argv: list[str] | None = None) -> int:
             w, h = (int(v) for v in args.image_size.lower().split("x"))
         cfg = CollectConfig(states=tuple(parse_states(args.states)), episodes=args.episodes, out=args.out,
                             workers=args.workers, seed_base=args.seed_base, image_width=w, image_height=h,
-                            record_depth=args.depth, miss_probability=args.miss_probability)
+                            record_depth=args.depth, miss_probability=args.miss_probability,
+                            follow_through_s=args.follow_through)
         summary = collect(cfg)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -102,10 +102,13 @@ class KeyboardTeleop:
 
 
 def run_teleop_episode(world: Any, state: int, seed: int, teleop: KeyboardTeleop,
-                       events: Callable[[], dict[int, int]], max_steps: int | None = None) -> tuple[str, Any, Any]:
+                       events: Callable[[], dict[int, int]], max_steps: int | None = None,
+                       follow_through_s: float = 1.0) -> tuple[str, Any, Any]:
     """Drive one episode from ``events()`` until a save/discard/quit key or the judge ends it.
 
-    Returns (command, episode or None, outcome). The episode holds every step driven.
+    After the judge ends it, recording goes on for ``follow_through_s`` (the operator's pull and
+    retreat, as in scripted demonstrations; see :class:`sim.collect.CollectConfig`) unless a key
+    ends it first. Returns (command, episode or None, outcome). The episode holds every step driven.
     """
     from sim.recording import EpisodeRecorder
 
@@ -113,7 +116,13 @@ def run_teleop_episode(world: Any, state: int, seed: int, teleop: KeyboardTeleop
     teleop.start(obs.qpos)
     rec = EpisodeRecorder(teleop.kin, tuple(world.camera_names))
     steps = 0
-    while teleop.command is None and not world.done and (max_steps is None or steps < max_steps):
+    done_step: int | None = None
+    follow_steps = round(follow_through_s * world.control_hz)
+    while teleop.command is None and (max_steps is None or steps < max_steps):
+        if world.done:
+            done_step = steps if done_step is None else done_step
+            if steps - done_step >= follow_steps:
+                break
         action = teleop.step(events())
         if teleop.command in ("discard", "quit"):
             break
@@ -127,7 +136,7 @@ def run_teleop_episode(world: Any, state: int, seed: int, teleop: KeyboardTeleop
         return command, None, outcome
     category = outcome.category if outcome.done else "trajectory_error"
     attrs = {"sim": True, "state": state, "seed": seed, "outcome": category, "source": "keyboard_teleop",
-             "control_hz": world.control_hz}
+             "control_hz": world.control_hz, "done_step": steps if done_step is None else done_step}
     sidecar = {"state": state, "seed": seed, "source": "keyboard_teleop", "outcome": outcome.to_dict(),
                "sim_config": dataclasses.asdict(world.config), "scene": world.scene_description()}
     return command, rec.episode(attrs, sidecar), outcome
@@ -153,6 +162,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="data/teleop")
     p.add_argument("--image-size", default=None, help="WxH of the recorded camera images")
+    p.add_argument("--follow-through", type=float, default=1.0,
+                   help="seconds still recorded after the pick succeeds: your pull and retreat (default 1.0)")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO)
     changes: dict[str, Any] = {"gui": True}
@@ -172,7 +183,8 @@ def main(argv: list[str] | None = None) -> int:
         print(__doc__)
         while True:
             command, episode, outcome = run_teleop_episode(world, args.state, seed, teleop,
-                                                           world.client.getKeyboardEvents)
+                                                           world.client.getKeyboardEvents,
+                                                           follow_through_s=args.follow_through)
             if command == "quit":
                 break
             if episode is not None and command in ("save", "next", "timeout"):

@@ -88,6 +88,32 @@ def test_collect_rejects_other_settings(tmp_path):
         CollectConfig(states=(1,), episodes=0)
 
 
+def test_collect_records_the_pull_after_the_success(tmp_path):
+    """The record goes on past the judge's success: the pull drops the quill, then the retreat."""
+    from robot.model import ScaraSpec
+
+    def one(out: str, follow: float):
+        collect(CollectConfig(states=(1,), episodes=1, out=str(tmp_path / out), workers=1, image_width=32,
+                              image_height=24, follow_through_s=follow), progress=False)
+        return read_episode(list_episodes(tmp_path / out)[0], load_images=False)
+
+    short, full = one("short", 0.0), one("full", 1.0)
+    done = full.attrs["done_step"]
+    assert short.length == short.attrs["done_step"] == done  # same seed: the same episode up to the success
+    np.testing.assert_allclose(full.action[:done], short.action)
+    assert full.attrs["outcome"] == "success" and done < full.length <= done + 30
+    after = full.action[done:]
+    assert np.all(after[:, 4] <= 0.001)  # still holding
+    assert full.action[done - 1, 2] - after[:, 2].min() > 0.04  # the pull's 5 cm drop of the quill (j3)
+    spec = ScaraSpec()
+    assert after[:, 2].min() >= spec.joints[2].lower
+    with pytest.raises(ValueError, match="follow_through_s"):
+        CollectConfig(follow_through_s=-1.0)
+    with pytest.raises(ValueError, match="follow_through_s"):  # the same folder, other settings
+        collect(CollectConfig(states=(1,), episodes=1, out=str(tmp_path / "short"), workers=1, image_width=32,
+                              image_height=24, follow_through_s=1.0), progress=False)
+
+
 def test_collection_killed_and_resumed(tmp_path):
     out = tmp_path / "demos"
     cmd = [sys.executable, "-m", "sim.collect", "--states", "0", "--episodes", "3", "--out", str(out),
