@@ -162,3 +162,15 @@ def test_samples_start_at_train_start_and_folders_combine(tmp_path) -> None:
     np.testing.assert_array_equal(s["qpos"].numpy(), index.records[3].qpos[12])
     info = dataset_info(b)
     assert info["recovery_episodes"] == 1 and info["trained_steps"] == 20 + 8
+
+
+def test_info_reports_what_follows_the_close():
+    from learned.epact.dataset import _after_close
+
+    action = np.zeros((20, 5))
+    action[:, 2] = 0.2
+    action[:8, 4] = np.linspace(0.02, 0.001, 8)
+    action[8:, 4] = 0.0  # shut from step 8 on
+    action[12:, 2] = np.linspace(0.2, 0.15, 8)  # then a 5 cm pull down
+    steps, drop = _after_close(action)
+    assert steps == 11 and drop == pytest.approx(0.05)

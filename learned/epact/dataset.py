@@ -320,6 +320,7 @@ def dataset_info(root: Path | str) -> dict[str, Any]:
     cams = Counter(f"{c} {h}x{w}" for r in index.records for c, (h, w) in r.frame_hw.items())
     stats = index.stats()
     hz = index.records[0].attrs.get("control_hz")
+    after = np.array([_after_close(r.action) for r in index.records])
     return {
         "root": index.label, "episodes": len(index.records),
         "skipped": index.skipped,
@@ -330,8 +331,16 @@ def dataset_info(root: Path | str) -> dict[str, Any]:
         "cameras": dict(cams), "control_hz": hz,
         "length": {"min": int(lengths.min()), "mean": float(lengths.mean()), "max": int(lengths.max()),
                    "total_steps": int(lengths.sum())},
+        "after_close": {"median_steps": float(np.median(after[:, 0])), "median_quill_drop_m": float(np.median(after[:, 1]))},
         "stats": {k: {s: np.round(v, 5).tolist() for s, v in d.items()} for k, d in stats.items()},
     }
+
+
+def _after_close(action: np.ndarray) -> tuple[int, float]:
+    """Steps recorded after the gripper command first reaches its narrowest, and how far the quill
+    (j3) target drops in them: a record that ends as the jaws close teaches no pull."""
+    closed = int(np.argmin(action[:, 4]))
+    return action.shape[0] - 1 - closed, float(action[closed, 2] - action[closed:, 2].min())
 
 
 def _format_info(info: dict[str, Any]) -> str:
@@ -347,6 +356,9 @@ def _format_info(info: dict[str, Any]) -> str:
     lines.append(f"length (steps): min {L['min']}, mean {L['mean']:.1f}, max {L['max']}, total {L['total_steps']}"
                  + (f" at {info['control_hz']} Hz" if info["control_hz"] else ""))
     lines.append("cameras: " + ", ".join(f"{k} ({v} eps)" for k, v in info["cameras"].items()))
+    ac = info["after_close"]
+    lines.append(f"after the jaws close (median): {ac['median_steps']:.0f} steps recorded, the quill drops "
+                 f"{1000 * ac['median_quill_drop_m']:.1f} mm")
     for key in ("qpos", "action", "end_pose"):
         s = info["stats"][key]
         lines.append(f"{key}:")
