@@ -278,3 +278,24 @@ def test_eval_workers_give_the_same_episodes_as_one_process(tmp_path) -> None:
     assert results[1]["states"] == results[2]["states"]
     assert main(["--checkpoint", str(tmp_path / "run"), "--workers", "0"]) == 2
     assert main(["--checkpoint", str(tmp_path / "run"), "--threads", "0"]) == 2
+
+
+def test_trace_script_prints_the_episode(tmp_path, capsys) -> None:
+    """scripts/trace_episode.py: one line per N steps, then the judge's reason."""
+    pytest.importorskip("sim.world")
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "trace_episode.py"
+    spec = importlib.util.spec_from_file_location("trace_episode", path)
+    trace = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(trace)
+    data = write_synthetic_dataset(tmp_path / "demos", episodes=3, length=12, hw=(96, 128))
+    train(preset("tiny", "epact-ee", "both", steps=2, val_every=2, ckpt_every=2), data, tmp_path / "run",
+          progress=False)
+    assert trace.main(["--checkpoint", str(tmp_path / "run"), "--state", "1", "--seed", "51000",
+                       "--timeout", "0.5", "--every", "5"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert len(lines) == 1 + 3 + 1  # header, 15 steps / 5, reason
+    assert lines[-1].startswith("timeout")
+    assert len(lines[1].split()) >= 5

@@ -1,0 +1,61 @@
+"""Trace one learned-policy episode in the sim, step by step: where the tool is against the target's
+picking point, what the gripper is told and does, and the force in the target's stem.
+
+    python scripts/trace_episode.py --checkpoint runs/epact-ee --state 1 --seed 51007 [--every 6]
+
+For diagnosing failures (a stall after the close shows as a constant quill target and a stem force
+under its detach threshold until the timeout). Reads the sim's privileged state, which no policy
+sees. Use development seeds, not the reported ones.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+import numpy as np
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--checkpoint", required=True, help="as learned.epact.eval --checkpoint")
+    ap.add_argument("--state", type=int, required=True)
+    ap.add_argument("--seed", type=int, required=True)
+    ap.add_argument("--timeout", type=float, default=12.0, help="sim seconds")
+    ap.add_argument("--every", type=int, default=6, help="print every N control steps")
+    ap.add_argument("--threads", type=int, default=1, help="torch threads")
+    args = ap.parse_args(argv)
+
+    import torch
+
+    from learned.epact.policy import EpactPolicy
+    from sim.config import SimConfig
+    from sim.world import StrawberryWorld
+
+    torch.set_num_threads(args.threads)
+    policy = EpactPolicy.from_checkpoint(args.checkpoint)
+    (h, w), = set(policy.frame_hw.values())
+    cfg = SimConfig(cameras=policy.cameras, image_width=w, image_height=h, timeout_s=args.timeout,
+                    **({"control_hz": float(policy.control_hz)} if policy.control_hz else {}))
+    print("time_s  tool-minus-picking-point_cm(x,y,z)  grip_cmd_mm  opening_mm  stem_force_N  joint_targets")
+    with StrawberryWorld(cfg) as world:
+        obs = world.reset(seed=args.seed, state=args.state)
+        policy.reset()
+        step = 0
+        while not world.done:
+            action = policy.act(obs)
+            world.act(action)
+            obs = world.observe()
+            step += 1
+            if step % args.every == 0:
+                priv = world.privileged
+                d = 100 * (world.tcp_pose()[:3, 3] - np.asarray(priv.target().picking_point))
+                print(f"{world.time:6.2f}  ({d[0]:+6.2f},{d[1]:+6.2f},{d[2]:+6.2f})  {1000 * action[4]:6.1f}  "
+                      f"{1000 * world.gripper_opening():6.1f}  {priv.stem_joint_force(priv.target_index):5.2f}  "
+                      f"{np.round(action[:4], 3).tolist()}")
+        print(world.outcome().to_dict()["reason"])
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
