@@ -28,15 +28,18 @@ def main(argv: list[str] | None = None) -> int:
 
     import torch
 
+    from learned.epact.eval import sim_config_kwargs
     from learned.epact.policy import EpactPolicy
     from sim.config import SimConfig
     from sim.world import StrawberryWorld
 
     torch.set_num_threads(args.threads)
-    policy = EpactPolicy.from_checkpoint(args.checkpoint)
-    (h, w), = set(policy.frame_hw.values())
-    cfg = SimConfig(cameras=policy.cameras, image_width=w, image_height=h, timeout_s=args.timeout,
-                    **({"control_hz": float(policy.control_hz)} if policy.control_hz else {}))
+    try:
+        policy = EpactPolicy.from_checkpoint(args.checkpoint)
+        cfg = SimConfig(**sim_config_kwargs(policy, args.timeout))
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     print("time_s  tool-minus-picking-point_cm(x,y,z)  grip_cmd_mm  opening_mm  stem_force_N  joint_targets")
     with StrawberryWorld(cfg) as world:
         obs = world.reset(seed=args.seed, state=args.state)

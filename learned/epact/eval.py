@@ -142,6 +142,21 @@ def evaluate_parallel(policy_kwargs: dict[str, Any], sim_kwargs: dict[str, Any],
     return summarize_records(records, states)
 
 
+def sim_config_kwargs(policy: Any, timeout_s: float | None = None) -> dict[str, Any]:
+    """:class:`sim.config.SimConfig` fields for a world that shows ``policy`` what it was trained on:
+    its cameras at its frame size, at its demonstrations' control rate (and ``timeout_s`` if given)."""
+    sizes = set(policy.frame_hw.values())
+    if len(sizes) != 1:
+        raise ValueError(f"the sim renders every camera at one size; the policy wants {policy.frame_hw}")
+    (h, w), = sizes
+    kwargs: dict[str, Any] = {"cameras": policy.cameras, "image_width": w, "image_height": h}
+    if policy.control_hz:
+        kwargs["control_hz"] = float(policy.control_hz)
+    if timeout_s is not None:
+        kwargs["timeout_s"] = timeout_s
+    return kwargs
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m learned.epact.eval", description=__doc__.split("\n")[0])
     ap.add_argument("--checkpoint", required=True, help="run folder (best.pt, else last.pt) or a .pt file; several, "
@@ -182,15 +197,7 @@ def main(argv: list[str] | None = None) -> int:
         policy_kwargs = dict(path=args.checkpoint, device=args.device, variant=args.variant, cameras=args.cameras,
                              temporal_ensemble=not args.no_ensemble, query_every=args.query_every, m=args.m)
         policy = EpactPolicy.from_checkpoint(**policy_kwargs)  # checks the checkpoint before any episode
-        sizes = set(policy.frame_hw.values())
-        if len(sizes) != 1:
-            raise ValueError(f"the sim renders every camera at one size; the policy wants {policy.frame_hw}")
-        (h, w), = sizes
-        cfg_kwargs: dict[str, Any] = {"cameras": policy.cameras, "image_width": w, "image_height": h}
-        if policy.control_hz:
-            cfg_kwargs["control_hz"] = float(policy.control_hz)  # run at the demonstrations' rate
-        if args.timeout is not None:
-            cfg_kwargs["timeout_s"] = args.timeout
+        cfg_kwargs = sim_config_kwargs(policy, args.timeout)
         if args.workers > 1:
             result = evaluate_parallel(policy_kwargs, cfg_kwargs, states, args.trials, args.seed, args.workers,
                                        progress=not args.quiet)
