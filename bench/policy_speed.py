@@ -4,6 +4,7 @@
     python bench/policy_speed.py --presets cpu --train  # also training throughput at the preset's batch
     python bench/policy_speed.py --presets cpu --variants epact-ee --cameras both --train \
         --set backbone=resnet18-l2 --set image_hw=[64,86]   # a variant of the preset
+    python bench/policy_speed.py --presets cpu --variants epact-ee --cameras both --train --precision bf16
 
 Latency is one ``EpactPolicy.act`` call (preprocessing, network query, temporal ensembling)
 on observations at the frames the preset expects (sim 96x128 for ``cpu``, 480x640 for
@@ -26,10 +27,10 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from learned.epact.config import VARIANTS, preset
+from learned.epact.config import PRECISIONS, VARIANTS, preset
 from learned.epact.model import EpactModel, count_parameters
 from learned.epact.policy import EpactPolicy
-from learned.epact.train import parse_set_items
+from learned.epact.train import autocast, parse_set_items
 from robot.interface import CameraFrame, Observation
 
 CAMERA_SETS = {"up": ("wrist_up",), "down": ("wrist_down",), "both": ("wrist_up", "wrist_down")}
@@ -69,7 +70,8 @@ def latency(policy: EpactPolicy, obs: Observation, reps: int, warmup: int) -> tu
     return float(np.median(times)), float(np.percentile(times, 95))
 
 
-def train_throughput(model: EpactModel, batch_size: int, device: torch.device, reps: int) -> float:
+def train_throughput(model: EpactModel, batch_size: int, device: torch.device, reps: int,
+                     precision: str = "fp32") -> float:
     """Training samples per second (forward, backward, AdamW step) on random data."""
     c = model.config
     model.to(device).train()
@@ -83,7 +85,8 @@ def train_throughput(model: EpactModel, batch_size: int, device: torch.device, r
     for i in range(reps + 1):
         _sync(device)
         t = time.perf_counter()
-        loss = model.loss(b)["loss"]
+        with autocast(device, precision):
+            loss = model.loss(b)["loss"]
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -103,6 +106,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--paper-reps-cpu", type=int, default=3, help="timed calls for the paper preset on a CPU")
     ap.add_argument("--threads", type=int, help="torch CPU threads (default: torch's)")
     ap.add_argument("--train", action="store_true", help="also measure training samples/s at the preset's batch")
+    ap.add_argument("--precision", default="fp32", choices=PRECISIONS,
+                    help="training forward pass precision for --train (bf16: autocast)")
     ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                     help="override a model field of the presets (JSON value), e.g. --set backbone=resnet18-l2")
     ap.add_argument("--json", help="write the rows here")
@@ -141,7 +146,7 @@ def main(argv: list[str] | None = None) -> int:
                     line = f"| {pname} | {variant} | {cname} | {dev} | {n / 1e6:.2f}M | {med:.1f} | {p95:.1f} |"
                     if args.train:
                         bs = preset(pname, variant, cams).train.batch_size
-                        sps = train_throughput(model, bs, device, 2 if slow else 5)
+                        sps = train_throughput(model, bs, device, 2 if slow else 5, args.precision)
                         row["train_samples_per_s"] = sps
                         line += f" {sps:.1f} (batch {bs}) |"
                         model.eval()

@@ -53,6 +53,45 @@ def test_resume_continues_from_saved_step(data_dir, tmp_path) -> None:
     assert train(preset("tiny", "act", "wrist_up", steps=16), data_dir, out, progress=False)["trained_steps"] == 0
 
 
+def test_bf16_autocast_trains(data_dir, tmp_path) -> None:
+    run = preset("tiny", "epact-ee", "both", steps=40, val_every=20, ckpt_every=20, batch_size=8, precision="bf16")
+    train(run, data_dir, tmp_path / "run", progress=False)
+    losses = [float(r["train_loss"]) for r in _rows(tmp_path / "run" / "losses.csv")]
+    assert np.isfinite(losses).all() and losses[-1] < losses[0]
+    state = load_checkpoint(tmp_path / "run")["model"]
+    assert all(v.dtype != torch.bfloat16 for v in state.values())  # the weights stay fp32
+
+
+def test_ema_update_is_the_weighted_average() -> None:
+    from learned.epact.train import update_ema
+
+    ema, model = torch.nn.Linear(2, 1), torch.nn.Linear(2, 1)
+    before = ema.weight.detach().clone()
+    update_ema(ema, model, 0.75)
+    assert torch.allclose(ema.weight, 0.75 * before + 0.25 * model.weight.detach())
+    tc = preset("tiny", ema_decay=0.999).train
+    assert tc.ema_factor(1) == pytest.approx(2 / 11) and tc.ema_factor(10**6) == 0.999
+
+
+def test_ema_is_served_and_resumption_continues_both(data_dir, tmp_path) -> None:
+    out = tmp_path / "run"
+    kw = dict(val_every=5, ckpt_every=5, batch_size=8, ema_decay=0.9)
+    train(preset("tiny", "epact-ee", "wrist_up", steps=10, **kw), data_dir, out, progress=False)
+    ck = load_checkpoint(out / "last.pt")
+    key = "state_proj.weight"
+    assert not torch.equal(ck["model"][key], ck["raw_model"][key])  # the average lags the trained weights
+    assert all(r["val_loss_raw"] for r in _rows(out / "losses.csv") if r["val_loss"])
+    # a policy loads the average
+    policy = EpactPolicy.from_checkpoint(out / "last.pt")
+    assert torch.equal(policy.model.state_dict()[key].cpu(), ck["model"][key])
+    # resuming trains on from the raw weights and keeps averaging
+    train(preset("tiny", "epact-ee", "wrist_up", steps=12, **kw), data_dir, out, progress=False)
+    ck2 = load_checkpoint(out / "last.pt")
+    assert ck2["step"] == 12
+    assert not torch.equal(ck2["raw_model"][key], ck["raw_model"][key])
+    assert not torch.equal(ck2["model"][key], ck["model"][key])
+
+
 def test_resume_refuses_a_different_model(data_dir, tmp_path) -> None:
     out = tmp_path / "run"
     train(preset("tiny", "act", "wrist_up", steps=4, val_every=2, ckpt_every=2), data_dir, out, progress=False)

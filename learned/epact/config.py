@@ -34,6 +34,7 @@ VARIANTS: tuple[str, ...] = ("act", "epact-l", "epact-ee")
 BACKBONES: tuple[str, ...] = ("resnet18", "resnet18-l3", "resnet18-l2")
 NORMS: tuple[str, ...] = ("group", "frozen_bn")
 PRESETS: tuple[str, ...] = ("paper", "cpu", "tiny")
+PRECISIONS: tuple[str, ...] = ("fp32", "bf16")
 # ``base``: the end-pose head outputs absolute poses in the robot's base frame (the paper).
 # ``tool``: it outputs each chunk step's offset from the current tool pose, with x/y in the
 # current tool frame; the model adds it to FK(qpos), so the absolute poses (labels, loss, IK
@@ -157,6 +158,8 @@ class TrainConfig:
     augment: bool = False                 # small random shifts of the images
     lr_schedule: str = "constant"         # constant (ACT) | cosine (decay to 10% after warm-up)
     warmup_steps: int = 0
+    precision: str = "fp32"               # fp32 | bf16 (autocast of the training forward pass; weights stay fp32)
+    ema_decay: float = 0.0                # > 0: checkpoints serve an exponential moving average of the weights
 
     def __post_init__(self) -> None:
         for name in ("steps", "batch_size", "val_every", "val_batches", "ckpt_every"):
@@ -168,6 +171,15 @@ class TrainConfig:
             raise ValueError("val_episodes, num_workers, cache_mb and warmup_steps must be non-negative")
         if self.lr_schedule not in ("constant", "cosine"):
             raise ValueError(f"lr_schedule must be constant or cosine, got {self.lr_schedule!r}")
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {list(PRECISIONS)}, got {self.precision!r}")
+        if not 0.0 <= self.ema_decay < 1.0:
+            raise ValueError(f"ema_decay must lie in [0, 1), got {self.ema_decay}")
+
+    def ema_factor(self, step: int) -> float:
+        """Decay of the weight average after ``step`` optimiser steps (1-based): it ramps up as
+        (1 + step) / (10 + step) so early weights are soon forgotten, capped at ``ema_decay``."""
+        return min(self.ema_decay, (1.0 + step) / (10.0 + step))
 
     def lr_factor(self, step: int) -> float:
         """Multiplier of the base learning rates at ``step`` (0-based)."""

@@ -8,11 +8,19 @@ Writes into ``--out``: ``config.json`` (the resolved run config), ``last.pt`` (e
 and ``losses.png``. Checkpoints are written atomically. Re-running the same command resumes
 from ``last.pt`` at its step (a larger ``--steps`` extends a finished run); a folder holding
 a run of a different model config is refused. CUDA is used when available.
+
+``--set precision=bf16`` runs the training forward pass under bfloat16 autocast (about 1.3x
+faster on CPUs with AMX/AVX512-BF16; the weights and the optimiser stay fp32). ``--set
+ema_decay=0.999`` keeps an exponential moving average of the weights: checkpoints then serve the
+average as ``model`` (what policies load) and keep the trained weights as ``raw_model`` (for
+resumption); validation losses are the average's, ``val_loss_raw`` the trained weights'.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import copy
 import csv
 import json
 import logging
@@ -36,7 +44,7 @@ from learned.epact.model import EpactModel, count_parameters
 log = logging.getLogger(__name__)
 
 CSV_FIELDS = ("step", "train_loss", "train_l1", "train_kl", "train_end_pose", "val_loss", "val_l1", "val_kl",
-              "val_end_pose", "samples_per_s", "elapsed_s")
+              "val_end_pose", "val_loss_raw", "samples_per_s", "elapsed_s")
 
 
 def default_device() -> torch.device:
@@ -55,6 +63,22 @@ def random_shift(images: torch.Tensor, pad: int, gen: torch.Generator) -> torch.
     dy = torch.randint(0, 2 * pad + 1, (B * C,), generator=gen).tolist()
     out = torch.stack([padded[i, :, y:y + H, x:x + W] for i, (x, y) in enumerate(zip(dx, dy))])
     return out.reshape(B, C, 3, H, W)
+
+
+def autocast(device: torch.device, precision: str) -> contextlib.AbstractContextManager[Any]:
+    """The training forward pass's precision context (``fp32``: none)."""
+    if precision == "fp32":
+        return contextlib.nullcontext()
+    return torch.autocast(device_type=device.type, dtype=torch.bfloat16)
+
+
+@torch.no_grad()
+def update_ema(ema: torch.nn.Module, model: torch.nn.Module, decay: float) -> None:
+    """``ema <- decay * ema + (1 - decay) * model`` for parameters; buffers are copied."""
+    for e, p in zip(ema.parameters(), model.parameters()):
+        e.lerp_(p, 1.0 - decay)
+    for e, b in zip(ema.buffers(), model.buffers()):
+        e.copy_(b)
 
 
 def _to_device(batch: dict[str, torch.Tensor], device: torch.device) -> dict[str, torch.Tensor]:
@@ -181,9 +205,13 @@ def train(run: RunConfig, data: Path | str, out: Path | str, resume: bool = True
     other_params = [p for n, p in model.named_parameters() if not n.startswith("backbones.")]
     opt = torch.optim.AdamW([{"params": other_params, "lr": tc.lr},
                              {"params": backbone_params, "lr": tc.lr_backbone}], weight_decay=tc.weight_decay)
+    ema = copy.deepcopy(model).requires_grad_(False) if tc.ema_decay > 0 else None
     step, best = 0, math.inf
     if ckpt is not None:
-        model.load_state_dict(ckpt["model"])  # includes the normaliser fitted on the same split
+        # "model" holds the served weights (the average when one was kept), "raw_model" the trained ones.
+        model.load_state_dict(ckpt.get("raw_model", ckpt["model"]))  # includes the fitted normaliser
+        if ema is not None:
+            ema.load_state_dict(ckpt["model"] if "raw_model" in ckpt else model.state_dict())
         opt.load_state_dict(ckpt["optimizer"])
         step, best = int(ckpt["step"]), float(ckpt["best"])
         log.info("resuming %s at step %d", out, step)
@@ -209,9 +237,14 @@ def train(run: RunConfig, data: Path | str, out: Path | str, resume: bool = True
             "control_hz": index.records[0].attrs.get("control_hz")}
     log.info("model: %s, %.2fM parameters, device %s", mc.variant, count_parameters(model) / 1e6, device)
 
+    served = ema if ema is not None else model
+
     def checkpoint(path: Path) -> None:
-        save_checkpoint(path, {"run": run.to_dict(), "model": model.state_dict(), "optimizer": opt.state_dict(),
-                               "step": step, "best": best, "data": meta})
+        payload = {"run": run.to_dict(), "model": served.state_dict(), "optimizer": opt.state_dict(),
+                   "step": step, "best": best, "data": meta}
+        if ema is not None:
+            payload["raw_model"] = model.state_dict()
+        save_checkpoint(path, payload)
 
     log_every = max(1, min(tc.val_every, 50))
     acc: dict[str, float] = {}
@@ -227,12 +260,15 @@ def train(run: RunConfig, data: Path | str, out: Path | str, resume: bool = True
             batch["images"] = random_shift(batch["images"], max(1, mc.image_hw[0] // 18), aug_gen)
         for group, base in zip(opt.param_groups, (tc.lr, tc.lr_backbone)):
             group["lr"] = base * tc.lr_factor(step)
-        losses = model.loss(batch)
+        with autocast(device, tc.precision):
+            losses = model.loss(batch)
         opt.zero_grad(set_to_none=True)
         losses["loss"].backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), tc.grad_clip)
         opt.step()
         step += 1
+        if ema is not None:
+            update_ema(ema, model, tc.ema_factor(step))
         for k, v in losses.items():
             acc[k] = acc.get(k, 0.0) + float(v.detach())
         n_acc += 1
@@ -248,9 +284,12 @@ def train(run: RunConfig, data: Path | str, out: Path | str, resume: bool = True
             bar.set_postfix(loss=f"{row['train_loss']:.3f}")
             if do_val:
                 if val_ds is not None:
-                    v = evaluate_loss(model, val_ds, tc.batch_size, tc.val_batches, tc.seed, device)
+                    v = evaluate_loss(served, val_ds, tc.batch_size, tc.val_batches, tc.seed, device)
                     row.update({"val_loss": v["loss"], "val_l1": v["l1"], "val_kl": v["kl"],
                                 "val_end_pose": v.get("end_pose", 0.0)})
+                    if ema is not None:
+                        row["val_loss_raw"] = evaluate_loss(model, val_ds, tc.batch_size, tc.val_batches,
+                                                            tc.seed, device)["loss"]
                     score = v["loss"]
                 else:
                     score = row["train_loss"]
