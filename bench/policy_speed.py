@@ -30,7 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from learned.epact.config import PRECISIONS, VARIANTS, preset
 from learned.epact.model import EpactModel, count_parameters
 from learned.epact.policy import EpactPolicy
-from learned.epact.train import autocast, parse_set_items
+from learned.epact.train import autocast, parse_set_items, resolve_precision
 from robot.interface import CameraFrame, Observation
 
 CAMERA_SETS = {"up": ("wrist_up",), "down": ("wrist_down",), "both": ("wrist_up", "wrist_down")}
@@ -146,7 +146,8 @@ def main(argv: list[str] | None = None) -> int:
                     line = f"| {pname} | {variant} | {cname} | {dev} | {n / 1e6:.2f}M | {med:.1f} | {p95:.1f} |"
                     if args.train:
                         bs = preset(pname, variant, cams).train.batch_size
-                        sps = train_throughput(model, bs, device, 2 if slow else 5, args.precision)
+                        sps = train_throughput(model, bs, device, 2 if slow else 5,
+                                               resolve_precision(args.precision, device))
                         row["train_samples_per_s"] = sps
                         line += f" {sps:.1f} (batch {bs}) |"
                         model.eval()

@@ -62,6 +62,21 @@ def test_bf16_autocast_trains(data_dir, tmp_path) -> None:
     assert all(v.dtype != torch.bfloat16 for v in state.values())  # the weights stay fp32
 
 
+def test_auto_precision_is_resolved_before_it_is_saved(data_dir, tmp_path, monkeypatch) -> None:
+    import json
+
+    import learned.epact.train as train_mod
+
+    for native, expected in ((True, "bf16"), (False, "fp32")):
+        monkeypatch.setattr(train_mod, "native_bf16", lambda device, native=native: native)
+        out = tmp_path / expected
+        train(preset("tiny", "act", "wrist_up", steps=2, val_every=2, ckpt_every=2, precision="auto"), data_dir, out,
+              progress=False)
+        assert json.loads((out / "config.json").read_text())["train"]["precision"] == expected
+        assert load_checkpoint(out / "last.pt")["run"]["train"]["precision"] == expected
+    assert train_mod.resolve_precision("fp32", torch.device("cpu")) == "fp32"
+
+
 def test_ema_update_is_the_weighted_average() -> None:
     from learned.epact.train import update_ema
 

@@ -34,7 +34,7 @@ VARIANTS: tuple[str, ...] = ("act", "epact-l", "epact-ee")
 BACKBONES: tuple[str, ...] = ("resnet18", "resnet18-l3", "resnet18-l2")
 NORMS: tuple[str, ...] = ("group", "frozen_bn")
 PRESETS: tuple[str, ...] = ("paper", "cpu", "tiny")
-PRECISIONS: tuple[str, ...] = ("fp32", "bf16")
+PRECISIONS: tuple[str, ...] = ("fp32", "bf16", "auto")
 # ``base``: the end-pose head outputs absolute poses in the robot's base frame (the paper).
 # ``tool``: it outputs each chunk step's offset from the current tool pose, with x/y in the
 # current tool frame; the model adds it to FK(qpos), so the absolute poses (labels, loss, IK
@@ -158,7 +158,7 @@ class TrainConfig:
     augment: bool = False                 # small random shifts of the images
     lr_schedule: str = "constant"         # constant (ACT) | cosine (decay to 10% after warm-up)
     warmup_steps: int = 0
-    precision: str = "fp32"               # fp32 | bf16 (autocast of the training forward pass; weights stay fp32)
+    precision: str = "fp32"               # fp32 | bf16 (autocast of the forward pass; weights stay fp32) | auto
     ema_decay: float = 0.0                # > 0: checkpoints serve an exponential moving average of the weights
 
     def __post_init__(self) -> None:

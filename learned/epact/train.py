@@ -65,6 +65,25 @@ def random_shift(images: torch.Tensor, pad: int, gen: torch.Generator) -> torch.
     return out.reshape(B, C, 3, H, W)
 
 
+def native_bf16(device: torch.device) -> bool:
+    """Whether ``device`` does bfloat16 arithmetic in hardware (CUDA: torch says; CPU: the
+    ``amx_bf16`` or ``avx512_bf16`` flag in ``/proc/cpuinfo``; elsewhere, emulated bf16 is slower)."""
+    if device.type == "cuda":
+        return bool(torch.cuda.is_bf16_supported())
+    try:
+        flags = Path("/proc/cpuinfo").read_text().split()
+    except OSError:
+        return False
+    return "amx_bf16" in flags or "avx512_bf16" in flags
+
+
+def resolve_precision(precision: str, device: torch.device) -> str:
+    """``auto`` -> ``bf16`` where the device has native bf16 arithmetic, else ``fp32``."""
+    if precision == "auto":
+        return "bf16" if native_bf16(device) else "fp32"
+    return precision
+
+
 def autocast(device: torch.device, precision: str) -> contextlib.AbstractContextManager[Any]:
     """The training forward pass's precision context (``fp32``: none)."""
     if precision == "fp32":
@@ -171,6 +190,7 @@ def train(run: RunConfig, data: Path | str, out: Path | str, resume: bool = True
     """Train (or resume) a run; returns a summary (step, best validation loss, paths, timing)."""
     out = Path(out)
     device = torch.device(device) if device is not None else default_device()
+    run = replace(run, train=replace(run.train, precision=resolve_precision(run.train.precision, device)))
     mc, tc = run.model, run.train
     last_path = out / LAST
     ckpt: dict[str, Any] | None = None
@@ -235,7 +255,8 @@ def train(run: RunConfig, data: Path | str, out: Path | str, resume: bool = True
     meta = {"root": index.label, "cameras": list(mc.cameras), "frame_hw": frame_hw,
             "train_episodes": [names[i] for i in train_idx], "val_episodes": [names[i] for i in val_idx],
             "control_hz": index.records[0].attrs.get("control_hz")}
-    log.info("model: %s, %.2fM parameters, device %s", mc.variant, count_parameters(model) / 1e6, device)
+    log.info("model: %s, %.2fM parameters, device %s, %s forward pass%s", mc.variant, count_parameters(model) / 1e6,
+             device, tc.precision, f", weight average {tc.ema_decay}" if ema is not None else "")
 
     served = ema if ema is not None else model
 
