@@ -13,8 +13,9 @@ One :class:`ModelConfig` describes every variant: ``variant`` only selects the a
 * ``cpu``: small enough to train on a 2-core CPU in about 45 minutes: 48x64 input (the sim's
   96x128 frames halved), ResNet18 truncated after layer3 (stride 16 -> 3x4 tokens per camera;
   layer4 holds 75% of ResNet18's weights but adds little at this resolution), d_model 128,
-  2+2 transformer layers, 2 CVAE layers, chunk 40 (1.3 s at 30 Hz), batch 16, 4000 steps with
-  cosine decay. Measured training throughput and the alternatives tried are in
+  2+2 transformer layers, 2 CVAE layers, chunk 40 (1.3 s at 30 Hz), batch 16, 8000 steps with
+  cosine decay, bf16 autocast where the CPU has native bf16, and checkpoints that serve an
+  exponential moving average of the weights (decay 0.999). Measured training throughput and the alternatives tried are in
   ``learned/epact/README.md`` (``python bench/policy_speed.py --train``).
 * ``tiny``: for tests (tiny images, two-layer transformer).
 """
@@ -240,9 +241,9 @@ def preset(name: str, variant: str = "epact-ee", cameras: str | tuple[str, ...] 
         model = ModelConfig(variant=variant, cameras=cams, image_hw=(48, 64), backbone="resnet18-l3",
                             hidden=128, heads=4, ff=512, enc_layers=2, dec_layers=2, cvae_layers=2,
                             chunk=40, beta=10.0, gamma=1.0, ik_hidden=128, ik_layers=2, dropout=0.1)
-        train = TrainConfig(steps=4000, batch_size=16, lr=2e-4, lr_backbone=2e-4, val_every=500,
+        train = TrainConfig(steps=8000, batch_size=16, lr=2e-4, lr_backbone=2e-4, val_every=500,
                             ckpt_every=250, cache_mb=1536, augment=True, lr_schedule="cosine",
-                            warmup_steps=200)
+                            warmup_steps=200, precision="auto", ema_decay=0.999)
     else:  # tiny
         model = ModelConfig(variant=variant, cameras=cams, image_hw=(32, 40), backbone="resnet18-l2",
                             hidden=32, heads=2, ff=64, enc_layers=1, dec_layers=1, cvae_layers=1,
