@@ -77,6 +77,13 @@ def test_auto_precision_is_resolved_before_it_is_saved(data_dir, tmp_path, monke
     assert train_mod.resolve_precision("fp32", torch.device("cpu")) == "fp32"
 
 
+def test_raw_weights_of_a_run_without_an_average_are_refused(data_dir, tmp_path) -> None:
+    out = tmp_path / "run"
+    train(preset("tiny", "act", "wrist_up", steps=2, val_every=2, ckpt_every=2), data_dir, out, progress=False)
+    with pytest.raises(ValueError, match="no raw weights"):
+        EpactPolicy.from_checkpoint(out, raw_weights=True)
+
+
 def test_ema_update_is_the_weighted_average() -> None:
     from learned.epact.train import update_ema
 
@@ -99,6 +106,8 @@ def test_ema_is_served_and_resumption_continues_both(data_dir, tmp_path) -> None
     # a policy loads the average
     policy = EpactPolicy.from_checkpoint(out / "last.pt")
     assert torch.equal(policy.model.state_dict()[key].cpu(), ck["model"][key])
+    raw = EpactPolicy.from_checkpoint(out / "last.pt", raw_weights=True)
+    assert torch.equal(raw.model.state_dict()[key].cpu(), ck["raw_model"][key])
     # resuming trains on from the raw weights and keeps averaging
     train(preset("tiny", "epact-ee", "wrist_up", steps=12, **kw), data_dir, out, progress=False)
     ck2 = load_checkpoint(out / "last.pt")

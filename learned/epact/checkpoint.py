@@ -70,10 +70,16 @@ def load_checkpoint(path: Path | str, map_location: str | torch.device = "cpu") 
 
 
 def model_from_checkpoint(ckpt: dict[str, Any], variant: str | None = None,
-                          cameras: str | tuple[str, ...] | None = None) -> tuple[EpactModel, RunConfig]:
-    """Rebuild the model; ``variant``/``cameras``, when given, must match the checkpoint's."""
+                          cameras: str | tuple[str, ...] | None = None,
+                          raw_weights: bool = False) -> tuple[EpactModel, RunConfig]:
+    """Rebuild the model; ``variant``/``cameras``, when given, must match the checkpoint's.
+
+    ``raw_weights``: the optimiser's weights of a run that kept a weight average (``raw_model``)
+    instead of the average it serves (``model``)."""
     run = RunConfig.from_dict(ckpt["run"])
     where = ckpt.get("path", "checkpoint")
+    if raw_weights and "raw_model" not in ckpt:
+        raise ValueError(f"{where} holds no raw weights (its run kept no weight average, ema_decay = 0)")
     if variant is not None and variant != run.model.variant:
         raise ValueError(f"{where} holds a {run.model.variant!r} policy, not the requested {variant!r}")
     if cameras is not None and parse_cameras(cameras) != run.model.cameras:
@@ -82,7 +88,7 @@ def model_from_checkpoint(ckpt: dict[str, Any], variant: str | None = None,
     # The weights come from the checkpoint: do not look for the pretrained backbone file again.
     model = EpactModel(dataclasses.replace(run.model, pretrained_backbone=None))
     try:
-        model.load_state_dict(ckpt["model"])
+        model.load_state_dict(ckpt["raw_model" if raw_weights else "model"])
     except RuntimeError as exc:
         raise ValueError(f"{where}: weights do not fit its config ({str(exc).splitlines()[0]})") from None
     return model, run

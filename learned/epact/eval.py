@@ -170,6 +170,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--query-every", type=int, help="with --no-ensemble: steps between queries (default: chunk)")
     ap.add_argument("--m", type=float, default=0.01, help="temporal-ensemble weight exp(-m*i), i = 0 for the oldest prediction (default 0.01, as ACT; "
                          "negative: the newest weighs most)")
+    ap.add_argument("--raw-weights", action="store_true", help="a run that kept a weight average: evaluate its "
+                    "optimiser's weights (raw_model) instead of the average it serves")
     ap.add_argument("--timeout", type=float, help="episode timeout in sim seconds (default: the sim's)")
     ap.add_argument("--device")
     ap.add_argument("--workers", type=int, default=1, help="episodes in parallel processes (one torch thread each)")
@@ -195,7 +197,8 @@ def main(argv: list[str] | None = None) -> int:
 
             torch.set_num_threads(args.threads)
         policy_kwargs = dict(path=args.checkpoint, device=args.device, variant=args.variant, cameras=args.cameras,
-                             temporal_ensemble=not args.no_ensemble, query_every=args.query_every, m=args.m)
+                             temporal_ensemble=not args.no_ensemble, query_every=args.query_every, m=args.m,
+                             raw_weights=args.raw_weights)
         policy = EpactPolicy.from_checkpoint(**policy_kwargs)  # checks the checkpoint before any episode
         cfg_kwargs = sim_config_kwargs(policy, args.timeout)
         if args.workers > 1:

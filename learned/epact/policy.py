@@ -105,7 +105,7 @@ class EpactPolicy:
     @classmethod
     def from_checkpoint(cls, path: Path | str | Sequence[Path | str], device: torch.device | str | None = None,
                         variant: str | None = None, cameras: str | tuple[str, ...] | None = None,
-                        **options: object) -> EpactPolicy:
+                        raw_weights: bool = False, **options: object) -> EpactPolicy:
         """Load a checkpoint file or run folder; ``variant``/``cameras`` must match it when given.
 
         Several paths (a sequence, or one string separated by commas) load one model each and make
@@ -113,7 +113,7 @@ class EpactPolicy:
         """
         paths = split_checkpoint_paths(path)
         ckpts = [load_checkpoint(p) for p in paths]
-        loaded = [model_from_checkpoint(c, variant=variant, cameras=cameras) for c in ckpts]
+        loaded = [model_from_checkpoint(c, variant=variant, cameras=cameras, raw_weights=raw_weights) for c in ckpts]
         frames = [({c: tuple(v) for c, v in ck["data"]["frame_hw"].items()}, ck["data"].get("control_hz"))
                   for ck in ckpts]
         for ck, (hw, hz) in zip(ckpts[1:], frames[1:]):
