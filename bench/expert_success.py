@@ -1,16 +1,18 @@
-"""Scripted-expert success per state, with Wilson 95% intervals and failure reasons.
+"""Scripted-expert success per state under the judge, with Wilson 95% intervals and failure reasons.
 
-    python bench/expert_success.py --states 0-5 --seeds 100 --seed-base 1000 [--workers 2]
+    python bench/expert_success.py --states 0-5 --seeds 100 --seed-base 300000 [--workers 2] [--out DIR]
 
-Seeds ``seed_base + 10000*state + i`` (1000+ by default: not the development seeds below 1000
-the expert was tuned on, and not the collection seeds 10000*state + j of sim.collect). The cameras are
-switched off: the expert reads privileged state only, and physics does not depend on rendering.
+Seeds ``seed_base + 1000*state + i`` (:func:`robot.seeds.episode_seed`, the rule of every
+episode-running command; the default base 0 gives the development seeds below 1000 per state the
+expert was tuned on: report on a fresh base, see :mod:`robot.seeds`). Each episode is a judged
+sim episode (:func:`sim.episode.run_judged_episode`). The cameras are switched off: the expert
+reads privileged state only, and physics does not depend on rendering. ``--out`` writes
+``results.jsonl`` (one record per episode) and ``summary.json``.
 """
 
 from __future__ import annotations
 
 import argparse
-import collections
 import multiprocessing as mp
 import sys
 from concurrent.futures import ProcessPoolExecutor
@@ -20,24 +22,19 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
-def run_one(args: tuple[int, int, dict]) -> tuple[int, int, str, str]:
+def run_one(args: tuple[int, int, dict]) -> dict[str, Any]:
     from sim.config import SimConfig
+    from sim.episode import run_judged_episode
     from sim.expert import ExpertConfig, ScriptedExpert
     from sim.world import StrawberryWorld
 
     state, seed, overrides = args
-    config = ExpertConfig(**overrides)
     with StrawberryWorld(SimConfig(cameras=())) as world:
-        obs = world.reset(seed=seed, state=state)
-        expert = ScriptedExpert(world.privileged, world.spec, seed=seed, control_hz=world.control_hz, config=config)
-        while not world.done:
-            world.act(expert.act(obs))
-            obs = world.observe()
-            if expert.done and not world.done:
-                break
-        out = world.outcome()
-    category = out.category if out.done else "trajectory_error"
-    return state, seed, category, out.reason if out.done else "expert finished, target not picked"
+        world.reset(seed=seed, state=state)
+        expert = ScriptedExpert(world.privileged, world.spec, seed=seed, control_hz=world.control_hz,
+                                config=ExpertConfig(**overrides))
+        record, _ = run_judged_episode(world, expert, state, seed, reset=False, diagnostics=False)
+    return record
 
 
 def parse_overrides(items: list[str]) -> dict[str, Any]:
@@ -69,16 +66,20 @@ def parse_overrides(items: list[str]) -> dict[str, Any]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    import json
+
     from tqdm import tqdm
 
-    from harness.stats import wilson_interval
+    from robot.seeds import episode_seed
+    from robot.stats import summarize_by_state
     from sim.states import parse_states
 
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--states", default="0-5")
     p.add_argument("--seeds", type=int, default=100)
-    p.add_argument("--seed-base", type=int, default=1000)
+    p.add_argument("--seed-base", type=int, default=0)
     p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--out", type=Path, help="folder for results.jsonl and summary.json")
     p.add_argument("--push-penalty", type=float, help="ExpertConfig.push_penalty (default: the expert's own)")
     p.add_argument("--miss-probability", type=float,
                    help="ExpertConfig.miss_probability: recovery demonstrations (default: the expert's own, 0)")
@@ -89,18 +90,23 @@ def main(argv: list[str] | None = None) -> int:
     overrides = {k: v for k, v in (("push_penalty", args.push_penalty), ("miss_probability", args.miss_probability))
                  if v is not None}
     overrides.update(parse_overrides(args.set))
-    jobs = [(s, args.seed_base + 10000 * s + i, overrides) for s in states for i in range(args.seeds)]
+    jobs = [(s, episode_seed(args.seed_base, s, i), overrides) for s in states for i in range(args.seeds)]
     with ProcessPoolExecutor(args.workers, mp_context=mp.get_context("spawn")) as pool:
-        results = list(tqdm(pool.map(run_one, jobs, chunksize=4), total=len(jobs), desc="expert episodes"))
-    print("| state | trials | successes | rate | 95% CI | failures |")
-    print("|---|---|---|---|---|---|")
+        records = list(tqdm(pool.map(run_one, jobs, chunksize=4), total=len(jobs), desc="expert episodes"))
+    summary = summarize_by_state(records, states)
+    if args.out:
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "results.jsonl").write_text("".join(json.dumps(r, sort_keys=True) + "\n" for r in records))
+        config = {"states": states, "seeds": args.seeds, "seed_base": args.seed_base, "overrides": overrides}
+        (args.out / "summary.json").write_text(json.dumps({"config": config, **summary}, indent=1))
+    print("| state | trials | successes | rate | 95% CI | failures (the judge's reasons) | old judge's successes |")
+    print("|---|---|---|---|---|---|---|")
     for s in states:
-        rows = [r for r in results if r[0] == s]
-        k = sum(r[2] == "success" for r in rows)
-        lo, hi = wilson_interval(k, len(rows))
-        fails = collections.Counter(f"{r[2]} ({r[3]})" for r in rows if r[2] != "success")
-        text = "; ".join(f"{n}× {c}" for c, n in fails.most_common()) or "–"
-        print(f"| {s} | {len(rows)} | {k} | {100 * k / len(rows):.0f}% | {100 * lo:.0f}–{100 * hi:.0f}% | {text} |")
+        e = summary["states"][str(s)]
+        lo, hi = e["ci95"]
+        text = "; ".join(f"{n}× {c}" for c, n in sorted((e.get("reasons") or {}).items(), key=lambda kv: -kv[1])) or "–"
+        print(f"| {s} | {e['trials']} | {e['successes']} | {100 * e['rate']:.0f}% | {100 * lo:.0f}–{100 * hi:.0f}% "
+              f"| {text} | {e.get('legacy_successes', '–')} |")
     return 0
 
 

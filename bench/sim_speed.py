@@ -19,21 +19,34 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np
 
+from robot.rollout import MaxSteps, rollout
 from sim.config import SimConfig
 from sim.world import StrawberryWorld
+
+
+class Sweep:
+    """A slow sinusoidal sweep of the arm in front of the cluster, ``steps`` control steps long."""
+
+    def __init__(self, steps: int) -> None:
+        self.steps = steps
+
+    def reset(self) -> None:
+        self.k, self.q0 = 0, None
+
+    def act(self, obs) -> np.ndarray:  # type: ignore[no-untyped-def]
+        if self.q0 is None:
+            self.q0 = obs.qpos.copy()
+        q = self.q0 + np.array([0.08, -0.08, 0.01, 0.0]) * np.sin(2 * np.pi * self.k / self.steps)
+        self.k += 1
+        return np.append(q, 0.03)
 
 
 def measure(cfg: SimConfig, state: int, seed: int, steps: int) -> tuple[float, float]:
     """(steps per wall-clock second, steps per CPU second of this process)."""
     with StrawberryWorld(cfg) as w:
-        obs = w.reset(seed=seed, state=state)
-        q0 = obs.qpos.copy()
+        w.reset(seed=seed, state=state)
         t0, c0 = time.perf_counter(), time.process_time()
-        for k in range(steps):
-            q = q0 + np.array([0.08, -0.08, 0.01, 0.0]) * np.sin(2 * np.pi * k / steps)
-            w.act(np.append(q, 0.03))
-            if cfg.cameras:
-                w.observe()
+        rollout(w, Sweep(steps), [MaxSteps(steps)])
         return steps / (time.perf_counter() - t0), steps / (time.process_time() - c0)
 
 

@@ -43,6 +43,7 @@ from hardware.errors import FrameDropped, HardwareError
 from hardware.robot import RealScara
 from hardware.safety import ActionGuard, EStop, FaultCounter
 from robot.interface import Observation, Policy, make_action
+from robot.rollout import Hook, MaxSteps, SkipStep, When, rollout
 
 log = logging.getLogger(__name__)
 
@@ -85,83 +86,139 @@ def _summary(values: list[float]) -> dict[str, float]:
             "max": float(a.max()), "n": int(a.size)}
 
 
+class _StopRun(Exception):
+    """Raised inside a step when the run must end now (a policy that stalls past ``stall_s``)."""
+
+
+class _SafeArm:
+    """The arm as the rollout sees it: a dropped frame holds position and skips the step."""
+
+    def __init__(self, robot: RealScara, stats: DeployStats) -> None:
+        self.robot, self.stats = robot, stats
+
+    def observe(self) -> Observation:
+        self.stats.steps += 1  # every control step begins here
+        try:
+            return self.robot.observe()
+        except FrameDropped as exc:
+            self.stats.frame_drops += 1
+            self.robot.hold()
+            self.robot.wait_for_tick()
+            raise SkipStep(f"frame: {exc}") from None
+
+    def act(self, action: np.ndarray) -> np.ndarray:
+        return self.robot.act(action)
+
+
+class _GuardedPolicy:
+    """The policy under the command watchdog and the action guard (a refusal holds and skips the step)."""
+
+    def __init__(self, policy: Policy, robot: RealScara, safety: SafetyConfig, stats: DeployStats) -> None:
+        self.policy, self.robot, self.safety, self.stats = policy, robot, safety, stats
+        self.guard = ActionGuard(robot.spec, safety.action_tolerance)
+        self.pool = cf.ThreadPoolExecutor(max_workers=1, thread_name_prefix="policy")
+        self.latencies: list[float] = []
+
+    def reset(self) -> None:
+        self.policy.reset()
+
+    def act(self, obs: Observation) -> np.ndarray:
+        t0 = time.perf_counter()
+        future = self.pool.submit(self.policy.act, obs)
+        try:
+            action = future.result(timeout=self.safety.watchdog_s)
+        except cf.TimeoutError:
+            self.stats.watchdog_trips += 1
+            log.warning("no action within %.0f ms: holding", self.safety.watchdog_s * 1e3)
+            self.robot.hold()
+            try:
+                future.result(timeout=max(0.0, self.safety.stall_s - (time.perf_counter() - t0)))
+            except cf.TimeoutError:
+                raise _StopRun(f"policy stalled for more than {self.safety.stall_s} s") from None
+            self.latencies.append(time.perf_counter() - t0)
+            # the late action is stale: observe again at once
+            raise SkipStep(f"watchdog: policy took longer than {self.safety.watchdog_s * 1e3:.0f} ms") from None
+        self.latencies.append(time.perf_counter() - t0)
+        checked, reason = self.guard.check(action)
+        if checked is None:
+            log.warning("refused: %s", reason)
+            self.stats.refused_actions += 1
+            if len(self.stats.refusal_reasons) < 20:
+                self.stats.refusal_reasons.append(reason)
+            self.robot.hold()
+            self.robot.wait_for_tick()
+            raise SkipStep(f"refused: {reason}")
+        return checked
+
+    def close(self) -> None:
+        self.pool.shutdown(wait=False, cancel_futures=True)
+
+
+class _Faults(Hook):
+    """Counts faults in a row (skipped steps); a stop rule once there are too many."""
+
+    def __init__(self, limit: int) -> None:
+        self.counter = FaultCounter("step faults", limit)
+        self.reason: str | None = None
+
+    def on_skip(self, episode: Any, skip: SkipStep) -> None:
+        if self.counter.fault():
+            self.reason = f"{self.counter.consecutive} faults in a row, last: {skip}"
+
+    def on_step(self, episode: Any, obs: Observation, action: np.ndarray) -> None:
+        self.counter.ok()
+
+    def __call__(self, episode: Any) -> str | None:
+        return self.reason
+
+
+class _Periods(Hook):
+    """Control periods on the robot's clock, one per step (applied or skipped)."""
+
+    def __init__(self, robot: RealScara) -> None:
+        self.robot = robot
+        self.periods: list[float] = []
+        self._last: float | None = None
+
+    def on_start(self, episode: Any) -> None:
+        self._last = self.robot.clock.now()
+
+    def _tick(self) -> None:
+        now = self.robot.clock.now()
+        if self._last is not None:
+            self.periods.append(now - self._last)
+        self._last = now
+
+    def on_step(self, episode: Any, obs: Observation, action: np.ndarray) -> None:
+        self._tick()
+
+    def on_skip(self, episode: Any, skip: SkipStep) -> None:
+        self._tick()
+
+
 def run_policy(robot: RealScara, policy: Policy, max_steps: int, safety: SafetyConfig | None = None,
                estop: EStop | None = None, reset: bool = True) -> DeployStats:
     """Run ``policy`` for up to ``max_steps`` control steps; always ends held or torque-off."""
     if max_steps < 1:
         raise ValueError("max_steps must be at least 1")
     safety = safety or robot.safety
-    guard = ActionGuard(robot.spec, safety.action_tolerance)
-    faults = FaultCounter("step faults", safety.max_consecutive_faults)
     stats = DeployStats()
-    periods: list[float] = []
-    latencies: list[float] = []
-    pool = cf.ThreadPoolExecutor(max_workers=1, thread_name_prefix="policy")
+    guarded = _GuardedPolicy(policy, robot, safety, stats)
+    faults, periods = _Faults(safety.max_consecutive_faults), _Periods(robot)
+    stop: list[Any] = [faults, MaxSteps(max_steps, reason="completed")]
+    if estop is not None:
+        stop.insert(0, When(lambda: estop.triggered, "e-stop"))
     t_start = robot.clock.now()
-    last_tick: float | None = None
-
-    def fault(kind: str, reason: str) -> bool:
-        """Hold, count; True if the run must stop."""
-        robot.hold()
-        if kind == "refused":
-            stats.refused_actions += 1
-            if len(stats.refusal_reasons) < 20:
-                stats.refusal_reasons.append(reason)
-        if faults.fault():
-            stats.stop_reason = f"{faults.consecutive} faults in a row, last: {kind}: {reason}"
-            return True
-        return False
-
     try:
         if reset:
             robot.reset()
-        policy.reset()
-        for _ in range(max_steps):
-            if estop is not None and estop.triggered:
-                stats.stop_reason = f"e-stop: {estop.reason}"
-                break
-            now = robot.clock.now()
-            if last_tick is not None:
-                periods.append(now - last_tick)
-            last_tick = now
-            stats.steps += 1
-            try:
-                obs = robot.observe()
-            except FrameDropped as exc:
-                stats.frame_drops += 1
-                if fault("frame", str(exc)):
-                    break
-                robot.wait_for_tick()
-                continue
-            t0 = time.perf_counter()
-            future = pool.submit(policy.act, obs)
-            try:
-                action = future.result(timeout=safety.watchdog_s)
-            except cf.TimeoutError:
-                stats.watchdog_trips += 1
-                log.warning("no action within %.0f ms: holding", safety.watchdog_s * 1e3)
-                stop = fault("watchdog", f"policy took longer than {safety.watchdog_s * 1e3:.0f} ms")
-                try:
-                    future.result(timeout=max(0.0, safety.stall_s - (time.perf_counter() - t0)))
-                except cf.TimeoutError:
-                    stats.stop_reason = f"policy stalled for more than {safety.stall_s} s"
-                    break
-                latencies.append(time.perf_counter() - t0)
-                if stop:
-                    break
-                continue  # the late action is stale: observe again
-            latencies.append(time.perf_counter() - t0)
-            checked, reason = guard.check(action)
-            if checked is None:
-                log.warning("refused: %s", reason)
-                if fault("refused", reason):
-                    break
-                robot.wait_for_tick()
-                continue
-            robot.act(checked)
-            faults.ok()
-        else:
-            stats.stop_reason = "completed"
+        episode = rollout(_SafeArm(robot, stats), guarded, stop, [faults, periods])
+        stats.stop_reason = episode.stop_reason
+        if stats.stop_reason == "e-stop":
+            stats.stop_reason = f"e-stop: {estop.reason if estop is not None else ''}"
+    except _StopRun as exc:
+        stats.stop_reason = str(exc)
+        robot.safe_stop(stats.stop_reason)
     except HardwareError as exc:
         stats.stop_reason = f"{type(exc).__name__}: {exc}"
         robot.safe_stop(str(exc))
@@ -175,10 +232,10 @@ def run_policy(robot: RealScara, policy: Policy, max_steps: int, safety: SafetyC
         else:
             robot.hold()
     finally:
-        pool.shutdown(wait=False, cancel_futures=True)
+        guarded.close()
         stats.duration_s = robot.clock.now() - t_start
-        stats.period_ms = _summary(periods)
-        stats.policy_ms = _summary(latencies)
+        stats.period_ms = _summary(periods.periods[1:])
+        stats.policy_ms = _summary(guarded.latencies)
         stats.workspace_holds = robot.workspace_holds
         stats.overruns = robot.overruns
     return stats

@@ -39,7 +39,8 @@ from hardware.errors import FrameDropped, HardwareError
 from hardware.robot import RealScara
 from hardware.safety import EStop
 from robot.episodes import Episode, episode_path, list_episodes, write_episode
-from robot.interface import make_action
+from robot.interface import Observation, make_action
+from robot.rollout import Hook, MaxSteps, When, rollout
 from robot.model import DEFAULT_SPEC, ScaraSpec
 
 log = logging.getLogger(__name__)
@@ -106,39 +107,76 @@ class Recording:
                        depth={c: np.stack(v) for c, v in self.depth.items()}, attrs=attrs, sidecar=sidecar)
 
 
+class _LeaderPolicy:
+    """The leader arm as a policy: each step's command is the leader's pose."""
+
+    def __init__(self, leader: LeaderArm) -> None:
+        self.leader = leader
+
+    def reset(self) -> None:
+        pass
+
+    def act(self, obs: Observation) -> np.ndarray:
+        return self.leader.read()
+
+
+class _Follower:
+    """The follower as the rollout sees it: a dropped frame gives the last good observation, marked
+    stale, so the follower keeps following and the step is left out of the recording."""
+
+    def __init__(self, robot: RealScara, first: Observation) -> None:
+        self.robot, self.last, self.fresh = robot, first, True
+
+    def observe(self) -> Observation:
+        try:
+            self.last, self.fresh = self.robot.observe(), True
+        except FrameDropped as exc:
+            self.fresh = False
+            log.warning("step not recorded: %s", exc)
+        return self.last
+
+    def act(self, action: np.ndarray) -> np.ndarray:
+        return self.robot.act(action)
+
+
+class _RecordHook(Hook):
+    def __init__(self, rec: Recording, follower: _Follower) -> None:
+        self.rec, self.follower = rec, follower
+        self._last = follower.robot.clock.now()
+
+    def on_step(self, episode: Any, obs: Observation, action: np.ndarray) -> None:
+        rec = self.rec
+        now = self.follower.robot.clock.now()
+        rec.periods.append(now - self._last)
+        self._last = now
+        if not self.follower.fresh:
+            rec.dropped_steps += 1
+            return
+        rec.qpos.append(obs.qpos)
+        rec.qvel.append(obs.qvel)
+        rec.gripper.append(obs.gripper)
+        rec.action.append(action)
+        for cam, frame in obs.images.items():
+            rec.images.setdefault(cam, []).append(frame.rgb)
+            if frame.depth is not None:
+                rec.depth.setdefault(cam, []).append(frame.depth)
+
+
 def record_episode(robot: RealScara, leader: LeaderArm, seconds: float, estop: EStop | None = None) -> Recording:
     """Align the follower to the leader, then follow and record for ``seconds`` at the control rate."""
     if seconds <= 0:
         raise ValueError("seconds must be positive")
     start = leader.read()
-    robot.reset(qpos=np.clip(start[:4], robot.spec.joint_lower, robot.spec.joint_upper),
-                gripper=float(np.clip(start[4], 0.0, robot.spec.gripper_max_opening)))
+    first = robot.reset(qpos=np.clip(start[:4], robot.spec.joint_lower, robot.spec.joint_upper),
+                        gripper=float(np.clip(start[4], 0.0, robot.spec.gripper_max_opening)))
     rec = Recording()
-    steps = int(round(seconds * robot.control_hz))
-    last = robot.clock.now()
-    for _ in range(steps):
-        if estop is not None and estop.triggered:
-            raise KeyboardInterrupt(estop.reason)
-        try:
-            obs = robot.observe()
-        except FrameDropped as exc:
-            obs = None
-            rec.dropped_steps += 1
-            log.warning("step not recorded: %s", exc)
-        sent = robot.act(leader.read())
-        now = robot.clock.now()
-        rec.periods.append(now - last)
-        last = now
-        if obs is None:
-            continue
-        rec.qpos.append(obs.qpos)
-        rec.qvel.append(obs.qvel)
-        rec.gripper.append(obs.gripper)
-        rec.action.append(sent)
-        for cam, frame in obs.images.items():
-            rec.images.setdefault(cam, []).append(frame.rgb)
-            if frame.depth is not None:
-                rec.depth.setdefault(cam, []).append(frame.depth)
+    follower = _Follower(robot, first)
+    stop: list[Any] = [MaxSteps(int(round(seconds * robot.control_hz)), reason="completed")]
+    if estop is not None:
+        stop.insert(0, When(lambda: estop.triggered, "e-stop"))
+    episode = rollout(follower, _LeaderPolicy(leader), stop, [_RecordHook(rec, follower)])
+    if episode.stop_reason == "e-stop":
+        raise KeyboardInterrupt(estop.reason if estop is not None else "e-stop")
     return rec
 
 

@@ -12,7 +12,8 @@ from typing import Any
 from harness.methods import MethodSpec, find_checkpoints, resolve_methods
 from harness.report import write_reports
 from harness.results import ResultStore, TrialResult, check_or_write_config
-from harness.runner import TrialTask, run_tasks, trial_seed
+from harness.runner import TrialTask, run_tasks
+from robot.seeds import STRICT_JUDGE_BASE, episode_seed
 
 log = logging.getLogger(__name__)
 
@@ -24,7 +25,7 @@ class CompareConfig:
     states: tuple[int, ...]
     methods: tuple[str, ...] | None = None  # None: every available method
     trials: int = 10
-    seed: int = 100_000  # reported seeds; development uses seeds below 100000
+    seed: int = STRICT_JUDGE_BASE  # reported seeds of this round (robot.seeds); development uses others
     cameras: str | None = None  # wrist_up | wrist_down | both | None (every checkpoint)
     checkpoints: str | None = "checkpoints"
     workers: int = 2
@@ -101,7 +102,7 @@ def plan_comparison(cfg: CompareConfig) -> tuple[list[MethodSpec], list[TrialTas
             for i in range(cfg.trials):
                 # Only the first trial per (method, state) keeps pictures, to bound disk and time.
                 pic = pictures if (i == 0 and m.kind in ("learned", "hybrid")) else None
-                tasks.append(TrialTask(m, s, trial_seed(cfg.seed, s, i), i, sim_config, hybrid, pic))
+                tasks.append(TrialTask(m, s, episode_seed(cfg.seed, s, i), i, sim_config, hybrid, pic))
     identity = {"fixed": {"seed": cfg.seed, "sim": sim_config},
                 "extendable": {m.name: {"checkpoint": m.checkpoint, "fingerprint": _fingerprint(m.checkpoint),
                                         "hybrid": hybrid if m.kind == "hybrid" else None} for m in methods}}

@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from harness.results import TrialResult
-from harness.stats import wilson_interval
+from robot.stats import paired_comparison, summarize_by_state
 
 SUCCESS = "success"
 METHOD_ORDER = ("scripted", "classical", "act", "epact-l", "epact-ee", "hybrid")
@@ -21,35 +21,35 @@ def _method_sort_key(name: str) -> tuple[int, str]:
     return (METHOD_ORDER.index(base) if base in METHOD_ORDER else len(METHOD_ORDER), name)
 
 
+def trial_record(r: TrialResult) -> dict[str, Any]:
+    """A trial as the episode record :mod:`robot.stats` summarises."""
+    d = r.details or {}
+    return {"state": r.state, "seed": r.seed, "category": r.outcome, "cycle_time_s": r.cycle_time_s,
+            "outcome": d.get("outcome"), "grasp": d.get("grasp"), "dispatch": r.dispatch,
+            "policy_reason": d.get("policy_reason"), "error": r.error}
+
+
 def summarize(results: list[TrialResult], config: dict[str, Any]) -> dict[str, Any]:
-    """The summary.json structure: per method and state, trials, successes, rate, CI, failures."""
-    by: dict[str, dict[int, list[TrialResult]]] = defaultdict(lambda: defaultdict(list))
+    """The summary.json structure: per method and state, trials, successes, rate, CI, failures
+    (and the judge's reasons, collateral damage, the old judge's successes); per method the
+    average rate, grasp precision, and exact McNemar tests against every other method."""
+    by: dict[str, list[TrialResult]] = defaultdict(list)
     for r in results:
-        by[r.method][r.state].append(r)
+        by[r.method].append(r)
     methods: dict[str, Any] = {}
     for method in sorted(by, key=_method_sort_key):
-        states: dict[str, Any] = {}
-        for state in sorted(by[method]):
-            rs = by[method][state]
-            n = len(rs)
-            k = sum(r.outcome == SUCCESS for r in rs)
-            lo, hi = wilson_interval(k, n)
-            failures = Counter(r.outcome for r in rs if r.outcome != SUCCESS)
-            entry: dict[str, Any] = {"trials": n, "successes": k, "rate": k / n if n else 0.0,
-                                     "ci95": [lo, hi], "failures": dict(sorted(failures.items()))}
-            times = [r.cycle_time_s for r in rs if r.outcome == SUCCESS and r.cycle_time_s is not None]
-            if times:
-                entry["mean_cycle_time_s"] = sum(times) / len(times)
-            dispatch = Counter(r.dispatch.get("chosen") for r in rs if r.dispatch)
-            if dispatch:
-                entry["dispatch"] = dict(sorted(dispatch.items()))
-            states[str(state)] = entry
-        rates = [s["rate"] for s in states.values()]
-        methods[method] = {"states": states, "avg_rate": sum(rates) / len(rates) if rates else 0.0}
-        grasp = _grasp_summary([r for rs in by[method].values() for r in rs])
+        methods[method] = summarize_by_state([trial_record(r) for r in by[method]])
+        grasp = _grasp_summary(by[method])
         if grasp:
             methods[method]["grasp"] = grasp
-    return {"config": config, "methods": methods}
+    return {"config": config, "methods": methods, "paired": _paired_tests(by)}
+
+
+def _paired_tests(by: dict[str, list[TrialResult]]) -> dict[str, Any]:
+    """Exact McNemar test for each pair of methods over the (state, seed) episodes both ran."""
+    wins = {m: {(r.state, r.seed): r.outcome == SUCCESS for r in rs} for m, rs in by.items()}
+    names = sorted(wins, key=_method_sort_key)
+    return {f"{a} vs {b}": paired_comparison(wins[a], wins[b]) for i, a in enumerate(names) for b in names[i + 1:]}
 
 
 def _grasp_summary(results: list[TrialResult]) -> dict[str, Any] | None:
@@ -98,12 +98,16 @@ def report_markdown(summary: dict[str, Any]) -> str:
         lines.append(f"| {name} | " + " | ".join(cells) + f" | {_pct(m['avg_rate'])} |")
     lines += ["", "Cells: rate (successes/trials; 95% interval). Avg. is the mean of the per-state rates.", ""]
 
-    lines += ["## Failures by category", "", "| Method | State | " + "trials | successes | failures |", "|---|---|---|---|---|"]
+    lines += _judge_table(methods)
+    lines += ["## Failures by category", "", "| Method | State | trials | successes | failures | the judge's reasons |",
+              "|---|---|---|---|---|---|"]
     for name, m in methods.items():
         for s, e in m["states"].items():
             fails = ", ".join(f"{k}: {v}" for k, v in e["failures"].items()) or "none"
-            lines.append(f"| {name} | {s} | {e['trials']} | {e['successes']} | {fails} |")
+            why = ", ".join(f"{k}: {v}" for k, v in (e.get("reasons") or {}).items()) or "–"
+            lines.append(f"| {name} | {s} | {e['trials']} | {e['successes']} | {fails} | {why} |")
     lines.append("")
+    lines += _paired_table(summary.get("paired") or {})
 
     dispatch_rows = [(name, s, e["dispatch"]) for name, m in methods.items() for s, e in m["states"].items()
                      if e.get("dispatch")]
@@ -138,6 +142,37 @@ def report_markdown(summary: dict[str, Any]) -> str:
             lines.append(f"| {base} | " + " | ".join(_pct(row[c]) if c in row else "–" for c in cam_sets) + " |")
         lines.append("")
     return "\n".join(lines)
+
+
+def _totals(m: dict[str, Any], key: str) -> int:
+    return sum(int(e.get(key, 0)) for e in m["states"].values())
+
+
+def _judge_table(methods: dict[str, Any]) -> list[str]:
+    """Collateral damage beside the success rate, and what the old judge would have counted."""
+    if not any("collateral" in e for m in methods.values() for e in m["states"].values()):
+        return []
+    lines = ["## Collateral damage and the old judge (all states)", "",
+             "| Method | trials | successes | episodes with a neighbour knocked off | old judge's successes "
+             "| of them kept by the strict judge |", "|---|---|---|---|---|---|"]
+    for name, m in methods.items():
+        lines.append(f"| {name} | {_totals(m, 'trials')} | {_totals(m, 'successes')} | {_totals(m, 'collateral')} | "
+                     f"{_totals(m, 'legacy_successes')} | {_totals(m, 'legacy_successes_kept')} |")
+    return lines + ["", "Strict judge: the jaws closed on the target and it is still held 1 s after it came "
+                        "off, nothing else detached (docs/states.md). The old judge counted a success the "
+                        "moment the target was off and loosely held.", ""]
+
+
+def _paired_table(paired: dict[str, Any]) -> list[str]:
+    if not paired:
+        return []
+    lines = ["## Paired comparisons (exact McNemar over the same episodes)", "",
+             "| Methods A vs B | episodes | A successes | B successes | only A | only B | p |",
+             "|---|---|---|---|---|---|---|"]
+    for pair, t in paired.items():
+        lines.append(f"| {pair} | {t['episodes']} | {t['successes_a']} | {t['successes_b']} | {t['only_a']} | "
+                     f"{t['only_b']} | {t['p_value']:.3g} |")
+    return lines + [""]
 
 
 def plot_summary(summary: dict[str, Any], out_dir: Path) -> list[Path]:

@@ -16,11 +16,9 @@ import numpy as np
 
 from harness.methods import MethodSpec, build_policy
 from harness.results import ResultStore, TrialResult
+from robot.rollout import Hook
 
 log = logging.getLogger(__name__)
-
-GRACE_S = 1.5  # sim seconds an episode runs on after its policy says it is done
-
 
 @dataclass(frozen=True)
 class TrialTask:
@@ -33,11 +31,6 @@ class TrialTask:
     sim_config: dict[str, Any]
     hybrid_config: dict[str, Any] | None = None
     picture_dir: str | None = None
-
-
-def trial_seed(base_seed: int, state: int, trial: int) -> int:
-    """Every method sees the same (state, seed) list: seed = base + 1000·state + trial."""
-    return int(base_seed) + 1000 * int(state) + int(trial)
 
 
 def _policy_info(policy: Any) -> dict[str, Any]:
@@ -60,7 +53,7 @@ def run_trial(task: TrialTask) -> TrialResult:
 
 def _run_trial(task: TrialTask, t_wall: float) -> TrialResult:
     from sim.config import SimConfig
-    from sim.grasp_diagnostics import GraspDiagnostics
+    from sim.episode import run_judged_episode
     from sim.world import StrawberryWorld
 
     hybrid_config = None
@@ -72,58 +65,34 @@ def _run_trial(task: TrialTask, t_wall: float) -> TrialResult:
     if "cameras" in sim_fields:
         sim_fields["cameras"] = tuple(sim_fields["cameras"])
     with StrawberryWorld(SimConfig(**sim_fields)) as world:
-        obs = world.reset(seed=task.seed, state=task.state)
+        world.reset(seed=task.seed, state=task.state)  # the policy may need the world's spec and rate
         policy = build_policy(task.method, world, seed=task.seed, hybrid_config=hybrid_config)
-        policy.reset()
         recorder = _PictureRecorder(task, policy) if task.picture_dir else None
-        grasp = GraspDiagnostics(world)
-        policy_s = 0.0
-        gave_up = False
-        steps = 0
-        held_steps = 0
-        while not world.done:
-            t0 = time.perf_counter()
-            action = policy.act(obs)
-            policy_s += time.perf_counter() - t0
-            world.act(action)
-            grasp.update(action)
-            obs = world.observe()
-            steps += 1
-            if recorder is not None:
-                recorder.maybe_record(steps, obs)
-            if getattr(policy, "done", False) and not world.done:
-                # The policy has finished or given up: let the judge see the last moments (a berry
-                # in flight, a grasp settling) while the policy holds, then stop the episode.
-                held_steps += 1
-                if held_steps * world.dt >= GRACE_S:
-                    gave_up = True
-                    break
-        outcome = world.outcome()
+        record, _ = run_judged_episode(world, policy, task.state, task.seed, hooks=[recorder] if recorder else (),
+                                       reset=False)
     info = _policy_info(policy)
-    category = outcome.category if outcome.done else "trajectory_error"
     timings = {k: float(v) for k, v in (info.get("timings") or {}).items()}
-    timings["policy_total_s"] = policy_s
-    timings["policy_per_step_ms"] = 1000.0 * policy_s / max(steps, 1)
-    details = {"outcome": outcome.to_dict(), "steps": steps, "gave_up": gave_up,
-               "reason": info.get("reason"), "grasp": grasp.to_dict()}
+    timings["policy_per_step_ms"] = record["policy_ms_per_step"]
+    timings["policy_total_s"] = record["policy_ms_per_step"] * record["steps"] / 1000.0
+    details = {k: record[k] for k in ("outcome", "steps", "stop", "gave_up", "reason", "policy_reason", "grasp")}
     if recorder is not None:
         details["pictures"] = recorder.save()
     return TrialResult(method=task.method.name, state=task.state, seed=task.seed, trial=task.trial,
-                       outcome=category, cycle_time_s=float(outcome.time_s),
+                       outcome=record["category"], cycle_time_s=record["cycle_time_s"],
                        wall_time_s=time.perf_counter() - t_wall, timings=timings,
                        dispatch=info.get("dispatch"), details=details)
 
 
-class _PictureRecorder:
+class _PictureRecorder(Hook):
     """Keeps a few wrist frames with the policy's predicted future end poses drawn in."""
 
     def __init__(self, task: TrialTask, policy: Any, every: int = 45, keep: int = 4) -> None:
         self.task, self.policy, self.every, self.keep = task, policy, every, keep
         self.frames: list[np.ndarray] = []
 
-    def maybe_record(self, step: int, obs: Any) -> None:
+    def on_step(self, episode: Any, obs: Any, action: np.ndarray) -> None:
         predicted = getattr(self.policy, "future_end_poses", None)
-        if predicted is None or step % self.every or len(self.frames) >= self.keep:
+        if predicted is None or episode.steps % self.every or len(self.frames) >= self.keep:
             return
         from harness.visualize import draw_trajectory
 

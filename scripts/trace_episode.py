@@ -40,23 +40,23 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    from robot.rollout import Hook
+    from sim.episode import run_judged_episode
+
+    class _Trace(Hook):
+        def on_step(self, episode, obs, action) -> None:  # type: ignore[no-untyped-def]
+            if episode.steps % args.every:
+                return
+            priv = world.privileged
+            d = 100 * (world.tcp_pose()[:3, 3] - np.asarray(priv.target().picking_point))
+            print(f"{world.time:6.2f}  ({d[0]:+6.2f},{d[1]:+6.2f},{d[2]:+6.2f})  {1000 * action[4]:6.1f}  "
+                  f"{1000 * world.gripper_opening():6.1f}  {priv.stem_joint_force(priv.target_index):5.2f}  "
+                  f"{np.round(action[:4], 3).tolist()}")
+
     print("time_s  tool-minus-picking-point_cm(x,y,z)  grip_cmd_mm  opening_mm  stem_force_N  joint_targets")
     with StrawberryWorld(cfg) as world:
-        obs = world.reset(seed=args.seed, state=args.state)
-        policy.reset()
-        step = 0
-        while not world.done:
-            action = policy.act(obs)
-            world.act(action)
-            obs = world.observe()
-            step += 1
-            if step % args.every == 0:
-                priv = world.privileged
-                d = 100 * (world.tcp_pose()[:3, 3] - np.asarray(priv.target().picking_point))
-                print(f"{world.time:6.2f}  ({d[0]:+6.2f},{d[1]:+6.2f},{d[2]:+6.2f})  {1000 * action[4]:6.1f}  "
-                      f"{1000 * world.gripper_opening():6.1f}  {priv.stem_joint_force(priv.target_index):5.2f}  "
-                      f"{np.round(action[:4], 3).tolist()}")
-        print(world.outcome().to_dict()["reason"])
+        record, _ = run_judged_episode(world, policy, args.state, args.seed, hooks=[_Trace()], diagnostics=False)
+        print(f"{record['category']}: {record['reason']}")
     return 0
 
 

@@ -37,17 +37,17 @@ class CollectConfig:
     episodes: int = 511
     out: str = "data/demos"
     workers: int = 2
-    seed_base: int = 0  # attempt (state, j) uses seed_base + 10000*state + j; reports use seeds >= 100000
+    seed_base: int = 0  # attempt (state, j) uses robot.seeds.collection_seed: seed_base + 10000*state + j
     image_width: int | None = None
     image_height: int | None = None
     record_depth: bool = False
     max_attempts_factor: float = 3.0  # give a state up after this many attempts per wanted episode
     miss_probability: float = 0.0  # recovery demonstrations: share of episodes that start with a near-miss
-    # Keep recording the expert's pull and retreat this long after the judge's success, as a
-    # teleoperated demonstration goes on past the moment the stem breaks. Without it the record
-    # ends while the jaws close (the squeeze alone usually breaks the stem in the sim), so a
-    # policy never sees a pull and stalls, closed, when its squeeze does not break the stem.
-    follow_through_s: float = 1.0
+    # Keep recording the expert's retreat this long after the judge's verdict (which itself comes
+    # retention_s after the berry detaches: the record always holds the pull), as a teleoperated
+    # demonstration goes on past the moment the stem breaks. The judge watches the follow-through:
+    # a drop or another detachment in it makes the attempt a failure.
+    follow_through_s: float = 0.5
 
     def __post_init__(self) -> None:
         if not self.states:
@@ -60,15 +60,18 @@ class CollectConfig:
             raise ValueError(f"miss_probability must lie in [0, 1], got {self.miss_probability}")
         if self.follow_through_s < 0:
             raise ValueError(f"follow_through_s must be >= 0, got {self.follow_through_s}")
-        if self.seed_base + 10000 * max(self.states) + 10000 > 100_000:
-            raise ValueError("collection seeds must stay below 100000 (reserved for evaluation)")
+        from robot.seeds import check_collection_base
+
+        check_collection_base(self.seed_base, self.states)
 
     def per_state_targets(self) -> dict[int, int]:
         n, s = divmod(self.episodes, len(self.states))
         return {state: n + (1 if i < s else 0) for i, state in enumerate(self.states)}
 
     def seed(self, state: int, j: int) -> int:
-        return self.seed_base + 10000 * state + j
+        from robot.seeds import collection_seed
+
+        return collection_seed(self.seed_base, state, j)
 
 
 def _sim_config(cfg: CollectConfig) -> Any:
@@ -84,9 +87,15 @@ def _sim_config(cfg: CollectConfig) -> Any:
 
 
 def run_attempt(cfg: CollectConfig, state: int, j: int) -> dict[str, Any]:
-    """Run the expert once and write the attempt under .pending; return its summary."""
+    """Run the expert once and write the attempt under .pending; return its summary.
+
+    The attempt succeeds only if the judge's verdict is a success and nothing went wrong in the
+    follow-through after it (no drop, no other berry detached): ``outcome.clean``.
+    """
     from robot.episodes import write_episode
     from robot.kinematics import ScaraKinematics
+    from robot.rollout import rollout
+    from sim.episode import demonstration_outcome, judged_stop_rules
     from sim.expert import ExpertConfig, ScriptedExpert
     from sim.recording import EpisodeRecorder
     from sim.world import StrawberryWorld
@@ -95,31 +104,18 @@ def run_attempt(cfg: CollectConfig, state: int, j: int) -> dict[str, Any]:
     sim_cfg = _sim_config(cfg)
     t0 = time.perf_counter()
     with StrawberryWorld(sim_cfg) as world:
-        obs = world.reset(seed=seed, state=state)
+        world.reset(seed=seed, state=state)
         expert = ScriptedExpert(world.privileged, world.spec, seed=seed, control_hz=world.control_hz,
                                 config=ExpertConfig(miss_probability=cfg.miss_probability))
-        expert.reset()
         depth_cams = tuple(c for c in sim_cfg.cameras if cfg.record_depth and world.spec.camera(c).has_depth)
-        rec = EpisodeRecorder(ScaraKinematics(world.spec), tuple(sim_cfg.cameras), depth_cams)
-        while not world.done:
-            applied = world.act(expert.act(obs))
-            rec.add(obs, applied)
-            obs = world.observe()
-            if getattr(expert, "done", False) and not world.done:
-                break
+        rec = EpisodeRecorder(ScaraKinematics(world.spec), tuple(sim_cfg.cameras), depth_cams, world=world)
+        rollout(world, expert, judged_stop_rules(world, follow_through_s=cfg.follow_through_s), [rec])
         outcome = world.outcome()
-        done_step = len(rec)
-        if outcome.done and outcome.category == "success":
-            # the judge no longer changes the outcome; the record goes on with the pull and retreat
-            for _ in range(round(cfg.follow_through_s * world.control_hz)):
-                if getattr(expert, "done", False):
-                    break
-                rec.add(obs, world.act(expert.act(obs)))
-                obs = world.observe()
         scene = world.scene_description()
-    category = outcome.category if outcome.done else "trajectory_error"
+    category = demonstration_outcome(outcome)
     attrs = {"sim": True, "state": state, "seed": seed, "outcome": category, "attempt": j,
-             "control_hz": sim_cfg.control_hz, "done_step": done_step,
+             "control_hz": sim_cfg.control_hz, "done_step": rec.verdict_step if rec.verdict_step is not None else len(rec),
+             "after_verdict": "; ".join(outcome.after_verdict),
              # first step a trainer should learn from: after a deliberate near-miss, the recovery
              "train_start": int(expert.info.get("recovery_start", 0))}
     sidecar = {"state": state, "seed": seed, "attempt": j, "outcome": outcome.to_dict(),
@@ -128,7 +124,8 @@ def run_attempt(cfg: CollectConfig, state: int, j: int) -> dict[str, Any]:
     pending = Path(cfg.out) / PENDING / f"attempt_s{state}_{j}.hdf5"
     write_episode(pending, rec.episode(attrs, sidecar))
     return {"state": state, "j": j, "success": category == "success", "outcome": category,
-            "steps": len(rec), "wall_s": time.perf_counter() - t0, "pending": str(pending)}
+            "after_verdict": list(outcome.after_verdict), "steps": len(rec), "wall_s": time.perf_counter() - t0,
+            "pending": str(pending)}
 
 
 def _done_attempts(out: Path) -> tuple[dict[int, set[int]], dict[int, set[int]], int]:
@@ -179,6 +176,9 @@ def collect(cfg: CollectConfig, progress: bool = True) -> dict[str, Any]:
         defaults = {**dataclasses.asdict(CollectConfig()), "follow_through_s": 0.0}
         diff = [k for k in keys
                 if old.get(k, defaults[k]) != (list(cfg_dict[k]) if isinstance(cfg_dict[k], tuple) else cfg_dict[k])]
+        sim_now = json.loads(json.dumps(dataclasses.asdict(_sim_config(cfg))))
+        if old.get("sim_config") != sim_now:
+            diff.append("sim_config (the simulator or its judge changed)")
         if diff:
             raise ValueError(f"{out} was collected with other settings ({', '.join(diff)}); use another --out")
     cfg_path.write_text(json.dumps({**cfg_dict, "sim_config": dataclasses.asdict(_sim_config(cfg))}, indent=1))

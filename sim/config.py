@@ -20,7 +20,8 @@ class SimConfig:
     Fruit: each berry detaches when the force in its breakable stem joint stays above its
     threshold (``detach_force_n`` ± ``detach_force_jitter`` relative, drawn per berry) for
     ``detach_hold_substeps`` physics steps. Contact on the target above ``bruise_force_n``
-    flags a bruise.
+    flags a bruise. Judging: ``retention_s``, ``grasp_margin_m``, ``multi_pick_window_s``
+    (see :mod:`sim.judge`); ``drop_grace_s`` feeds only the old judge's verdict kept for audits.
     """
 
     control_hz: float = 30.0
@@ -40,12 +41,17 @@ class SimConfig:
     bruise_force_n: float = 4.0
     settle_s: float = 0.5  # physics time to let the plants settle before time 0
     solver_iterations: int = 50
-    drop_grace_s: float = 1.0  # a detached, unheld target counts as dropped after this long
     multi_pick_window_s: float = 0.5  # berries detaching this close together count as one pick
+    # The strict judge (sim/judge.py): a pick is judged this long after the target detaches, while the
+    # policy goes on (retreats); the jaws count as closed on a berry when their opening is at most
+    # its stub's width plus grasp_margin_m.
+    retention_s: float = 1.0
+    grasp_margin_m: float = 0.002
+    drop_grace_s: float = 1.0  # the old judge only (legacy verdicts): unheld this long counted as dropped
 
     def __post_init__(self) -> None:
         for name in ("control_hz", "physics_hz", "timeout_s", "detach_force_n", "bruise_force_n",
-                     "drop_grace_s", "multi_pick_window_s"):
+                     "drop_grace_s", "multi_pick_window_s", "retention_s"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"SimConfig.{name} must be a positive finite number, got {v!r}")
@@ -60,7 +66,9 @@ class SimConfig:
         unknown = [c for c in cams if c not in CAMERA_NAMES]
         if unknown or len(set(cams)) != len(cams):
             raise ValueError(f"cameras must be distinct names from {CAMERA_NAMES}, got {cams}")
-        for name in ("rgb_noise_std", "depth_noise_rel", "settle_s"):
+        if self.retention_s < self.multi_pick_window_s:
+            raise ValueError("SimConfig.retention_s must be at least multi_pick_window_s")
+        for name in ("rgb_noise_std", "depth_noise_rel", "settle_s", "grasp_margin_m"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"SimConfig.{name} must be >= 0, got {v!r}")
@@ -72,6 +80,13 @@ class SimConfig:
     @property
     def substeps(self) -> int:
         return round(self.physics_hz / self.control_hz)
+
+    def judge_config(self) -> Any:
+        from sim.judge import JudgeConfig
+
+        return JudgeConfig(timeout_s=self.timeout_s, retention_s=self.retention_s,
+                           multi_pick_window_s=self.multi_pick_window_s, bruise_force_n=self.bruise_force_n,
+                           legacy_drop_grace_s=self.drop_grace_s)
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)

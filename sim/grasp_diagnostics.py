@@ -10,10 +10,12 @@ from typing import Any
 
 import numpy as np
 
+from robot.rollout import Hook
+
 CLOSE_BELOW_M = 0.006  # a gripper command under the stub's width counts as "closing"
 
 
-class GraspDiagnostics:
+class GraspDiagnostics(Hook):
     """Where the tool was when the policy closed the jaws (simulated worlds only).
 
     Per episode: the closest the tool centre came to the target's picking point, and its
@@ -35,6 +37,9 @@ class GraspDiagnostics:
         self.closes = 0
         self.min_grip_cmd = float("inf")
         self._was_closed = False
+
+    def on_step(self, episode: Any, obs: Any, action: np.ndarray) -> None:
+        self.update(action)
 
     def update(self, action: np.ndarray) -> None:
         tcp = np.asarray(self.world.tcp_pose(), dtype=float)[:3, 3]

@@ -73,7 +73,7 @@ class PrivilegedView:
         pos, orn = self._p.getBasePositionAndOrientation(bb.berry)
         R = _matrix(orn)
         pos_a = np.asarray(pos)
-        held = bb.constraint is None and self._w._is_held(bb)
+        held = bb.constraint is None and self._w.is_grasped(bb)
         return BerryState(
             index=bb.index, ripe=bb.spec.ripe, position=pos_a, orientation=np.asarray(orn),
             radius=bb.spec.radius, height=bb.spec.height, attached=bb.constraint is not None, held=held,

@@ -9,17 +9,22 @@ import numpy as np
 from robot.episodes import Episode
 from robot.interface import Observation
 from robot.kinematics import ScaraKinematics
+from robot.rollout import Hook
 
 
-class EpisodeRecorder:
-    """Collects (observation, applied action) pairs, one per control step.
+class EpisodeRecorder(Hook):
+    """Collects (observation, applied action) pairs, one per control step (a rollout hook).
 
     The observation at step t is the one the action at step t was chosen from, as in ACT's
-    data: ``qpos[t]`` and ``images[t]`` precede ``action[t]``.
+    data: ``qpos[t]`` and ``images[t]`` precede ``action[t]``. ``verdict_step``: the number of
+    steps recorded when the judge of ``world`` (if given) reached its verdict.
     """
 
-    def __init__(self, kin: ScaraKinematics, cameras: tuple[str, ...], depth_cameras: tuple[str, ...] = ()) -> None:
+    def __init__(self, kin: ScaraKinematics, cameras: tuple[str, ...], depth_cameras: tuple[str, ...] = (),
+                 world: Any = None) -> None:
         self.kin = kin
+        self.world = world
+        self.verdict_step: int | None = None
         self.cameras = cameras
         self.depth_cameras = depth_cameras
         self.qpos: list[np.ndarray] = []
@@ -28,6 +33,11 @@ class EpisodeRecorder:
         self.actions: list[np.ndarray] = []
         self.images: dict[str, list[np.ndarray]] = {c: [] for c in cameras}
         self.depth: dict[str, list[np.ndarray]] = {c: [] for c in depth_cameras}
+
+    def on_step(self, episode: Any, obs: Observation, action: np.ndarray) -> None:
+        self.add(obs, action)
+        if self.verdict_step is None and self.world is not None and self.world.done:
+            self.verdict_step = len(self)
 
     def add(self, obs: Observation, applied_action: np.ndarray) -> None:
         self.qpos.append(obs.qpos.copy())

@@ -101,42 +101,46 @@ class KeyboardTeleop:
         return make_action(self.q, opening)
 
 
+class _KeyPolicy:
+    """The keyboard as a policy: each step's action from the key events of that control period."""
+
+    def __init__(self, teleop: KeyboardTeleop, events: Callable[[], dict[int, int]]) -> None:
+        self.teleop, self.events = teleop, events
+
+    def reset(self) -> None:
+        pass
+
+    def act(self, obs: Any) -> np.ndarray:
+        return self.teleop.step(self.events())
+
+
 def run_teleop_episode(world: Any, state: int, seed: int, teleop: KeyboardTeleop,
                        events: Callable[[], dict[int, int]], max_steps: int | None = None,
-                       follow_through_s: float = 1.0) -> tuple[str, Any, Any]:
+                       follow_through_s: float = 0.5) -> tuple[str, Any, Any]:
     """Drive one episode from ``events()`` until a save/discard/quit key or the judge ends it.
 
-    After the judge ends it, recording goes on for ``follow_through_s`` (the operator's pull and
+    After the judge's verdict, recording goes on for ``follow_through_s`` (the operator's
     retreat, as in scripted demonstrations; see :class:`sim.collect.CollectConfig`) unless a key
     ends it first. Returns (command, episode or None, outcome). The episode holds every step driven.
     """
+    from robot.rollout import MaxSteps, When, rollout
+    from sim.episode import MAX_STEPS, FollowThrough, demonstration_outcome
     from sim.recording import EpisodeRecorder
 
     obs = world.reset(seed=seed, state=state)
     teleop.start(obs.qpos)
-    rec = EpisodeRecorder(teleop.kin, tuple(world.camera_names))
-    steps = 0
-    done_step: int | None = None
-    follow_steps = round(follow_through_s * world.control_hz)
-    while teleop.command is None and (max_steps is None or steps < max_steps):
-        if world.done:
-            done_step = steps if done_step is None else done_step
-            if steps - done_step >= follow_steps:
-                break
-        action = teleop.step(events())
-        if teleop.command in ("discard", "quit"):
-            break
-        applied = world.act(action)
-        rec.add(obs, applied)
-        obs = world.observe()
-        steps += 1
+    rec = EpisodeRecorder(teleop.kin, tuple(world.camera_names), world=world)
+    stop = [When(lambda: teleop.command is not None, "key"), FollowThrough(world, follow_through_s),
+            MaxSteps(max_steps if max_steps is not None else MAX_STEPS)]
+    rollout(world, _KeyPolicy(teleop, events), stop, [rec])
     outcome = world.outcome()
     command = teleop.command or ("save" if world.done else "timeout")
     if command in ("discard", "quit") or len(rec) == 0:
         return command, None, outcome
-    category = outcome.category if outcome.done else "trajectory_error"
+    category = demonstration_outcome(outcome)
     attrs = {"sim": True, "state": state, "seed": seed, "outcome": category, "source": "keyboard_teleop",
-             "control_hz": world.control_hz, "done_step": steps if done_step is None else done_step}
+             "control_hz": world.control_hz, "done_step": rec.verdict_step if rec.verdict_step is not None else len(rec),
+             "after_verdict": "; ".join(outcome.after_verdict)}
     sidecar = {"state": state, "seed": seed, "source": "keyboard_teleop", "outcome": outcome.to_dict(),
                "sim_config": dataclasses.asdict(world.config), "scene": world.scene_description()}
     return command, rec.episode(attrs, sidecar), outcome
@@ -162,8 +166,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="data/teleop")
     p.add_argument("--image-size", default=None, help="WxH of the recorded camera images")
-    p.add_argument("--follow-through", type=float, default=1.0,
-                   help="seconds still recorded after the pick succeeds: your pull and retreat (default 1.0)")
+    p.add_argument("--follow-through", type=float, default=0.5,
+                   help="seconds still recorded after the judge's verdict: your retreat (default 0.5)")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO)
     changes: dict[str, Any] = {"gui": True}

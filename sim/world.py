@@ -27,10 +27,10 @@ from robot.kinematics import ScaraKinematics
 from robot.model import DEFAULT_SPEC, FINGER_JOINT_NAMES, JOINT_NAMES, TCP_FRAME, URDF_PATH
 from sim import camera as cam_mod
 from sim.config import SimConfig
-from sim.judge import EpisodeOutcome, Judge
+from sim.judge import EpisodeOutcome, Judge, StepFacts
 from sim.layouts import build_scene
 from sim.plant import PlantBuilder, SceneBodies
-from sim.scene import SceneSpec
+from sim.scene import STUB_RADIUS, SceneSpec
 from sim.states import STATES
 
 log = logging.getLogger(__name__)
@@ -93,6 +93,11 @@ class StrawberryWorld(Robot):
     @property
     def done(self) -> bool:
         return self._judge is not None and self._judge.done
+
+    @property
+    def judge_pending(self) -> bool:
+        """A detachment awaits the judge's verdict (its retention phase is running)."""
+        return self._judge is not None and self._judge.pending
 
     @property
     def privileged(self) -> Any:
@@ -167,8 +172,7 @@ class StrawberryWorld(Robot):
         self._bodies = PlantBuilder(p).build(scene)
         self._scene = scene
         self._seed = scene.seed
-        self._judge = Judge(target=scene.target_index, timeout_s=cfg.timeout_s, bruise_force_n=cfg.bruise_force_n,
-                            drop_grace_s=cfg.drop_grace_s, multi_pick_window_s=cfg.multi_pick_window_s)
+        self._judge = Judge(target=scene.target_index, config=cfg.judge_config())
         self._forces = []
         self._over = {}
         if self._privileged is not None:
@@ -227,11 +231,25 @@ class StrawberryWorld(Robot):
         self._time = self._step / self.control_hz  # no drift from summing dt
         self._obs_cache = None
         judge.record_contacts(touching)
-        held = {bb.index for bb in bodies.berries if bb.constraint is None and self._is_held(bb)}
-        dropped = False
-        if target.constraint is None:
-            dropped = bool(p.getContactPoints(target.berry, bodies.table) or p.getContactPoints(target.berry, bodies.gutter))
-        judge.update(self._time, held, dropped)
+        judge.update(self._step_facts(target))
+
+    def _step_facts(self, target: Any) -> StepFacts:
+        """Which detached berries the gripper holds now (strictly and loosely), and whether the target fell."""
+        p, bodies = self._p, self.bodies
+        closed = self.gripper_opening() <= 2 * STUB_RADIUS + self.config.grasp_margin_m
+        grasped, in_gripper = set(), set()
+        for bb in bodies.berries:
+            if bb.constraint is not None:
+                continue
+            fingers = self._fingers_touching(bb)
+            if len(fingers) == 2 and closed:
+                grasped.add(bb.index)
+            if len(fingers) == 2 or (fingers and self._stub_in_jaws(bb)):
+                in_gripper.add(bb.index)
+        dropped = target.constraint is None and bool(
+            p.getContactPoints(target.berry, bodies.table) or p.getContactPoints(target.berry, bodies.gutter))
+        return StepFacts(time_s=self._time, grasped=frozenset(grasped), in_gripper=frozenset(in_gripper),
+                         target_dropped=dropped)
 
     def _arm_touches(self, body: int) -> bool:
         """Contact of any moving arm link (not the base column standing on the table) with ``body``."""
@@ -244,17 +262,16 @@ class StrawberryWorld(Robot):
                 total += c[9]
         return total
 
-    def _is_held(self, bb: Any) -> bool:
-        """Detached berry in contact with both fingers, or with one finger while its stub lies in the jaws."""
-        p = self._p
-        contacts = p.getContactPoints(self._robot, bb.berry)
-        fingers = {c[3] for c in contacts} & set(self._finger_joints)
-        if len(fingers) == 2:
-            return True
-        if not fingers:
-            return False
-        stub = np.asarray(p.getLinkState(bb.berry, bb.stub_link)[4])
-        return self.point_in_jaws(stub)
+    def _fingers_touching(self, bb: Any) -> set[int]:
+        return {c[3] for c in self._p.getContactPoints(self._robot, bb.berry)} & set(self._finger_joints)
+
+    def _stub_in_jaws(self, bb: Any) -> bool:
+        return self.point_in_jaws(np.asarray(self._p.getLinkState(bb.berry, bb.stub_link)[4]))
+
+    def is_grasped(self, bb: Any) -> bool:
+        """Both fingers touch the berry and the jaws are closed on it (no wider than its stub plus the margin)."""
+        return (len(self._fingers_touching(bb)) == 2
+                and self.gripper_opening() <= 2 * STUB_RADIUS + self.config.grasp_margin_m)
 
     def point_in_jaws(self, point: np.ndarray, margin: float = 0.004) -> bool:
         """True if a world point lies between the fingers (within ``margin``)."""

@@ -106,34 +106,40 @@ sim_world = pytest.importorskip("sim.world")
 
 @pytest.mark.parametrize("seed", [1000, 1001, 1002])
 def test_state0_picked(seed):
-    from baselines.perceive_plan_pick.evaluate import EvalConfig, run_episode
+    from baselines.perceive_plan_pick.evaluate import run_episode
     from sim.config import SimConfig
 
     world = sim_world.StrawberryWorld(SimConfig())
     try:
-        pol = PerceivePlanPickPolicy(world.spec, PickConfig(control_hz=world.control_hz))
-        rec = run_episode(world, pol, state=0, seed=seed, cfg=EvalConfig(states=(0,), trials=1, seed_base=seed))
+        pol = PerceivePlanPickPolicy(world.spec, PickConfig(control_hz=world.control_hz, seed=seed))
+        rec = run_episode(world, pol, state=0, seed=seed)
     finally:
         world.close()
     assert rec["category"] == "success", rec
-    assert rec["judge"]["detached"] == [0] or rec["judge"]["detached"] == (0,)
+    assert rec["outcome"]["detached"] == [0] and rec["outcome"]["grasped"]
     info = rec["policy"]
     assert info["planning_s"] > 0 and info["perception_s"] > 0 and info["execution_s"] > 0
 
 
 def test_wilson_interval_and_summary():
-    from baselines.perceive_plan_pick.evaluate import format_table, summarise, wilson
+    from baselines.perceive_plan_pick.evaluate import format_table, summarise
+    from robot.stats import wilson_interval as wilson
 
     lo, hi = wilson(8, 10)
     assert abs(lo - 0.4902) < 1e-3 and abs(hi - 0.9433) < 1e-3
     assert wilson(0, 10)[0] == 0.0 and abs(wilson(0, 10)[1] - 0.2775) < 1e-3
     assert abs(wilson(20, 20)[0] - 0.8389) < 1e-3 and wilson(20, 20)[1] == 1.0
-    recs = [{"state": 2, "seed": s, "category": c, "judge": {"time_s": 3.0, "reason": "why"},
+    gave_up = {"done": False, "reason": "in progress"}
+    recs = [{"state": 2, "seed": s, "category": c, "cycle_time_s": 3.0, "outcome": o, "policy_reason": why,
              "policy": {"planning_s": 0.1, "ik_s": 0.0, "perception_s": 0.1, "execution_s": 2.0}}
-            for s, c in enumerate(["success", "gave_up:approach_blocked", "multi_pick"])]
+            for s, (c, o, why) in enumerate([("success", None, "completed"),
+                                             ("trajectory_error", gave_up, "approach_blocked"),
+                                             ("multi_pick", {"done": True, "reason": "target and berry 1 picked together"},
+                                              "completed")])]
     summ = summarise(recs, (2,))
     d = summ["2"]
     assert d["trials"] == 3 and d["successes"] == 1
-    assert d["failures"] == {"gave_up:approach_blocked": 1, "multi_pick": 1}
+    assert d["failures"] == {"multi_pick": 1, "trajectory_error": 1}
+    assert d["reasons"]["policy stopped (approach_blocked) before any verdict"] == 1
     assert sum(d["failures"].values()) + d["successes"] == d["trials"]
     assert "| 2 | 3 | 1 | 33% |" in format_table(summ)

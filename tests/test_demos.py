@@ -88,8 +88,9 @@ def test_collect_rejects_other_settings(tmp_path):
         CollectConfig(states=(1,), episodes=0)
 
 
-def test_collect_records_the_pull_after_the_success(tmp_path):
-    """The record goes on past the judge's success: the pull drops the quill, then the retreat."""
+def test_collect_records_the_pull_and_the_follow_through(tmp_path):
+    """The record holds the pull (the judge's retention comes after the berry is off), then goes on
+    past the verdict for the follow-through, still holding the berry."""
     from robot.model import ScaraSpec
 
     def one(out: str, follow: float):
@@ -99,12 +100,14 @@ def test_collect_records_the_pull_after_the_success(tmp_path):
 
     short, full = one("short", 0.0), one("full", 1.0)
     done = full.attrs["done_step"]
-    assert short.length == short.attrs["done_step"] == done  # same seed: the same episode up to the success
+    assert short.length == short.attrs["done_step"] == done  # same seed: the same episode up to the verdict
     np.testing.assert_allclose(full.action[:done], short.action)
-    assert full.attrs["outcome"] == "success" and done < full.length <= done + 30
+    assert full.attrs["outcome"] == "success" and full.length == done + 30 and not full.attrs["after_verdict"]
+    closed = int(np.argmax(short.action[:, 4] <= 0.001))
+    assert 0 < closed < done
+    assert short.action[closed, 2] - short.action[closed:, 2].min() > 0.04  # the pull's 5 cm quill drop (j3)
     after = full.action[done:]
     assert np.all(after[:, 4] <= 0.001)  # still holding
-    assert full.action[done - 1, 2] - after[:, 2].min() > 0.04  # the pull's 5 cm drop of the quill (j3)
     spec = ScaraSpec()
     assert after[:, 2].min() >= spec.joints[2].lower
     with pytest.raises(ValueError, match="follow_through_s"):
@@ -112,6 +115,27 @@ def test_collect_records_the_pull_after_the_success(tmp_path):
     with pytest.raises(ValueError, match="follow_through_s"):  # the same folder, other settings
         collect(CollectConfig(states=(1,), episodes=1, out=str(tmp_path / "short"), workers=1, image_width=32,
                               image_height=24, follow_through_s=1.0), progress=False)
+
+
+def test_collection_rejects_a_follow_through_that_drops_the_berry(tmp_path, monkeypatch):
+    """An expert that opens its jaws once the judge has said success: the attempt is a failure."""
+    from sim import expert as expert_mod
+    from sim.collect import run_attempt
+
+    act = expert_mod.ScriptedExpert.act
+
+    def opens_after_the_verdict(self, obs):
+        a = np.array(act(self, obs), dtype=float)
+        if self.priv._w.done:
+            a[4] = 0.03
+        return a
+
+    monkeypatch.setattr(expert_mod.ScriptedExpert, "act", opens_after_the_verdict)
+    cfg = CollectConfig(states=(0,), episodes=1, out=str(tmp_path), workers=1, image_width=32, image_height=24,
+                        follow_through_s=1.0)
+    res = run_attempt(cfg, 0, 0)
+    assert not res["success"] and res["outcome"] == "trajectory_error"
+    assert any("left the jaws" in e or "dropped" in e for e in res["after_verdict"]), res
 
 
 def test_collection_killed_and_resumed(tmp_path):

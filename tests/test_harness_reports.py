@@ -8,7 +8,7 @@ import pytest
 
 from harness.report import summarize, write_reports
 from harness.results import ConfigMismatch, ResultStore, TrialResult, check_or_write_config
-from harness.stats import wilson_interval
+from robot.stats import wilson_interval
 
 
 @pytest.mark.parametrize("k,n,lo,hi", [

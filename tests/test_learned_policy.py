@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from learned.epact.config import preset
-from learned.epact.eval import evaluate, wilson_interval
+from learned.epact.eval import evaluate
+from robot.stats import wilson_interval
 from learned.epact.policy import EpactPolicy, TemporalEnsembler, draw_end_poses, project_end_poses
 from learned.epact.synthetic import write_synthetic_dataset
 from learned.epact.train import train
@@ -140,14 +141,6 @@ def test_observation_checks(runs) -> None:
     assert resizing.act(big).shape == (5,)
 
 
-class _FakeOutcome:
-    def __init__(self, category: str) -> None:
-        self.category = category
-
-    def to_dict(self) -> dict:
-        return {"category": self.category, "time_s": 0.0}
-
-
 class _JudgedFake(KinematicRobot):
     """A kinematic stand-in with the sim's done/outcome: success when the gripper closes below 1 cm."""
 
@@ -165,7 +158,10 @@ class _JudgedFake(KinematicRobot):
         return self._gripper < 0.01 or self.steps >= 15
 
     def outcome(self):
-        return _FakeOutcome("success" if self._gripper < 0.01 else "trajectory_error")
+        from sim.judge import EpisodeOutcome
+
+        return EpisodeOutcome(category="success" if self._gripper < 0.01 else "trajectory_error", done=self.done,
+                              time_s=self.steps / self.control_hz, detached=(), peak_target_force_n=0.0, bruised=False)
 
 
 def test_evaluate_counts_outcomes(runs) -> None:
@@ -297,5 +293,5 @@ def test_trace_script_prints_the_episode(tmp_path, capsys) -> None:
                        "--timeout", "0.5", "--every", "5"]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
     assert len(lines) == 1 + 3 + 1  # header, 15 steps / 5, reason
-    assert lines[-1].startswith("timeout")
+    assert lines[-1].startswith("trajectory_error: timeout")
     assert len(lines[1].split()) >= 5

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from sim.config import SimConfig
-from sim.judge import OUTCOMES, EpisodeOutcome, Judge
+from sim.judge import OUTCOMES, EpisodeOutcome, Judge, JudgeConfig, StepFacts
 from sim.layouts import build_scene
 from sim.scripting import ToolMover, heading_to
 from sim.world import StrawberryWorld
@@ -131,26 +131,118 @@ def test_gutter_collisions_are_counted(world):
     assert out.detached == ()
 
 
-def test_judge_rules_directly():
-    def judge():
-        return Judge(target=0, timeout_s=5.0, bruise_force_n=4.0, drop_grace_s=1.0, multi_pick_window_s=0.5)
+def _judge(**kw):
+    return Judge(target=0, config=JudgeConfig(timeout_s=5.0, retention_s=1.0, multi_pick_window_s=0.5, **kw))
 
-    j = judge()
+
+def _facts(t, grasped=(), in_gripper=None, dropped=False):
+    g = frozenset(grasped)
+    return StepFacts(time_s=t, grasped=g, in_gripper=g if in_gripper is None else frozenset(in_gripper),
+                     target_dropped=dropped)
+
+
+def test_judge_success_needs_the_retention():
+    j = _judge()
     j.record_detach(0, 1.0)
-    j.update(1.0, held={0}, target_dropped=False)
-    assert j.outcome().category == "success" and j.done
-    j = judge()
+    j.update(_facts(1.0, {0}))
+    assert not j.done and j.pending and j.outcome().legacy_category == "success"  # the old judge: done here
+    j.update(_facts(1.5, {0}))
+    assert not j.done
+    j.update(_facts(2.0, {0}))
+    out = j.outcome()
+    assert out.category == "success" and j.done and out.time_s == 2.0 and out.pick_time_s == 1.0 and out.grasped
+    assert out.clean and out.collateral == ()
+
+
+def test_judge_loose_hold_without_closed_jaws_is_not_success():
+    j = _judge()
+    j.record_detach(0, 1.0)
+    for t in (1.0, 1.5, 2.0):
+        j.update(_facts(t, grasped=(), in_gripper={0}))  # touching, but the jaws never closed on it
+    out = j.outcome()
+    assert out.category == "trajectory_error" and "never closed" in out.reason
+    assert out.legacy_category == "success"
+
+
+def test_judge_target_lost_during_the_retention_is_dropped_on_retreat():
+    j = _judge()
+    j.record_detach(0, 1.0)
+    j.update(_facts(1.0, {0}))
+    j.update(_facts(1.5, ()))
+    j.update(_facts(2.0, ()))
+    assert j.outcome().category == "trajectory_error" and j.outcome().reason == "dropped on retreat"
+    j = _judge()  # lands on the table: decided at once
+    j.record_detach(0, 1.0)
+    j.update(_facts(1.0, {0}))
+    j.update(_facts(1.2, (), dropped=True))
+    assert j.done and j.outcome().reason == "dropped on retreat" and j.outcome().time_s == 1.2
+
+
+def test_judge_neighbour_detaching_during_the_retention_is_collateral():
+    j = _judge()
+    j.record_detach(0, 1.0)
+    j.update(_facts(1.0, {0}))
+    j.record_detach(2, 1.6)  # knocked off while retreating, never in the gripper
+    j.update(_facts(1.6, {0}))
+    j.update(_facts(2.0, {0}))
+    out = j.outcome()
+    assert out.category == "trajectory_error" and out.reason.startswith("collateral") and out.collateral == (2,)
+    assert out.legacy_category == "success"  # the old judge had stopped looking
+
+
+def test_judge_neighbour_knocked_off_before_the_pick_is_not_multi_pick():
+    j = _judge()
+    j.record_detach(1, 0.5)
+    j.update(_facts(0.5))
+    j.record_detach(0, 0.9)  # the target picked 0.4 s later, inside the old multi-pick window
+    j.update(_facts(0.9, {0}))
+    j.update(_facts(1.9, {0}))
+    out = j.outcome()
+    assert out.category == "trajectory_error" and out.collateral == (1,) and "collateral" in out.reason
+    assert out.legacy_category == "multi_pick"
+
+
+def test_judge_multi_pick_and_misidentified():
+    j = _judge()  # both in the gripper: a multi-pick
+    j.record_detach(0, 1.0)
+    j.record_detach(1, 1.1)
+    for t in (1.1, 2.0):
+        j.update(_facts(t, {0}, in_gripper={0, 1}))
+    assert j.outcome().category == "multi_pick" and j.outcome().collateral == ()
+    j = _judge()  # another berry picked, the target still on its plant
     j.record_detach(1, 1.0)
-    j.update(1.2, held={1}, target_dropped=False)
-    assert not j.done  # waits for a possible multi-pick
-    j.record_detach(0, 1.3)
-    j.update(1.3, held={0, 1}, target_dropped=False)
-    assert j.outcome().category == "multi_pick"
-    j = judge()
+    for t in (1.0, 1.5):
+        j.update(_facts(t, {1}))
+    assert not j.done
+    j.update(_facts(2.0, {1}))
+    assert j.outcome().category == "misidentified"
+    j = _judge()  # another berry knocked off alone
     j.record_detach(2, 1.0)
-    j.update(1.6, held=set(), target_dropped=False)
-    assert j.outcome().category == "trajectory_error" and "knocked" in j.outcome().reason
-    j = judge()
+    j.update(_facts(2.0))
+    assert j.outcome().category == "trajectory_error" and j.outcome().collateral == (2,)
+
+
+def test_judge_keeps_watching_after_the_verdict_and_timeout_waits_for_the_retention():
+    j = _judge()
+    j.record_detach(0, 4.5)
+    j.update(_facts(4.5, {0}))
+    j.update(_facts(5.0, {0}))
+    assert not j.done  # the timeout does not cut the retention short
+    j.update(_facts(5.5, {0}))
+    assert j.outcome().category == "success" and j.outcome().clean
+    j.record_detach(3, 5.8)
+    j.update(_facts(5.8, {0}))
+    j.update(_facts(6.0, ()))
+    out = j.outcome()
+    assert out.category == "success" and not out.clean and len(out.after_verdict) == 2
+    assert "berry 3" in out.after_verdict[0] and "left the jaws" in out.after_verdict[1]
+    j = _judge()
+    j.update(_facts(5.0))
+    assert j.outcome().category == "trajectory_error" and "timeout" in j.outcome().reason
+
+
+def test_judge_counts_contacts_and_force():
+    j = _judge()
     j.record_contacts({"gutter": True, "table": False})
     j.record_contacts({"gutter": True, "table": False})
     j.record_contacts({"gutter": False, "table": False})
@@ -162,3 +254,102 @@ def test_judge_rules_directly():
     assert d["category"] in OUTCOMES and isinstance(d["detached"], list)
     with pytest.raises(ValueError):
         EpisodeOutcome(category="great", done=True, time_s=0, detached=(), peak_target_force_n=0, bruised=False)
+    with pytest.raises(ValueError):
+        JudgeConfig(retention_s=0.2, multi_pick_window_s=0.5)
+
+
+# ---- the strict judge in the simulated world --------------------------------------------------
+
+class _Adjusted:
+    """The scripted expert with its gripper command changed by ``grip(world, action) -> opening``."""
+
+    def __init__(self, world, seed, grip):
+        from sim.expert import ScriptedExpert
+
+        self.world, self.grip = world, grip
+        self.inner = ScriptedExpert(world.privileged, world.spec, seed=seed, control_hz=world.control_hz)
+
+    def reset(self):
+        self.inner.reset()
+
+    @property
+    def done(self):
+        return self.inner.done
+
+    def act(self, obs):
+        a = np.array(self.inner.act(obs), dtype=float)
+        a[4] = self.grip(self.world, a)
+        return a
+
+
+def _expert_episode(world, state, seed, grip=None, hooks=()):
+    from sim.episode import run_judged_episode
+
+    world.reset(seed=seed, state=state)
+    if grip is None:
+        from sim.expert import ScriptedExpert
+
+        policy = ScriptedExpert(world.privileged, world.spec, seed=seed, control_hz=world.control_hz)
+    else:
+        policy = _Adjusted(world, seed, grip)
+    record, _ = run_judged_episode(world, policy, state, seed, hooks=hooks, reset=False, diagnostics=False)
+    return record
+
+
+@pytest.mark.parametrize("seed", [5, 9])
+def test_jaws_never_closed_pull_is_not_success(world, seed):
+    """State 0 with the jaws held at 12 mm (the stub is 5.6 mm): the pull tears the berry off and the
+    old judge called it a success on these seeds; the strict judge does not."""
+    rec = _expert_episode(world, 0, seed, grip=lambda w, a: max(a[4], 0.012))
+    out = rec["outcome"]
+    assert out["detached"] == [0] and not out["grasped"]
+    assert rec["category"] == "trajectory_error" and out["legacy_category"] == "success", rec
+
+
+def test_clean_expert_pick_is_success(world):
+    rec = _expert_episode(world, 0, 0)
+    out = rec["outcome"]
+    assert rec["category"] == "success" and out["grasped"] and out["collateral"] == [] and out["after_verdict"] == []
+    assert out["time_s"] >= out["pick_time_s"] + world.config.retention_s - 1e-6
+
+
+def test_target_opened_on_the_retreat_is_dropped_on_retreat(world):
+    """The jaws open 0.2 s after the target came off: the berry falls during the retention."""
+    def grip(w, a):
+        t = w.outcome().pick_time_s
+        return 0.03 if t is not None and w.time > t + 0.2 else a[4]
+
+    rec = _expert_episode(world, 0, 0, grip=grip)
+    assert rec["category"] == "trajectory_error" and rec["reason"] == "dropped on retreat", rec
+    assert rec["outcome"]["legacy_category"] == "success"
+
+
+def test_neighbour_knocked_off_during_the_retention_is_not_success(world):
+    """State 5 (a pair): once the target is off, a neighbour is torn from its stem by a push."""
+    from robot.rollout import Hook
+
+    class Knock(Hook):
+        def on_step(self, episode, obs, action):
+            t = world.outcome().pick_time_s
+            other = next(b.index for b in world.privileged.berries() if b.index != world.privileged.target_index)
+            world.privileged.push_berry(other, np.array([0.0, 0.0, -12.0]) if t is not None else None)
+
+    rec = _expert_episode(world, 5, 1, hooks=[Knock()])
+    out = rec["outcome"]
+    assert rec["category"] == "trajectory_error" and rec["reason"].startswith("collateral"), rec
+    assert out["collateral"] and out["legacy_category"] == "success"
+
+
+def test_neighbour_knocked_off_before_the_pick_is_collateral(world):
+    """In the sim the episode ends one retention after the knock (the unit test above has the target
+    picked within it, which is still not a multi-pick)."""
+    from robot.rollout import Hook
+
+    class KnockFirst(Hook):
+        def on_step(self, episode, obs, action):
+            other = next(b.index for b in world.privileged.berries() if b.index != world.privileged.target_index)
+            world.privileged.push_berry(other, np.array([0.0, 0.0, -12.0]) if episode.steps < 15 else None)
+
+    rec = _expert_episode(world, 5, 1, hooks=[KnockFirst()])
+    assert rec["category"] == "trajectory_error" and rec["outcome"]["collateral"], rec
+    assert rec["category"] != "multi_pick"

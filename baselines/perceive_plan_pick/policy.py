@@ -141,7 +141,6 @@ class PerceivePlanPickPolicy:
                                   "hand_cell_max": max(config.approach_hand_cell, 0.008)})
         self.arm_fine = ArmSpheres(spec, config=fine)
         self.dt = 1.0 / config.control_hz
-        self._episode = 0
         import open3d  # noqa: F401  (warm the imports so they do not count as perception time)
         import scipy.ndimage
         import scipy.spatial  # noqa: F401
@@ -160,8 +159,9 @@ class PerceivePlanPickPolicy:
         self._opening = self.spec.gripper_max_opening
         self._scene: SceneEstimate | None = None
         self._target: dict[str, Any] = {}
-        self._episode += 1
-        self._plan_seed = self.config.seed * 1000 + self._episode * 17
+        # Planner seeds depend on the config's seed only (the harness gives each episode its own),
+        # so an episode plans the same whatever ran before it.
+        self._plan_seed = self.config.seed * 1000 + 34
 
     def act(self, obs: Observation) -> np.ndarray:
         try:

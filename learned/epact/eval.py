@@ -2,10 +2,11 @@
 
     python -m learned.epact.eval --checkpoint checkpoints/epact-ee --states all --trials 10 [--workers 2]
 
-Seeds are ``--seed + 1000*state + trial`` (default base 900000, far from the seeds used for
-collection and development). The world renders the checkpoint's cameras at the frame size
-the policy was trained on. The episode loop here is deliberately small; the comparison
-harness has its own runner.
+Seeds are ``--seed + 1000*state + trial`` (:func:`robot.seeds.episode_seed`; the default base is
+the development base, 50000: a reported table takes a fresh base of its own, see
+:mod:`robot.seeds`). The world renders the checkpoint's cameras at the frame size the policy
+was trained on. Episodes are judged sim episodes (:func:`sim.episode.run_judged_episode`), the
+same as in ``compare.py``, so both agree episode for episode.
 """
 
 from __future__ import annotations
@@ -14,54 +15,23 @@ import argparse
 import json
 import logging
 import sys
-import time
-from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 from tqdm import tqdm
 
 from robot.interface import Policy, Robot
-from sim.grasp_diagnostics import GraspDiagnostics
-
-from harness.stats import wilson_interval  # noqa: F401  (one implementation, re-exported)
+from robot.seeds import DEV_BASE, episode_seed
+from robot.stats import summarize_by_state
 
 log = logging.getLogger(__name__)
 
-DEFAULT_SEED = 900_000
-MAX_STEPS = 100_000  # a safety cap; the sim's own timeout ends episodes first
-
-
-def run_episode(world: Robot, policy: Policy, max_steps: int, **reset_options: Any) -> dict[str, Any]:
-    """Reset, then step ``policy`` until the world is done or ``max_steps``; return the outcome dict.
-
-    In a simulated world the record also holds :class:`sim.grasp_diagnostics.GraspDiagnostics` under ``grasp``.
-    """
-    obs = world.reset(**reset_options)
-    policy.reset()
-    diag = GraspDiagnostics(world) if GraspDiagnostics.supports(world) else None
-    steps = 0
-    t0 = time.monotonic()
-    policy_s = 0.0
-    while steps < max_steps and not getattr(world, "done", False):
-        tp = time.monotonic()
-        action = policy.act(obs)
-        policy_s += time.monotonic() - tp
-        world.act(action)
-        if diag is not None:
-            diag.update(action)
-        obs = world.observe()
-        steps += 1
-    outcome = world.outcome().to_dict() if hasattr(world, "outcome") else {"category": "unknown"}
-    extra = {"grasp": diag.to_dict()} if diag is not None else {}
-    return {**outcome, "steps": steps, "wall_s": time.monotonic() - t0,
-            "policy_ms_per_step": 1000 * policy_s / max(steps, 1), **extra}
+DEFAULT_SEED = DEV_BASE
 
 
 def evaluate(policy: Policy, make_world: Callable[[], Robot], states: list[int], trials: int,
-             seed: int = DEFAULT_SEED, max_steps: int = MAX_STEPS, progress: bool = True) -> dict[str, Any]:
+             seed: int = DEFAULT_SEED, progress: bool = True) -> dict[str, Any]:
     """Run ``trials`` episodes per state; return per-episode records and a per-state summary."""
     if trials <= 0:
         raise ValueError("trials must be positive")
@@ -69,30 +39,20 @@ def evaluate(policy: Policy, make_world: Callable[[], Robot], states: list[int],
     with make_world() as world:
         pairs = [(s, i) for s in states for i in range(trials)]
         for state, trial in tqdm(pairs, desc="eval", disable=not progress):
-            records.append(_episode_record(world, policy, max_steps, seed, state, trial))
+            records.append(_episode_record(world, policy, seed, state, trial))
     return summarize_records(records, states)
 
 
-def _episode_record(world: Robot, policy: Policy, max_steps: int, seed: int, state: int, trial: int) -> dict[str, Any]:
-    ep_seed = seed + 1000 * state + trial
-    return {"state": state, "trial": trial, "seed": ep_seed, **run_episode(world, policy, max_steps, seed=ep_seed,
-                                                                            state=state)}
+def _episode_record(world: Robot, policy: Policy, seed: int, state: int, trial: int) -> dict[str, Any]:
+    from sim.episode import run_judged_episode
+
+    record, _ = run_judged_episode(world, policy, state, episode_seed(seed, state, trial))
+    return {"trial": trial, **record}
 
 
 def summarize_records(records: list[dict[str, Any]], states: list[int]) -> dict[str, Any]:
-    """Per-state successes, Wilson intervals, failures and median close distance of episode records."""
-    summary: dict[str, Any] = {}
-    for state in states:
-        rs = [r for r in records if r["state"] == state]
-        wins = sum(r["category"] == "success" for r in rs)
-        lo, hi = wilson_interval(wins, len(rs))
-        summary[str(state)] = {"trials": len(rs), "successes": wins, "rate": wins / len(rs), "ci95": [lo, hi],
-                               "failures": dict(Counter(r["category"] for r in rs if r["category"] != "success"))}
-        closes = [r["grasp"]["first_close"]["dist_m"] for r in rs if (r.get("grasp") or {}).get("first_close")]
-        if closes:
-            summary[str(state)]["median_close_dist_cm"] = 100 * float(np.median(closes))
-    rates = [v["rate"] for v in summary.values()]
-    return {"states": summary, "avg_rate": sum(rates) / len(rates), "episodes": records}
+    """Per-state successes, Wilson intervals, failures and median close distance, plus the records."""
+    return {**summarize_by_state(records, states), "episodes": records}
 
 
 class _WorkerEpisodes:
@@ -120,7 +80,7 @@ class _WorkerEpisodes:
     def run(cls, job: tuple[int, int, int]) -> dict[str, Any]:
         assert cls.policy is not None and cls.world is not None, "worker not started"
         seed, state, trial = job
-        return _episode_record(cls.world, cls.policy, MAX_STEPS, seed, state, trial)
+        return _episode_record(cls.world, cls.policy, seed, state, trial)
 
 
 def evaluate_parallel(policy_kwargs: dict[str, Any], sim_kwargs: dict[str, Any], states: list[int], trials: int,

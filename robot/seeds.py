@@ -1,0 +1,63 @@
+"""Every seed rule of the project, named in one place.
+
+An episode in the simulator is fixed by its (state, seed). Seeds fall into disjoint ranges so
+that no reported number is measured on an episode used to collect, develop or tune:
+
+* **collection** (demonstrations): ``base + 10000·state + attempt``, all below 100000
+  (:func:`collection_seed`; the default base 0, recovery demonstrations used 7000);
+* **development** (trying a change): ``DEV_BASE + 1000·state + trial`` with ``DEV_BASE`` 50000
+  for learned policies; seeds below 1000 per state were the scripted expert's and the classical
+  pipeline's development seeds;
+* **reported** (a table in docs/RESULTS.md): ``base + 1000·state + trial``
+  (:func:`episode_seed`) with a base of its own per round of reporting, never reused. Every
+  episode-running command (``compare.py``, ``learned.epact.eval``, the classical evaluator,
+  ``bench/expert_success.py``) uses this rule, so one base names the same episodes everywhere.
+
+:data:`USED_REPORT_BASES` lists the bases already reported on; a new round takes a base that
+is not in it (and adds it here with its date).
+"""
+
+from __future__ import annotations
+
+TRIALS_PER_BASE = 1000  # trial < 1000: state blocks of one base never overlap
+COLLECTION_LIMIT = 100_000  # collection seeds stay below this
+DEV_BASE = 50_000  # learned-policy development episodes (never reported)
+
+# Reported seed bases, with the round that used them (never report on them again).
+USED_REPORT_BASES: dict[int, str] = {
+    1000: "2026-12-13 expert and classical tables (expert: 1000 + 10000·state + i; classical: 1000 + i)",
+    3000: "2026-12-13/14 expert tables (3000 + 10000·state + i)",
+    4000: "2026-12-14 expert table (4000 + 10000·state + i)",
+    5000: "2026-12-14 expert table (5000 + 10000·state + i)",
+    100_000: "2026-12-13..15 comparisons under the old judge (three looks at the same 60 episodes)",
+    900_000: "learned.epact.eval's old default base",
+}
+# This round (2026-12-16, the strict judge): every table of docs/RESULTS.md's strict-judge section.
+STRICT_JUDGE_BASE = 300_000
+
+
+def episode_seed(base: int, state: int, trial: int) -> int:
+    """Seed of trial ``trial`` of ``state`` in a set of episodes starting at ``base``."""
+    if not 0 <= int(trial) < TRIALS_PER_BASE:
+        raise ValueError(f"trial must lie in [0, {TRIALS_PER_BASE}), got {trial}")
+    return int(base) + TRIALS_PER_BASE * int(state) + int(trial)
+
+
+def collection_seed(base: int, state: int, attempt: int) -> int:
+    """Seed of demonstration attempt ``attempt`` of ``state``."""
+    seed = int(base) + 10_000 * int(state) + int(attempt)
+    if seed >= COLLECTION_LIMIT or not 0 <= attempt < 10_000:
+        raise ValueError(f"collection seed {seed} (base {base}, state {state}, attempt {attempt}) must stay "
+                         f"below {COLLECTION_LIMIT}, with attempts below 10000")
+    return seed
+
+
+def check_collection_base(base: int, states: tuple[int, ...]) -> None:
+    """Refuse a collection base whose seeds would reach the reported range."""
+    if base < 0 or base + 10_000 * max(states) + 10_000 > COLLECTION_LIMIT:
+        raise ValueError(f"collection seeds must stay in [0, {COLLECTION_LIMIT}) (reserved above for evaluation)")
+
+
+def is_reported_base(base: int) -> bool:
+    """Whether ``base`` is in the reported range (at or above the collection limit)."""
+    return int(base) >= COLLECTION_LIMIT
