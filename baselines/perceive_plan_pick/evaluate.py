@@ -38,10 +38,13 @@ class EvalConfig:
     seed_base: int
     image_width: int = 128
     image_height: int = 96
+    timeout_s: float = 20.0  # the sim's default; compare.py --timeout T gives the same episodes with T here
 
     def __post_init__(self) -> None:
         if self.trials < 1:
             raise ValueError("trials must be >= 1")
+        if not (self.timeout_s > 0 and self.timeout_s < float("inf")):
+            raise ValueError(f"timeout_s must be positive and finite, got {self.timeout_s}")
 
     def jobs(self) -> list[tuple[int, int]]:
         """(state, seed) of every episode."""
@@ -68,7 +71,8 @@ class _Runner:
         from sim.world import StrawberryWorld
 
         self.cfg = cfg
-        self.world = StrawberryWorld(SimConfig(image_width=cfg.image_width, image_height=cfg.image_height))
+        self.world = StrawberryWorld(SimConfig(image_width=cfg.image_width, image_height=cfg.image_height,
+                                               timeout_s=cfg.timeout_s))
         self._make_policy = lambda seed: PerceivePlanPickPolicy(  # one per episode, seeded by it, as the harness
             self.world.spec, PickConfig(control_hz=self.world.control_hz, seed=seed))
 
@@ -133,12 +137,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--trials", type=int, default=20)
     parser.add_argument("--seed-base", type=int, default=0, help="episode seeds base + 1000*state + trial "
                         "(default 0: development seeds; report on a fresh base, robot.seeds)")
+    parser.add_argument("--timeout", type=float, default=EvalConfig.timeout_s, help="episode timeout, sim seconds")
     parser.add_argument("--out", type=Path, default=Path("results/classical"))
     parser.add_argument("--workers", type=int, default=1)
     args = parser.parse_args(argv)
     try:
         states = tuple(parse_states(args.states))
-        cfg = EvalConfig(states=states, trials=args.trials, seed_base=args.seed_base)
+        cfg = EvalConfig(states=states, trials=args.trials, seed_base=args.seed_base, timeout_s=args.timeout)
     except ValueError as exc:
         parser.error(str(exc))
     if args.workers < 1:
