@@ -30,6 +30,7 @@ import numpy as np
 from hardware.bus import ControlTable, JointBus
 from hardware.config import MOTOR_NAMES, BusConfig
 from hardware.errors import CalibrationError, HardwareError
+from robot.files import writable_file
 from robot.model import DEFAULT_SPEC, ScaraSpec
 
 log = logging.getLogger(__name__)
@@ -205,6 +206,15 @@ def calibrate(bus: JointBus, bus_cfg: BusConfig, arm: str, wait: Callable[[str],
     return cal
 
 
+def _terminal_wait(message: str) -> None:
+    """Tell the operator ``message`` and wait for Enter; no terminal input is a :class:`CalibrationError`."""
+    try:
+        input(message + "\n")
+    except EOFError:
+        raise CalibrationError("calibration needs an operator at a terminal: no input (stdin is closed or "
+                               "not a terminal)") from None
+
+
 def _main(argv: list[str] | None = None) -> int:
     from hardware.clock import MonotonicClock
     from hardware.config import HardwareConfig
@@ -216,23 +226,38 @@ def _main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default="", help="where to write (default: the config's calibration path)")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    cfg = HardwareConfig.load(args.config)
-    bus_cfg = cfg.follower if args.arm == "follower" else cfg.leader
-    if bus_cfg is None:
-        p.error("the config has no leader bus")
+    try:
+        cfg = HardwareConfig.load(args.config)
+        bus_cfg = cfg.follower if args.arm == "follower" else cfg.leader
+        if bus_cfg is None:
+            raise ValueError("the config has no leader bus")
+        # Test-written before the operator's two manual steps, so the offsets are never lost at the end.
+        target = writable_file(args.out or bus_cfg.calibration, "calibration file")
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     bus = make_bus(bus_cfg, MonotonicClock(), DEFAULT_SPEC, calibration=None)
     try:
         bus.open()
-        cal = calibrate(bus, bus_cfg, args.arm, wait=lambda msg: input(msg + "\n"))
+        cal = calibrate(bus, bus_cfg, args.arm, wait=_terminal_wait)
         cal.check_range(DEFAULT_SPEC, bus_cfg, bus.table)
     except (HardwareError, CalibrationError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("error: interrupted; nothing was saved (the torque is off)", file=sys.stderr)
+        return 130
     finally:
         if bus.is_open:
             bus.torque_off_all()
         bus.close()
-    out = cal.save(args.out or bus_cfg.calibration)
+    try:
+        out = cal.save(target)
+    except OSError as exc:  # checked writable at the start; never lose a measured calibration now
+        print(json.dumps(asdict(cal), indent=2))
+        print(f"error: cannot write {target} ({exc.strerror or exc}); the calibration is printed above",
+              file=sys.stderr)
+        return 2
     print(f"wrote {out}")
     return 0
 

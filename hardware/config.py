@@ -9,11 +9,12 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import MISSING, asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
 from robot.model import CAMERA_NAMES, JOINT_NAMES
+from robot.validate import check_fields
 
 GRIPPER = "gripper"
 MOTOR_NAMES: tuple[str, ...] = (*JOINT_NAMES, GRIPPER)
@@ -40,6 +41,7 @@ class MotorConfig:
     model_number: int | None = None  # expected model (e.g. 1020 = XM430-W350); None: take the file's
 
     def __post_init__(self) -> None:
+        check_fields(self)
         if self.name not in MOTOR_NAMES:
             raise ValueError(f"motor name {self.name!r} must be one of {MOTOR_NAMES}")
         if not 0 <= self.id <= 252:
@@ -76,6 +78,7 @@ class BusConfig:
     sim_motion: str = "none"  # sim leaders only: "none" or "sine" (a stand-in for the operator's hand)
 
     def __post_init__(self) -> None:
+        check_fields(self)
         if self.kind not in BUS_KINDS:
             raise ValueError(f"bus kind {self.kind!r} must be one of {BUS_KINDS}")
         names = tuple(m.name for m in self.motors)
@@ -111,6 +114,7 @@ class CameraConfig:
     depth: bool = False
 
     def __post_init__(self) -> None:
+        check_fields(self)
         if self.name not in CAMERA_NAMES:
             raise ValueError(f"camera name {self.name!r} must be one of {CAMERA_NAMES}")
         if self.kind not in CAMERA_KINDS:
@@ -137,6 +141,7 @@ class SafetyConfig:
     reset_speed_fraction: float = 0.25  # moves to home at this fraction of the velocity limits
 
     def __post_init__(self) -> None:
+        check_fields(self)
         lo, hi = self.workspace_min, self.workspace_max
         if len(lo) != 3 or len(hi) != 3 or not all(a < b for a, b in zip(lo, hi)):
             raise ValueError(f"workspace box needs min < max on x, y, z; got {lo}, {hi}")
@@ -167,6 +172,7 @@ class HardwareConfig:
     safety: SafetyConfig = field(default_factory=SafetyConfig)
 
     def __post_init__(self) -> None:
+        check_fields(self)
         if self.control_hz <= 0:
             raise ValueError("control_hz must be positive")
         names = [c.name for c in self.cameras]
@@ -190,47 +196,65 @@ class HardwareConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], base_dir: Path | str | None = None) -> HardwareConfig:
-        """Build a config from plain data; relative file paths are resolved against ``base_dir``."""
+        """Build a config from plain data; relative file paths are resolved against ``base_dir``.
+
+        Every mistake is a one-line ``ValueError`` naming the field (``follower.motors[2]:
+        MotorConfig.id must be an integer, got 1.5``), raised before anything is connected.
+        """
         base = Path(base_dir) if base_dir is not None else None
 
-        def path(p: str) -> str:
-            return str(base / p) if p and base is not None and not Path(p).is_absolute() else p
+        def path(p: Any) -> Any:
+            return str(base / p) if isinstance(p, str) and p and base is not None and not Path(p).is_absolute() else p
 
-        def bus(d: dict[str, Any] | None, role: str) -> BusConfig | None:
+        def bus(d: Any, role: str) -> BusConfig | None:
             if d is None:
                 return None
+            d = _object(d, role)
             _check_keys(d, BusConfig, role)
-            motors = tuple(MotorConfig(**_checked(m, MotorConfig, f"{role}.motors")) for m in d["motors"])
-            return BusConfig(**{**d, "motors": motors, "calibration": path(d.get("calibration", ""))})
+            motors_data = d.get("motors")
+            if not isinstance(motors_data, list):
+                raise ValueError(f"{role}.motors: missing, or not a list of motor objects")
+            motors = tuple(_build(MotorConfig, m, f"{role}.motors[{i}]") for i, m in enumerate(motors_data))
+            return _build(BusConfig, {**d, "motors": motors, "calibration": path(d.get("calibration", ""))}, role)
 
+        data = _object(data, "config")
         _check_keys(data, cls, "config")
         if "follower" not in data:
             raise ValueError("config: missing 'follower' bus")
+        cams_data = data.get("cameras", [])
+        if not isinstance(cams_data, list):
+            raise ValueError("config.cameras must be a list of camera objects")
         cams = []
-        for c in data.get("cameras", ()):
-            c = _checked(c, CameraConfig, "cameras")
+        for i, c in enumerate(cams_data):
+            c = dict(_object(c, f"cameras[{i}]"))
             if c.get("intrinsics"):
                 c["intrinsics"] = path(c["intrinsics"])
             if c.get("kind") == "opencv" and c.get("device") and not str(c["device"]).isdigit():
                 c["device"] = path(str(c["device"]))
-            cams.append(CameraConfig(**c))
-        safety = data.get("safety", {})
-        _check_keys(safety, SafetyConfig, "safety")
+            cams.append(_build(CameraConfig, c, f"cameras[{i}]"))
+        safety = dict(_object(data.get("safety", {}), "safety"))
         safety = {k: tuple(v) if isinstance(v, list) else v for k, v in safety.items()}
         rest = {k: v for k, v in data.items() if k not in ("follower", "leader", "cameras", "safety")}
-        return cls(follower=bus(data["follower"], "follower"), leader=bus(data.get("leader"), "leader"),
-                   cameras=tuple(cams), safety=SafetyConfig(**safety), **rest)
+        return _build(cls, {**rest, "follower": bus(data["follower"], "follower"),
+                            "leader": bus(data.get("leader"), "leader"), "cameras": tuple(cams),
+                            "safety": _build(SafetyConfig, safety, "safety")}, "config")
 
     @classmethod
     def load(cls, path: Path | str) -> HardwareConfig:
+        """Read and validate a config file; ``ValueError`` naming the file and the field."""
         path = Path(path)
         if not path.is_file():
-            raise FileNotFoundError(f"no hardware config file {path}")
+            raise ValueError(f"no hardware config file {path}")
         try:
             data = json.loads(path.read_text())
         except json.JSONDecodeError as exc:
             raise ValueError(f"{path}: not valid JSON ({exc})") from None
-        return cls.from_dict(data, base_dir=path.parent)
+        except OSError as exc:
+            raise ValueError(f"cannot read the hardware config {path}: {exc.strerror or exc}") from None
+        try:
+            return cls.from_dict(data, base_dir=path.parent)
+        except ValueError as exc:
+            raise ValueError(f"{path}: {exc}") from None
 
     def with_safety(self, **changes: Any) -> HardwareConfig:
         return replace(self, safety=replace(self.safety, **changes))
@@ -243,6 +267,21 @@ def _check_keys(d: dict[str, Any], cls: type, where: str) -> None:
         raise ValueError(f"{where}: unknown keys {sorted(unknown)}; known: {sorted(known)}")
 
 
-def _checked(d: dict[str, Any], cls: type, where: str) -> dict[str, Any]:
+def _object(d: Any, where: str) -> dict[str, Any]:
+    if not isinstance(d, dict):
+        raise ValueError(f"{where} must be a JSON object, got {type(d).__name__}: {d!r}")
+    return d
+
+
+def _build(cls: type, d: Any, where: str) -> Any:
+    """``cls(**d)`` with unknown and missing keys and every field error named by ``where``."""
+    d = _object(d, where)
     _check_keys(d, cls, where)
-    return dict(d)
+    missing = [f.name for f in fields(cls)
+               if f.default is MISSING and f.default_factory is MISSING and f.name not in d]
+    if missing:
+        raise ValueError(f"{where}: missing {', '.join(repr(m) for m in missing)}")
+    try:
+        return cls(**d)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{where}: {exc}") from None

@@ -43,7 +43,9 @@ from hardware.errors import FrameDropped, HardwareError
 from hardware.robot import RealScara
 from hardware.safety import ActionGuard, EStop, FaultCounter
 from robot.interface import Observation, Policy, make_action
+from robot.files import writable_dir
 from robot.rollout import Hook, MaxSteps, SkipStep, When, rollout
+from robot.validate import positive_float
 
 log = logging.getLogger(__name__)
 
@@ -267,6 +269,20 @@ def load_policy(spec: str) -> Policy:
     return policy
 
 
+def check_policy_fits(policy: Any, cfg: HardwareConfig) -> None:
+    """Refuse, before the arm moves, a policy that wants cameras or frame sizes the config lacks."""
+    wanted = tuple(getattr(policy, "cameras", ()) or ())
+    frame_hw = getattr(policy, "frame_hw", None) or {}
+    have = {c.name: (c.height, c.width) for c in cfg.cameras}
+    missing = [c for c in wanted if c not in have]
+    if missing:
+        raise ValueError(f"the policy needs camera(s) {missing}; the hardware config has {sorted(have)}")
+    wrong = [f"{c}: config {have[c][1]}x{have[c][0]}, policy trained on {hw[1]}x{hw[0]}"
+             for c, hw in frame_hw.items() if c in have and tuple(hw) != have[c]]
+    if wrong and not getattr(policy, "allow_resize", False):
+        raise ValueError("camera frame sizes differ from the policy's training frames (" + "; ".join(wrong) + ")")
+
+
 def _main(argv: list[str] | None = None) -> int:
     from hardware.factory import is_simulated, make_robot
     from robot.model import DEFAULT_SPEC
@@ -274,17 +290,20 @@ def _main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m hardware.deploy", description=__doc__.split("\n")[0])
     p.add_argument("--config", required=True, help="hardware config JSON")
     p.add_argument("--policy", required=True, help="hold | module:factory | checkpoint path")
-    p.add_argument("--seconds", type=float, default=30.0)
+    p.add_argument("--seconds", type=positive_float, default=30.0)
     p.add_argument("--out", default="", help="folder for stats.json and the resolved config")
     p.add_argument("--stop-file", default="", help="creating this file stops the run (e-stop hook)")
     p.add_argument("--virtual-time", action="store_true", help="simulated devices only: run without waiting")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    cfg = HardwareConfig.load(args.config)
-    if args.virtual_time and not is_simulated(cfg):
-        p.error("--virtual-time needs a config whose buses and cameras are all simulated")
     try:
+        cfg = HardwareConfig.load(args.config)
+        if args.virtual_time and not is_simulated(cfg):
+            raise ValueError("--virtual-time needs a config whose buses and cameras are all simulated")
+        if args.out:  # test-written now: the statistics of a run are never lost at its end
+            writable_dir(args.out, "--out folder")
         policy = load_policy(args.policy)
+        check_policy_fits(policy, cfg)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -294,6 +313,8 @@ def _main(argv: list[str] | None = None) -> int:
     estop = EStop(args.stop_file or None)
     estop.install_signal_handlers()
     clock = SimClock() if args.virtual_time else None
+    if args.out:
+        cfg.save(Path(args.out) / "hardware_config.json")
     try:
         with make_robot(cfg, DEFAULT_SPEC, clock) as robot:  # leaving the block turns torque off
             stats = run_policy(robot, policy, max(1, int(round(args.seconds * cfg.control_hz))), cfg.safety, estop)
@@ -301,10 +322,7 @@ def _main(argv: list[str] | None = None) -> int:
         print(f"error: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 2
     if args.out:
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
-        cfg.save(out / "hardware_config.json")
-        (out / "stats.json").write_text(json.dumps({**stats.to_dict(), "policy": args.policy}, indent=2))
+        (Path(args.out) / "stats.json").write_text(json.dumps({**stats.to_dict(), "policy": args.policy}, indent=2))
     print(json.dumps(stats.to_dict(), indent=2))
     return 0 if stats.stop_reason == "completed" else 1
 

@@ -39,7 +39,10 @@ class ActionGuard:
     def check(self, action: Any) -> tuple[np.ndarray | None, str]:
         """(clamped action, "") if acceptable, else (None, reason)."""
         try:
-            a = np.asarray(action, dtype=np.float64)
+            raw = np.asarray(action)
+            if raw.dtype.kind not in "iuf":  # complex, text, objects: never converted silently
+                return None, f"action is not numeric (real numbers needed, got {raw.dtype}): {action!r}"
+            a = raw.astype(np.float64)
         except (TypeError, ValueError):
             return None, f"action is not numeric: {action!r}"
         if a.shape != (ACTION_DIM,):

@@ -39,9 +39,11 @@ from hardware.errors import FrameDropped, HardwareError
 from hardware.robot import RealScara
 from hardware.safety import EStop
 from robot.episodes import Episode, episode_path, list_episodes, write_episode
+from robot.files import writable_dir
 from robot.interface import Observation, make_action
-from robot.rollout import Hook, MaxSteps, When, rollout
 from robot.model import DEFAULT_SPEC, ScaraSpec
+from robot.rollout import Hook, MaxSteps, When, rollout
+from robot.validate import positive_float, positive_int
 
 log = logging.getLogger(__name__)
 
@@ -240,25 +242,41 @@ def _main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m hardware.teleop", description=__doc__.split("\n")[0])
     p.add_argument("--config", required=True, help="hardware config JSON (with a leader bus)")
     p.add_argument("--out", required=True, help="episode folder (continues after existing episodes)")
-    p.add_argument("--episodes", type=int, default=1)
-    p.add_argument("--seconds", type=float, default=20.0, help="length of each episode")
-    p.add_argument("--state", type=int, default=-1, help="occlusion state of the scene (0-5), -1 if none")
+    p.add_argument("--episodes", type=positive_int, default=1)
+    p.add_argument("--seconds", type=positive_float, default=20.0, help="length of each episode")
+    p.add_argument("--state", type=int, default=-1, choices=range(-1, 6), metavar="{-1..5}",
+                   help="occlusion state of the scene (0-5), -1 if none")
     p.add_argument("--no-prompt", action="store_true", help="do not wait for Enter between episodes")
     p.add_argument("--virtual-time", action="store_true", help="simulated devices only: run without waiting")
     p.add_argument("--stop-file", default="", help="creating this file stops the session (e-stop hook)")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    cfg = HardwareConfig.load(args.config)
-    if args.virtual_time and not is_simulated(cfg):
-        p.error("--virtual-time needs a config whose buses and cameras are all simulated")
+    try:
+        cfg = HardwareConfig.load(args.config)
+        if args.virtual_time and not is_simulated(cfg):
+            raise ValueError("--virtual-time needs a config whose buses and cameras are all simulated")
+        if cfg.leader is None:
+            raise ValueError("the config has no leader bus: teleoperation needs a leader arm")
+        writable_dir(args.out, "--out folder")  # before the arm moves: no demonstration is lost at its end
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     estop = EStop(args.stop_file or None)
     estop.install_signal_handlers()
 
+    def prompt(text: str, on_eof: str | None = None) -> str:
+        try:
+            return input(text)
+        except EOFError:  # no terminal: stop before the next episode, but keep one just recorded
+            if on_eof is not None:
+                return on_eof
+            raise KeyboardInterrupt("no terminal input (stdin closed); pass --no-prompt to record unattended") from None
+
     def prepare(i: int) -> None:
-        input(f"Set up the scene for episode {i + 1}/{args.episodes}, hold the leader, press Enter. ")
+        prompt(f"Set up the scene for episode {i + 1}/{args.episodes}, hold the leader, press Enter. ")
 
     def label(i: int) -> str:
-        return input(f"Outcome of episode {i + 1} (success/failure, Enter to skip): ").strip()
+        return prompt(f"Outcome of episode {i + 1} (success/failure, Enter to skip): ", on_eof="").strip()
 
     t = time.perf_counter()
     try:

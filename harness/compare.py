@@ -14,6 +14,7 @@ from harness.report import write_reports
 from harness.results import ResultStore, TrialResult, check_or_write_config
 from harness.runner import TrialTask, run_tasks
 from robot.seeds import STRICT_JUDGE_BASE, episode_seed
+from robot.validate import check_fields
 
 log = logging.getLogger(__name__)
 
@@ -37,6 +38,7 @@ class CompareConfig:
     pictures: bool = True
 
     def __post_init__(self) -> None:
+        check_fields(self)
         if not self.states:
             raise ValueError("no states to run")
         if self.trials < 1:

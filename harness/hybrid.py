@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from robot.interface import Observation
+from robot.validate import check_fields
 
 log = logging.getLogger(__name__)
 
@@ -49,6 +50,7 @@ class HybridConfig:
     fallback: bool = True
 
     def __post_init__(self) -> None:
+        check_fields(self)
         if not (math.isfinite(self.threshold) and 0.0 <= self.threshold <= 1.0):
             raise ValueError(f"threshold must lie in [0, 1], got {self.threshold}")
         if min(self.w_hidden, self.w_neighbours, self.w_leaf, self.w_clutter) < 0:

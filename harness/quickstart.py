@@ -22,6 +22,7 @@ import subprocess
 import sys
 from dataclasses import dataclass
 from pathlib import Path
+from robot.validate import check_fields
 
 log = logging.getLogger(__name__)
 
@@ -40,6 +41,7 @@ class QuickstartConfig:
     out: str = "results/quickstart"
 
     def __post_init__(self) -> None:
+        check_fields(self)
         if self.demos < 5 or self.train_steps < 1 or self.trials < 1:
             raise ValueError("need demos >= 5, train_steps >= 1 and trials >= 1")
 

@@ -19,17 +19,13 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from robot.model import ACTION_DIM, DEFAULT_SPEC, JOINT_DIM, ScaraSpec
+from robot.validate import finite_number, real_array
 
 log = logging.getLogger(__name__)
 
 
 def _as_matrix(name: str, value: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
-    arr = np.asarray(value, dtype=np.float64)
-    if arr.shape != shape:
-        raise ValueError(f"{name} must have shape {shape}, got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite")
-    return arr
+    return real_array(name, value, shape)
 
 
 @dataclass(frozen=True, eq=False)
@@ -101,14 +97,11 @@ def make_action(joints: np.ndarray, gripper: float) -> np.ndarray:
 def validate_action(action: Any, spec: ScaraSpec = DEFAULT_SPEC) -> np.ndarray:
     """Check an action's shape and finiteness, then clamp it to the joint and gripper limits.
 
-    Raises ``ValueError`` on a wrong shape or a NaN/inf entry; returns the clamped copy,
-    which is the action a back-end applies and reports back from :meth:`Robot.act`.
+    Raises ``ValueError`` on a wrong shape, a NaN/inf entry or a non-real value (complex, text);
+    returns the clamped copy, which is the action a back-end applies and reports back from
+    :meth:`Robot.act`.
     """
-    arr = np.asarray(action, dtype=np.float64)
-    if arr.shape != (ACTION_DIM,):
-        raise ValueError(f"action must have shape ({ACTION_DIM},), got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"action must be finite, got {arr.tolist()}")
+    arr = real_array("action", action, (ACTION_DIM,))
     return np.clip(arr, spec.action_lower, spec.action_upper)
 
 
@@ -122,8 +115,7 @@ class Robot(abc.ABC):
 
     def __init__(self, spec: ScaraSpec = DEFAULT_SPEC, control_hz: float = 30.0,
                  camera_names: tuple[str, ...] = ()) -> None:
-        if control_hz <= 0:
-            raise ValueError(f"control_hz must be positive, got {control_hz}")
+        finite_number("control_hz", control_hz, positive=True)
         for name in camera_names:
             spec.camera(name)  # raises on an unknown camera
         self.spec = spec

@@ -22,6 +22,7 @@ from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wai
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+from robot.validate import check_fields
 
 log = logging.getLogger(__name__)
 
@@ -50,6 +51,7 @@ class CollectConfig:
     follow_through_s: float = 0.5
 
     def __post_init__(self) -> None:
+        check_fields(self)
         if not self.states:
             raise ValueError("no states to collect")
         if self.episodes < 1:

@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from robot.model import CAMERA_NAMES
+from robot.validate import check_fields
 
 
 @dataclass(frozen=True)
@@ -50,6 +51,7 @@ class SimConfig:
     drop_grace_s: float = 1.0  # the old judge only (legacy verdicts): unheld this long counted as dropped
 
     def __post_init__(self) -> None:
+        check_fields(self)
         for name in ("control_hz", "physics_hz", "timeout_s", "detach_force_n", "bruise_force_n",
                      "drop_grace_s", "multi_pick_window_s", "retention_s"):
             v = getattr(self, name)

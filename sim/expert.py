@@ -34,6 +34,7 @@ import numpy as np
 from robot.interface import Observation, make_action
 from robot.kinematics import ScaraKinematics, wrap_angle
 from robot.model import ScaraSpec
+from robot.validate import check_fields
 
 log = logging.getLogger(__name__)
 
@@ -72,6 +73,7 @@ class ExpertConfig:
     miss_dwell: tuple[float, float] = (0.2, 0.6)  # still, jaws shut on air, before the recovery starts
 
     def __post_init__(self) -> None:
+        check_fields(self)
         if self.heading_samples < 1 or self.clearance <= 0:
             raise ValueError("heading_samples must be >= 1 and clearance positive")
         if not 0.0 <= self.miss_probability <= 1.0:

@@ -30,6 +30,7 @@ import numpy as np
 from robot.episodes import list_episodes, write_episode
 from robot.interface import make_action
 from robot.kinematics import ScaraKinematics, wrap_angle
+from robot.validate import check_fields
 
 log = logging.getLogger(__name__)
 
@@ -46,6 +47,7 @@ class TeleopConfig:
     gripper_open: float = 0.026  # opening (m) when "open"
 
     def __post_init__(self) -> None:
+        check_fields(self)
         if self.linear_speed <= 0 or self.yaw_speed <= 0 or self.gripper_open <= 0:
             raise ValueError("speeds and opening must be positive")
 

@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from robot.model import DEFAULT_SPEC, FINGER_JOINT_NAMES, JOINT_DIM, URDF_PATH, ScaraSpec
+from robot.validate import check_fields
 
 log = logging.getLogger(__name__)
 
@@ -64,6 +65,7 @@ class CollisionConfig:
     self_collision: bool = True
 
     def __post_init__(self) -> None:
+        check_fields(self)
         if not -0.02 <= self.margin <= 0.05:  # negative: tolerated penetration (compliant fruit)
             raise ValueError(f"margin must lie in [-0.02, 0.05] m, got {self.margin}")
         if self.voxel_size <= 0:

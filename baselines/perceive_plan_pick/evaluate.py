@@ -25,6 +25,7 @@ from typing import Any
 
 from robot.seeds import episode_seed
 from robot.stats import summarize_by_state
+from robot.validate import check_fields
 
 log = logging.getLogger(__name__)
 
@@ -41,6 +42,7 @@ class EvalConfig:
     timeout_s: float = 20.0  # the sim's default; compare.py --timeout T gives the same episodes with T here
 
     def __post_init__(self) -> None:
+        check_fields(self)
         if self.trials < 1:
             raise ValueError("trials must be >= 1")
         if not (self.timeout_s > 0 and self.timeout_s < float("inf")):

@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from robot.interface import CameraFrame
+from robot.validate import check_fields
 
 log = logging.getLogger(__name__)
 
@@ -76,6 +77,7 @@ class PerceptionConfig:
     watershed_min_distance_px: float = 2.5
 
     def __post_init__(self) -> None:
+        check_fields(self)
         if not 0 < self.min_range < self.max_range:
             raise ValueError("need 0 < min_range < max_range")
         lo, hi = self.berry_radius_range

@@ -18,6 +18,7 @@ import numpy as np
 
 from robot.kinematics import ScaraKinematics, wrap_angle
 from robot.model import JOINT_DIM
+from robot.validate import check_fields
 
 log = logging.getLogger(__name__)
 
@@ -60,6 +61,7 @@ class PlannerConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
+        check_fields(self)
         if self.planner not in PLANNER_NAMES:
             raise ValueError(f"unknown planner {self.planner!r}; known: {PLANNER_NAMES}")
         for name in ("time_limit_s", "resolution", "velocity_scale", "accel_scale"):

@@ -53,6 +53,7 @@ from baselines.perceive_plan_pick.planner import (
 from robot.interface import Observation, make_action
 from robot.kinematics import ScaraKinematics, wrap_angle
 from robot.model import DEFAULT_SPEC, WRIST_UP, ScaraSpec
+from robot.validate import check_fields
 
 log = logging.getLogger(__name__)
 
@@ -109,6 +110,7 @@ class PickConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
+        check_fields(self)
         for name in ("control_hz", "pregrasp_distance", "approach_speed", "close_time", "pull_time",
                      "retreat_time", "target_region_radius", "settle_timeout"):
             if not getattr(self, name) > 0:

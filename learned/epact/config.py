@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from robot.model import CAMERA_NAMES
+from robot.validate import check_fields
 
 VARIANTS: tuple[str, ...] = ("act", "epact-l", "epact-ee")
 BACKBONES: tuple[str, ...] = ("resnet18", "resnet18-l3", "resnet18-l2")
@@ -88,6 +89,7 @@ class ModelConfig:
     end_pose_frame: str = "base"               # EPACT end-pose head: base (absolute, the paper) | tool (see below)
 
     def __post_init__(self) -> None:
+        check_fields(self)
         if self.variant not in VARIANTS:
             raise ValueError(f"unknown variant {self.variant!r}; choose from {list(VARIANTS)}")
         object.__setattr__(self, "cameras", parse_cameras(self.cameras))
@@ -163,6 +165,7 @@ class TrainConfig:
     ema_decay: float = 0.0                # > 0: checkpoints serve an exponential moving average of the weights
 
     def __post_init__(self) -> None:
+        check_fields(self)
         for name in ("steps", "batch_size", "val_every", "val_batches", "ckpt_every"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")

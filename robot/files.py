@@ -1,0 +1,63 @@
+"""Files every command reads and writes: output locations checked before work, JSON read with its name.
+
+* :func:`writable_dir` / :func:`writable_file` create an output folder (or a file's folder) and
+  test-write it at once, so a read-only or impossible ``--out`` is refused before an evaluation,
+  a deployment or a calibration runs, not after it.
+* :func:`read_json_object` reads a JSON file that must hold an object; a broken file, or a list
+  where an object belongs, is a ``ValueError`` that names the file.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+
+def writable_dir(path: Path | str, what: str = "output folder") -> Path:
+    """Create ``path`` (with parents) and check a file can be written in it; ``ValueError`` if not."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise ValueError(f"{what} {p} exists and is not a folder")
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+        probe = p / f".write-test-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise ValueError(f"cannot write the {what} {p}: {exc.strerror or exc}") from None
+    return p
+
+
+def writable_file(path: Path | str, what: str = "output file") -> Path:
+    """Check ``path`` can be written (its folder is created and test-written; an existing file must
+    be writable and not a folder) without touching its content; ``ValueError`` if not."""
+    p = Path(path)
+    if p.is_dir():
+        raise ValueError(f"{what} {p} is a folder")
+    writable_dir(p.parent if str(p.parent) else Path("."), f"folder of the {what}")
+    if p.exists():
+        try:
+            with open(p, "ab"):
+                pass
+        except OSError as exc:
+            raise ValueError(f"cannot write the {what} {p}: {exc.strerror or exc}") from None
+    return p
+
+
+def read_json_object(path: Path | str, what: str = "file") -> dict[str, Any]:
+    """The JSON object in ``path``; ``ValueError`` naming the file if it is unreadable, not JSON or
+    not an object."""
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except OSError as exc:
+        raise ValueError(f"cannot read the {what} {p}: {exc.strerror or exc}") from None
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{p}: not valid JSON ({exc})") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{p}: expected a JSON object, found a {type(data).__name__}")
+    return data

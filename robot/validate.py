@@ -1,0 +1,196 @@
+"""Input checks shared by every layer: config fields, command-line numbers, real arrays.
+
+Every input is refused before work starts, with one line naming what is wrong:
+
+* :func:`check_fields` checks each field of a (frozen) dataclass config against its declared
+  type: ``int`` fields hold integers (not ``True``, not ``1.5``), ``float`` fields finite real
+  numbers (never NaN, inf or complex), ``bool`` fields booleans, ``str`` fields text, tuples
+  element by element. Config classes call it first in ``__post_init__``, then check ranges, so
+  a range check (``v <= 0``) never sees a NaN that would slip through it.
+* argparse types (:func:`positive_int`, :func:`positive_float`, :func:`image_size`, ...) refuse
+  ``nan``, ``inf``, negative counts and malformed sizes on the command line.
+* :func:`real_array` turns a value into a finite real float64 array or refuses it (a complex
+  number would otherwise lose its imaginary part silently).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import numbers
+import re
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+IMAGE_SIDE = (8, 4096)  # the smallest and largest camera image side accepted anywhere
+
+
+def _kind_of(annotation: Any) -> tuple[str, bool]:
+    """(the declared type without ``None``, whether ``None`` is allowed) of a dataclass field."""
+    text = annotation if isinstance(annotation, str) else getattr(annotation, "__name__", str(annotation))
+    text = text.replace(" ", "")
+    optional = False
+    m = re.fullmatch(r"(?:typing\.)?Optional\[(.*)\]", text)
+    if m:
+        text, optional = m.group(1), True
+    parts = [p for p in _split_top(text, "|")]
+    if "None" in parts:
+        optional = True
+        parts = [p for p in parts if p != "None"]
+    return ("|".join(parts), optional)
+
+
+def _split_top(text: str, sep: str) -> list[str]:
+    """Split ``text`` at ``sep`` outside brackets."""
+    out, depth, cur = [], 0, ""
+    for ch in text:
+        depth += ch == "["
+        depth -= ch == "]"
+        if ch == sep and depth == 0:
+            out.append(cur)
+            cur = ""
+        else:
+            cur += ch
+    out.append(cur)
+    return out
+
+
+def _problem(kind: str, value: Any) -> str | None:
+    """Why ``value`` is not of ``kind`` (None when it is, or when the kind is not checked here)."""
+    if kind == "int":
+        if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
+            return "must be an integer"
+        return None
+    if kind == "float":
+        if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+            return "must be a real number"
+        if not math.isfinite(float(value)):
+            return "must be finite"
+        return None
+    if kind == "bool":
+        return None if isinstance(value, (bool, np.bool_)) else "must be true or false"
+    if kind == "str":
+        return None if isinstance(value, str) else "must be text"
+    m = re.fullmatch(r"tuple\[(.*)\]", kind)
+    if m:
+        if not isinstance(value, (tuple, list)):
+            return "must be a list"
+        items = _split_top(m.group(1), ",")
+        if len(items) == 2 and items[1] == "...":
+            items = [items[0]] * len(value)
+        elif len(items) != len(value):
+            return f"must have {len(items)} entries"
+        for i, (k, v) in enumerate(zip(items, value)):
+            why = _problem(k, v)
+            if why is not None:
+                return f"entry {i} {why} (got {v!r})"
+    return None
+
+
+def check_fields(obj: Any, where: str | None = None) -> None:
+    """Raise ``ValueError`` unless every field of dataclass ``obj`` holds a value of its declared type.
+
+    Checked kinds: ``int``, ``float`` (finite, real), ``bool``, ``str`` and tuples of them, each
+    optionally ``| None``; other annotations are left to the class's own checks. The message
+    names the field: ``TrainConfig.lr must be finite, got nan``.
+    """
+    prefix = where if where is not None else type(obj).__name__
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        kind, optional = _kind_of(f.type)
+        if value is None:
+            if not optional and kind in ("int", "float", "bool"):
+                raise ValueError(f"{prefix}.{f.name} must be given, got None")
+            continue
+        why = _problem(kind, value)
+        if why is not None:
+            raise ValueError(f"{prefix}.{f.name} {why}, got {value!r}")
+
+
+def require(condition: bool, message: str) -> None:
+    """``ValueError(message)`` unless ``condition``."""
+    if not condition:
+        raise ValueError(message)
+
+
+def real_array(name: str, value: Any, shape: tuple[int, ...] | None = None) -> np.ndarray:
+    """``value`` as a finite real float64 array (of ``shape`` if given), or ``ValueError``.
+
+    Complex, boolean, text and object values are refused rather than converted.
+    """
+    try:
+        raw = np.asarray(value)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} is not numeric ({exc})") from None
+    if raw.dtype.kind not in "iuf":
+        what = "complex" if raw.dtype.kind == "c" else f"{raw.dtype} values"
+        raise ValueError(f"{name} must hold real numbers, got {what}: {value!r}")
+    arr = raw.astype(np.float64)
+    if shape is not None and arr.shape != shape:
+        raise ValueError(f"{name} must have shape {shape}, got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite, got {arr.tolist()}")
+    return arr
+
+
+def finite_number(name: str, value: Any, positive: bool = False, minimum: float | None = None) -> float:
+    """``value`` as a finite real float (``> 0`` with ``positive``; ``>= minimum``), or ``ValueError``."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real) or not math.isfinite(float(value)):
+        raise ValueError(f"{name} must be a finite real number, got {value!r}")
+    v = float(value)
+    if positive and v <= 0:
+        raise ValueError(f"{name} must be positive, got {value!r}")
+    if minimum is not None and v < minimum:
+        raise ValueError(f"{name} must be at least {minimum}, got {value!r}")
+    return v
+
+
+# ---- argparse types ---------------------------------------------------------------------------
+
+def _number_type(kind: type, what: str, ok: Callable[[float], bool]) -> Callable[[str], Any]:
+    def parse(text: str) -> Any:
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be {what}, got {text!r}") from None
+        if not (math.isfinite(value) and ok(value)):
+            raise argparse.ArgumentTypeError(f"must be {what}, got {text!r}")
+        return value
+
+    parse.__name__ = what
+    return parse
+
+
+positive_int = _number_type(int, "a positive integer", lambda v: v > 0)
+nonneg_int = _number_type(int, "an integer >= 0", lambda v: v >= 0)
+positive_float = _number_type(float, "a positive finite number", lambda v: v > 0)
+nonneg_float = _number_type(float, "a finite number >= 0", lambda v: v >= 0)
+finite_float = _number_type(float, "a finite number", lambda v: True)
+fraction = _number_type(float, "a number in [0, 1]", lambda v: 0 <= v <= 1)
+
+
+def parse_image_size(text: str) -> tuple[int, int]:
+    """``"128x96"`` -> ``(128, 96)``; ``ValueError`` unless both sides are integers in [8, 4096]."""
+    parts = str(text).lower().split("x")
+    try:
+        w, h = (int(p) for p in parts)
+    except ValueError:
+        raise ValueError(f"image size must look like 128x96 (WxH), got {text!r}") from None
+    lo, hi = IMAGE_SIDE
+    if not (lo <= w <= hi and lo <= h <= hi):
+        raise ValueError(f"image size sides must lie in [{lo}, {hi}], got {text!r}")
+    return w, h
+
+
+def image_size(text: str) -> tuple[int, int]:
+    """argparse type of ``--image-size WxH`` (see :func:`parse_image_size`)."""
+    try:
+        return parse_image_size(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+image_size.__name__ = "WxH"
