@@ -23,6 +23,10 @@ process). The command line::
     python -m learned.epact.dataset info DIR
     python -m learned.epact.dataset split DIR [--val 6] [--seed 0]
     python -m learned.epact.dataset export DIR --episode I --out sheet.png|video.mp4
+    python -m learned.epact.dataset export-lerobot DIR --out LEROBOT_DIR     (LeRobotDataset v3)
+    python -m learned.epact.dataset import SRC --out DIR [--camera-map top=wrist_up]   (ACT HDF5, LeRobot v3)
+
+The last two live in :mod:`learned.epact.lerobot_io` and :mod:`learned.epact.importer`.
 """
 
 from __future__ import annotations
@@ -432,6 +436,24 @@ def main(argv: list[str] | None = None) -> int:
     p_exp.add_argument("--episode", type=int, required=True)
     p_exp.add_argument("--out", required=True)
     p_exp.add_argument("--every", type=int, default=10, help="contact sheet: every N-th frame")
+    p_lr = sub.add_parser("export-lerobot", help="the episodes as a LeRobotDataset v3 folder (parquet, H.264 mp4)")
+    p_lr.add_argument("dir", help="episode folder (or folders joined by commas)")
+    p_lr.add_argument("--out", required=True, help="the dataset folder to write")
+    p_lr.add_argument("--task", default=None, help="the task string of every episode")
+    p_lr.add_argument("--cameras", default=None, help="comma-separated cameras (default: all)")
+    p_lr.add_argument("--fps", type=float, default=None, help="frame rate (default: the episodes' control rate)")
+    p_lr.add_argument("--dtype", choices=("float32", "float64"), default="float32",
+                      help="vector dtype (float64 keeps values bit-exact)")
+    p_lr.add_argument("--crf", type=int, default=18, help="H.264 quality: 0 lossless .. 51 (default 18)")
+    p_lr.add_argument("--overwrite", action="store_true", help="replace a non-empty --out")
+    p_im = sub.add_parser("import", help="ACT / act-plus-plus HDF5 or LeRobot v3 episodes into our episode format")
+    p_im.add_argument("src", help="an .hdf5 file, a folder of them, or a LeRobot v3 dataset folder")
+    p_im.add_argument("--out", required=True, help="empty folder for episode_<i>.hdf5 files")
+    p_im.add_argument("--camera-map", default=None, help="SOURCE=OURS pairs, e.g. top=wrist_up,wrist=wrist_down")
+    p_im.add_argument("--fps", type=float, default=None, help="control rate of sources that record none")
+    p_im.add_argument("--gripper-scale", type=float, default=1.0,
+                      help="multiplies gripper values into metres (e.g. 0.04 for a source in [0, 1])")
+    p_im.add_argument("--tolerance", type=float, default=0.02, help="rad or m joints may lie outside the limits")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     try:
@@ -443,8 +465,25 @@ def main(argv: list[str] | None = None) -> int:
             train, val = split_episodes(len(index.records), args.val, args.seed)
             print(json.dumps({"train": [index.records[i].name for i in train],
                               "val": [index.records[i].name for i in val]}, indent=1))
+        elif args.cmd == "export-lerobot":
+            from learned.epact.lerobot_io import DEFAULT_TASK, LeRobotExportConfig, export_lerobot
+
+            cams = tuple(c.strip() for c in args.cameras.split(",") if c.strip()) if args.cameras else None
+            cfg = LeRobotExportConfig(task=args.task or DEFAULT_TASK, cameras=cams, fps=args.fps, dtype=args.dtype,
+                                      crf=args.crf)
+            print(json.dumps(export_lerobot(args.dir, args.out, cfg, overwrite=args.overwrite, progress=True),
+                             indent=1))
+        elif args.cmd == "import":
+            from learned.epact.importer import ImportConfig, import_episodes, parse_camera_map
+
+            cfg = ImportConfig(camera_map=parse_camera_map(args.camera_map), fps=args.fps,
+                               gripper_scale=args.gripper_scale, tolerance=args.tolerance)
+            print(json.dumps(import_episodes(args.src, args.out, cfg, progress=True), indent=1))
         else:
             print(export_episode(args.dir, args.episode, args.out, every=args.every))
+    except ImportError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
