@@ -42,7 +42,23 @@ def summarize(results: list[TrialResult], config: dict[str, Any]) -> dict[str, A
         grasp = _grasp_summary(by[method])
         if grasp:
             methods[method]["grasp"] = grasp
-    return {"config": config, "methods": methods, "paired": _paired_tests(by)}
+    summary = {"config": config, "methods": methods, "paired": _paired_tests(by)}
+    videos = _videos(by)
+    if videos:
+        summary["videos"] = videos
+    return summary
+
+
+def _videos(by: dict[str, list[TrialResult]]) -> dict[str, dict[str, list[dict[str, Any]]]]:
+    """Per method and state, the episodes' videos (paths relative to the run folder), by seed."""
+    out: dict[str, dict[str, list[dict[str, Any]]]] = {}
+    for method in sorted(by, key=_method_sort_key):
+        for r in sorted(by[method], key=lambda r: (r.state, r.seed)):
+            path = (r.details or {}).get("video")
+            if path:
+                out.setdefault(method, {}).setdefault(str(r.state), []).append(
+                    {"seed": r.seed, "outcome": r.outcome, "path": path})
+    return out
 
 
 def _paired_tests(by: dict[str, list[TrialResult]]) -> dict[str, Any]:
@@ -129,6 +145,8 @@ def report_markdown(summary: dict[str, Any]) -> str:
                          f"{cm(g['median_close_cm_failure'])} | {g['no_close']} |")
         lines.append("")
 
+    lines += _video_table(summary.get("videos") or {})
+
     ablation = defaultdict(dict)
     for name, m in methods.items():
         if "@" in name:
@@ -142,6 +160,22 @@ def report_markdown(summary: dict[str, Any]) -> str:
             lines.append(f"| {base} | " + " | ".join(_pct(row[c]) if c in row else "–" for c in cam_sets) + " |")
         lines.append("")
     return "\n".join(lines)
+
+
+def _video_table(videos: dict[str, Any]) -> list[str]:
+    """Links to the episode videos (``compare.py --videos``): one row per method and state."""
+    if not videos:
+        return []
+    from urllib.parse import quote
+
+    lines = ["## Episode videos", "", "Both wrist views; the predicted tool path drawn in (blue now, red future) "
+             "where the method predicts one. Links are relative to this report's folder.", "",
+             "| Method | State | episodes |", "|---|---|---|"]
+    for method, states in videos.items():
+        for state, entries in states.items():
+            links = ", ".join(f"[seed {e['seed']}: {e['outcome']}]({quote(e['path'])})" for e in entries)
+            lines.append(f"| {method} | {state} | {links} |")
+    return lines + [""]
 
 
 def _totals(m: dict[str, Any], key: str) -> int:

@@ -31,6 +31,7 @@ class TrialTask:
     sim_config: dict[str, Any]
     hybrid_config: dict[str, Any] | None = None
     picture_dir: str | None = None
+    video_dir: str | None = None  # write the episode as an H.264 mp4 here (harness.videos)
 
 
 def _policy_info(policy: Any) -> dict[str, Any]:
@@ -68,8 +69,9 @@ def _run_trial(task: TrialTask, t_wall: float) -> TrialResult:
         world.reset(seed=task.seed, state=task.state)  # the policy may need the world's spec and rate
         policy = build_policy(task.method, world, seed=task.seed, hybrid_config=hybrid_config)
         recorder = _PictureRecorder(task, policy) if task.picture_dir else None
-        record, _ = run_judged_episode(world, policy, task.state, task.seed, hooks=[recorder] if recorder else (),
-                                       reset=False)
+        video = _video_recorder(task, policy, world.control_hz) if task.video_dir else None
+        hooks = [h for h in (recorder, video) if h is not None]
+        record, _ = run_judged_episode(world, policy, task.state, task.seed, hooks=hooks, reset=False)
     info = _policy_info(policy)
     timings = {k: float(v) for k, v in (info.get("timings") or {}).items()}
     timings["policy_per_step_ms"] = record["policy_ms_per_step"]
@@ -77,10 +79,25 @@ def _run_trial(task: TrialTask, t_wall: float) -> TrialResult:
     details = {k: record[k] for k in ("outcome", "steps", "stop", "gave_up", "reason", "policy_reason", "grasp")}
     if recorder is not None:
         details["pictures"] = recorder.save()
+    if video is not None:
+        details["video"] = video.result()
     return TrialResult(method=task.method.name, state=task.state, seed=task.seed, trial=task.trial,
                        outcome=record["category"], cycle_time_s=record["cycle_time_s"],
                        wall_time_s=time.perf_counter() - t_wall, timings=timings,
                        dispatch=info.get("dispatch"), details=details)
+
+
+def _video_recorder(task: TrialTask, policy: Any, fps: float) -> Any:
+    """The episode's video hook, or None (with a warning) where PyAV is missing."""
+    from harness.videos import VideoRecorder, video_name
+
+    folder = Path(task.video_dir or ".")
+    try:
+        return VideoRecorder(folder / video_name(task.method.name, task.state, task.seed), policy, fps,
+                             relative_to=folder.parent)
+    except ImportError as exc:
+        log.warning("no video for %s state %d seed %d: %s", task.method.name, task.state, task.seed, exc)
+        return None
 
 
 class _PictureRecorder(Hook):
