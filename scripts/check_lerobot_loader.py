@@ -46,6 +46,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("export")
     ap.add_argument("source")
     ap.add_argument("--backend", default=None, help="LeRobot's video backend (default: its own choice)")
+    ap.add_argument("--every", type=int, default=1, help="check every N-th frame (1: all)")
     args = ap.parse_args(argv)
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
@@ -60,7 +61,8 @@ def main(argv: list[str] | None = None) -> int:
         failures.append(f"{ds.num_frames} frames, the source has {sum(len(s['action']) for s in sources)}")
     state_err = action_err = 0.0
     frame_mae: list[float] = []
-    for i in range(len(ds)):
+    checked = range(0, len(ds), max(1, args.every))
+    for i in checked:
         item = ds[i]
         e, t = int(item["episode_index"]), int(item["frame_index"])
         src = sources[e]
@@ -84,7 +86,8 @@ def main(argv: list[str] | None = None) -> int:
                                              "pyarrow", "pandas") if _installed(p)}
     print(json.dumps({"ok": not failures, "failures": failures, "versions": versions,
                       "python": sys.version.split()[0], "video_backend": ds.video_backend,
-                      "episodes": ds.num_episodes, "frames": ds.num_frames, "cameras": cams,
+                      "episodes": ds.num_episodes, "frames": ds.num_frames, "frames_checked": len(checked),
+                      "cameras": cams,
                       "max_state_diff": state_err, "max_action_diff": action_err,
                       "frame_mean_abs_error": round(float(np.mean(frame_mae)), 3),
                       "frame_mean_abs_error_worst": round(float(np.max(frame_mae)), 3),

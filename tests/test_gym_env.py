@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import warnings
 
+import gymnasium
 import numpy as np
 import pytest
 
-gymnasium = pytest.importorskip("gymnasium")
-
-from sim.gym import ENV_ID, StrawberryPickEnv  # noqa: E402  (registers the id)
+from sim.gym import ENV_ID, StrawberryPickEnv  # registers the id
 
 SIZE = (32, 24)
 
@@ -54,10 +53,12 @@ def test_reset_gives_the_worlds_episode():
         obs, _ = env.reset(seed=11)
         with StrawberryWorld(env.unwrapped.world.config) as world:
             ref = world.reset(seed=11, state=3)
+            frames = {cam: ref.images[cam].rgb for cam in ref.images}  # read while the world is open
         np.testing.assert_array_equal(obs["qpos"], ref.qpos)
         np.testing.assert_array_equal(obs["qvel"], ref.qvel)
-        for cam, frame in ref.images.items():
-            np.testing.assert_array_equal(obs["images"][cam], frame.rgb)
+        assert set(frames) == set(obs["images"])
+        for cam, rgb in frames.items():
+            np.testing.assert_array_equal(obs["images"][cam], rgb)
         obs2, _ = env.reset(options={"state": 3}, seed=11)
         np.testing.assert_array_equal(obs2["images"]["wrist_up"], obs["images"]["wrist_up"])
         with pytest.raises(ValueError, match="unknown state"):
