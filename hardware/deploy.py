@@ -42,8 +42,8 @@ from hardware.config import HardwareConfig, SafetyConfig
 from hardware.errors import FrameDropped, HardwareError
 from hardware.robot import RealScara
 from hardware.safety import ActionGuard, EStop, FaultCounter
-from robot.interface import Observation, Policy, make_action
 from robot.files import writable_dir
+from robot.interface import Observation, Policy, make_action
 from robot.rollout import Hook, MaxSteps, SkipStep, When, rollout
 from robot.validate import positive_float
 

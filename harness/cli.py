@@ -12,15 +12,9 @@ import dataclasses
 import logging
 import sys
 
+from robot.validate import fraction, image_size, positive_float, positive_int
 
-def _parse_size(text: str) -> tuple[int, int]:
-    try:
-        w, h = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"image size must look like 128x96, got {text!r}") from None
-    if w <= 0 or h <= 0:
-        raise argparse.ArgumentTypeError("image size must be positive")
-    return w, h
+DEFAULT_CHECKPOINTS = "checkpoints"
 
 
 def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
@@ -28,16 +22,17 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--states", default="all", help="'all', a list '0,2,5' or a range '1-5'")
     p.add_argument("--methods", default=None,
                    help="comma-separated subset of scripted,classical,act,epact-l,epact-ee,hybrid (default: all available)")
-    p.add_argument("--trials", type=int, default=10, help="trials per method and state (default 10, as in the paper)")
+    p.add_argument("--trials", type=positive_int, default=10, help="trials per method and state (default 10, as in the paper)")
     p.add_argument("--seed", type=int, default=100_000, help="base seed of the (state, seed) list")
     p.add_argument("--cameras", choices=("wrist_up", "wrist_down", "both"), default=None,
                    help="only learned checkpoints trained on this camera set (default: every checkpoint)")
-    p.add_argument("--checkpoints", default="checkpoints", help="folder searched for learned checkpoints")
-    p.add_argument("--workers", type=int, default=2, help="parallel worker processes")
+    p.add_argument("--checkpoints", default=None,
+                   help="folder searched for learned checkpoints; it must exist (default: checkpoints/ if it does)")
+    p.add_argument("--workers", type=positive_int, default=2, help="parallel worker processes")
     p.add_argument("--out", default="results/compare", help="output folder (resumed if it exists)")
-    p.add_argument("--image-size", type=_parse_size, default=None, help="camera resolution WxH (default: the sim's)")
-    p.add_argument("--timeout", type=float, default=None, help="episode timeout in sim seconds (default: the sim's 20 s)")
-    p.add_argument("--hybrid-threshold", type=float, default=None, help="occlusion score above which hybrid uses EPACT")
+    p.add_argument("--image-size", type=image_size, default=None, help="camera resolution WxH (default: the sim's)")
+    p.add_argument("--timeout", type=positive_float, default=None, help="episode timeout in sim seconds (default: the sim's 20 s)")
+    p.add_argument("--hybrid-threshold", type=fraction, default=None, help="occlusion score above which hybrid uses EPACT")
     p.add_argument("--no-pictures", action="store_true", help="skip the predicted-trajectory pictures")
     p.add_argument("--videos", action="store_true",
                    help="save every episode as an H.264 mp4 of both wrist views with the predicted path "
@@ -71,8 +66,16 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> int:
             extra["videos"] = True
         states = tuple(parse_states(args.states))
         methods = tuple(m.strip() for m in args.methods.split(",") if m.strip()) if args.methods else None
+        checkpoints = args.checkpoints
+        if checkpoints is None:  # the default folder may be absent: then no learned methods, said aloud
+            from pathlib import Path
+
+            checkpoints = DEFAULT_CHECKPOINTS if Path(DEFAULT_CHECKPOINTS).is_dir() else None
+            if checkpoints is None and not methods:
+                print(f"note: no {DEFAULT_CHECKPOINTS}/ folder: the learned methods and hybrid are left out "
+                      "(pass --checkpoints DIR)", file=sys.stderr)
         cfg = CompareConfig(states=states, methods=methods, trials=args.trials, seed=args.seed,
-                            cameras=args.cameras, checkpoints=args.checkpoints, workers=args.workers,
+                            cameras=args.cameras, checkpoints=checkpoints, workers=args.workers,
                             out=args.out, image_width=args.image_size[0] if args.image_size else None,
                             image_height=args.image_size[1] if args.image_size else None,
                             timeout_s=args.timeout, hybrid_threshold=args.hybrid_threshold,
@@ -84,6 +87,13 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> int:
     print(f"report: {paths['report']}")
     print(f"summary: {paths['summary']}")
     print((paths["report"]).read_text())
+    from harness.compare import remaining_errors
+
+    errors = remaining_errors(paths)
+    if errors:
+        print(f"error: {len(errors)} trial(s) ended in an infrastructure error (left out of the rates, listed in "
+              f"{paths['report']}); rerun the same command to retry them", file=sys.stderr)
+        return 1
     return 0
 
 

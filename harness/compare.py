@@ -9,7 +9,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from harness.methods import MethodSpec, find_checkpoints, resolve_methods
+from harness.methods import LEARNED_VARIANTS, MethodSpec, resolve_methods, scan_checkpoints
+from harness.preflight import check_methods
 from harness.report import write_reports
 from harness.results import ResultStore, TrialResult, check_or_write_config
 from harness.runner import TrialTask, run_tasks
@@ -28,7 +29,7 @@ class CompareConfig:
     trials: int = 10
     seed: int = STRICT_JUDGE_BASE  # reported seeds of this round (robot.seeds); development uses others
     cameras: str | None = None  # wrist_up | wrist_down | both | None (every checkpoint)
-    checkpoints: str | None = "checkpoints"
+    checkpoints: str | None = None  # folder of training folders (must exist); None: no learned methods
     workers: int = 2
     out: str = "results/compare"
     image_width: int | None = None  # None: the simulator's default
@@ -83,17 +84,27 @@ def _fingerprint(path: str | None) -> str | None:
 
 
 def plan_comparison(cfg: CompareConfig) -> tuple[list[MethodSpec], list[TrialTask], dict[str, Any]]:
-    """Resolve methods and build the task list; raises ``ValueError`` on bad input before running."""
+    """Resolve methods and build the task list; raises ``ValueError`` on bad input before running.
+
+    Before any episode: a ``checkpoints`` folder that does not exist is an error, every folder
+    under it that is no usable method is named (``identity["skipped"]``, logged as a warning), and
+    every method is checked against the run's world (:func:`harness.preflight.check_methods`:
+    frame size, cameras, control rate, a loadable checkpoint).
+    """
     from sim.states import STATES
 
     for s in cfg.states:
         if s not in STATES:
             raise ValueError(f"unknown state {s}; states are {sorted(STATES)}")
-    checkpoints = find_checkpoints(Path(cfg.checkpoints)) if cfg.checkpoints else []
-    methods = resolve_methods(list(cfg.methods) if cfg.methods else None, checkpoints, cfg.cameras)
+    checkpoints, skipped = scan_checkpoints(Path(cfg.checkpoints)) if cfg.checkpoints else ([], [])
+    methods = resolve_methods(list(cfg.methods) if cfg.methods else None, checkpoints, cfg.cameras, skipped)
     if not methods:
         raise ValueError("no method to run")
+    if not cfg.methods and not any(m.kind == "learned" for m in methods):
+        log.warning("no learned method in this comparison: %s", (f"no usable checkpoint under {cfg.checkpoints}"
+                    if cfg.checkpoints else "no checkpoints folder given") + f" (methods: {list(LEARNED_VARIANTS)})")
     sim_config = _sim_config(cfg)
+    check_methods(methods, sim_config)
     needs_hybrid = any(m.kind == "hybrid" for m in methods)
     hybrid = _hybrid_config(cfg) if needs_hybrid else None
     out = Path(cfg.out)
@@ -107,14 +118,20 @@ def plan_comparison(cfg: CompareConfig) -> tuple[list[MethodSpec], list[TrialTas
                 tasks.append(TrialTask(m, s, episode_seed(cfg.seed, s, i), i, sim_config, hybrid, pic))
     identity = {"fixed": {"seed": cfg.seed, "sim": sim_config},
                 "extendable": {m.name: {"checkpoint": m.checkpoint, "fingerprint": _fingerprint(m.checkpoint),
-                                        "hybrid": hybrid if m.kind == "hybrid" else None} for m in methods}}
+                                        "hybrid": hybrid if m.kind == "hybrid" else None} for m in methods},
+                "skipped": [s.to_dict() for s in skipped]}
     return methods, tasks, identity
 
 
 def run_comparison(cfg: CompareConfig, progress: bool = True) -> dict[str, Path]:
-    """Run (or resume) the comparison and write the reports; returns the report paths."""
+    """Run (or resume) the comparison and write the reports; returns the report paths.
+
+    Trials that ended in an infrastructure error (an exception, a dead worker) are retried by a
+    rerun; those still left are listed in ``summary.json``'s ``errors`` (:func:`remaining_errors`)."""
+    from robot.files import writable_dir
+
     methods, tasks, identity = plan_comparison(cfg)
-    out = Path(cfg.out)
+    out = writable_dir(cfg.out, "--out folder")
     full = {**dataclasses.asdict(cfg), "resolved_methods": [m.to_dict() for m in methods]}
     method_entries = check_or_write_config(out, identity["fixed"], identity["extendable"], full)
     store = ResultStore(out)
@@ -124,8 +141,16 @@ def run_comparison(cfg: CompareConfig, progress: bool = True) -> dict[str, Path]
     summary_cfg = {"states": list(cfg.states), "trials": cfg.trials, "seed": cfg.seed, "cameras": cfg.cameras,
                    "methods": sorted({r.method for r in results}), "run_methods": [m.name for m in methods],
                    "sim": identity["fixed"]["sim"],
-                   "hybrid": next((e["hybrid"] for e in method_entries.values() if e.get("hybrid")), None)}
+                   "hybrid": next((e["hybrid"] for e in method_entries.values() if e.get("hybrid")), None),
+                   "skipped_checkpoints": identity["skipped"]}
     return write_reports(results, summary_cfg, out)
+
+
+def remaining_errors(paths: dict[str, Path]) -> list[dict[str, Any]]:
+    """The trials of a written report that ended in an infrastructure error (rerun to retry them)."""
+    import json
+
+    return list(json.loads(Path(paths["summary"]).read_text()).get("errors") or [])
 
 
 def report_results(stored: list[TrialResult], tasks: list[TrialTask]) -> list[TrialResult]:

@@ -56,17 +56,31 @@ class CheckpointInfo:
     replicates: int = 1
 
 
+@dataclass(frozen=True)
+class SkippedCheckpoint:
+    """A folder under ``--checkpoints`` that is no method, and why."""
+
+    path: Path
+    reason: str
+
+    def to_dict(self) -> dict[str, str]:
+        return {"path": str(self.path), "reason": self.reason}
+
+
 def read_checkpoint_info(path: Path) -> CheckpointInfo:
     """Variant and cameras of a training output folder, from the run config saved beside it.
 
     A replicates folder (``train --replicates N``) is read from its members, which must all be
     complete and of one configuration. Raises ``ValueError`` when a folder holds no checkpoint
-    (best.pt or last.pt) or no readable run config, so a half-written folder is never taken
-    for a method.
+    (best.pt or last.pt), no readable run config, an unreadable checkpoint, or a checkpoint whose
+    own model config (variant, cameras, ...) differs from the folder's ``config.json`` (an
+    interrupted ``--no-resume`` restart of another variant): a folder is never taken for a method
+    its weights are not.
     """
-    from learned.epact.checkpoint import resolve_checkpoint
+    from learned.epact.checkpoint import BEST, LAST, load_checkpoint, resolve_checkpoint
     from learned.epact.config import RunConfig
     from learned.epact.replicates import replicate_members
+    from robot.files import read_json_object
 
     folder = Path(path)
     members = replicate_members(folder)
@@ -80,44 +94,69 @@ def read_checkpoint_info(path: Path) -> CheckpointInfo:
     cfg_path = folder / "config.json"
     if not cfg_path.is_file():
         raise ValueError(f"{folder} has no config.json")
-    run = RunConfig.from_dict(json.loads(cfg_path.read_text()))
+    try:
+        run = RunConfig.from_dict(read_json_object(cfg_path, "training config"))
+    except (KeyError, TypeError) as exc:
+        raise ValueError(f"{cfg_path}: not a training run config ({type(exc).__name__}: {exc})") from None
+    for name in (BEST, LAST):  # the file a policy loads (best.pt first) and the one training resumes
+        if not (folder / name).is_file():
+            continue
+        held = RunConfig.from_dict(load_checkpoint(folder / name)["run"]).model
+        if held != run.model:
+            diff = {k: v for k, v in held.to_dict().items() if run.model.to_dict().get(k) != v}
+            raise ValueError(f"{folder / name} holds a {held.variant} policy on cameras {list(held.cameras)}, but "
+                             f"{cfg_path.name} describes a {run.model.variant} policy on {list(run.model.cameras)} "
+                             f"(the checkpoint differs in {sorted(diff)}): retrain into a fresh folder")
     return CheckpointInfo(folder, run.model.variant, tuple(run.model.cameras), run.model.end_pose_frame)
 
 
-def find_checkpoints(root: Path | None) -> list[CheckpointInfo]:
+def scan_checkpoints(root: Path | str) -> tuple[list[CheckpointInfo], list[SkippedCheckpoint]]:
     """Every learned checkpoint under ``root`` (each training output folder counts once; the members
-    of a replicates folder count only as that folder)."""
+    of a replicates folder count only as that folder), and every folder that looked like one but is
+    not usable, with the reason (each also logged as a warning). ``ValueError`` if ``root`` does not
+    exist."""
     from learned.epact.replicates import REPLICATES_FILE
 
-    if root is None or not Path(root).exists():
-        return []
+    root = Path(root)
+    if not root.is_dir():
+        raise ValueError(f"checkpoints folder {root} does not exist" if not root.exists()
+                         else f"checkpoints path {root} is not a folder")
     found: list[CheckpointInfo] = []
-    ensembles = sorted(p.parent for p in Path(root).rglob(REPLICATES_FILE))
-    for folder in ensembles:
+    skipped: list[SkippedCheckpoint] = []
+
+    def read(folder: Path) -> None:
         try:
             found.append(read_checkpoint_info(folder))
-        except (ValueError, FileNotFoundError, KeyError, json.JSONDecodeError, ImportError) as exc:
-            log.warning("skipping replicates folder %s: %s", folder, exc)
-    for cfg in sorted(Path(root).rglob("config.json")):
-        if any(cfg.parent.is_relative_to(e) for e in ensembles):
-            continue
-        try:
-            info = read_checkpoint_info(cfg.parent)
-        except (ValueError, FileNotFoundError, KeyError, json.JSONDecodeError, ImportError) as exc:
-            log.debug("skipping %s: %s", cfg.parent, exc)
-            continue
-        found.append(info)
-    return found
+        except (ValueError, FileNotFoundError, KeyError, TypeError, json.JSONDecodeError, ImportError) as exc:
+            skipped.append(SkippedCheckpoint(folder, str(exc)))
+            log.warning("skipping checkpoint folder %s: %s", folder, exc)
+
+    ensembles = sorted(p.parent for p in root.rglob(REPLICATES_FILE))
+    for folder in ensembles:
+        read(folder)
+    for cfg in sorted(root.rglob("config.json")):
+        if not any(cfg.parent.is_relative_to(e) for e in ensembles):
+            read(cfg.parent)
+    return found, skipped
+
+
+def find_checkpoints(root: Path | None) -> list[CheckpointInfo]:
+    """The usable checkpoints of :func:`scan_checkpoints` (none for ``root`` None); the skipped
+    folders are logged as warnings. ``ValueError`` if ``root`` does not exist."""
+    if root is None:
+        return []
+    return scan_checkpoints(root)[0]
 
 
 def resolve_methods(requested: list[str] | None, checkpoints: list[CheckpointInfo],
-                    cameras: str | None) -> list[MethodSpec]:
+                    cameras: str | None, skipped: list[SkippedCheckpoint] | None = None) -> list[MethodSpec]:
     """The methods to run: requested ones (or all available), with their checkpoints.
 
     ``cameras`` (``wrist_up``, ``wrist_down``, ``both`` or None for any) filters learned
     checkpoints by their camera set. Raises ``ValueError`` for an unknown method or a
-    requested learned method with no matching checkpoint.
+    requested learned method with no matching checkpoint (naming the ``skipped`` folders).
     """
+    why_skipped = ("; skipped folders: " + "; ".join(f"{s.path}: {s.reason}" for s in skipped)) if skipped else ""
     names = list(ALL_METHODS) if not requested else requested
     for n in names:
         if n not in ALL_METHODS:
@@ -134,7 +173,7 @@ def resolve_methods(requested: list[str] | None, checkpoints: list[CheckpointInf
             matches = [c for c in usable if c.variant == n]
             if not matches and requested:
                 raise ValueError(f"method {n!r} needs a checkpoint (variant {n}"
-                                 + (f", cameras {cameras}" if cameras else "") + ") and none was found")
+                                 + (f", cameras {cameras}" if cameras else "") + ") and none was found" + why_skipped)
             seen: set[str] = set()
             for c in matches:
                 name = method_name(n, c.cameras, c.end_pose_frame, c.replicates)
@@ -153,7 +192,8 @@ def resolve_methods(requested: list[str] | None, checkpoints: list[CheckpointInf
                        or [c for c in usable if c.variant in LEARNED_VARIANTS])
             if not learned:
                 if requested:
-                    raise ValueError("method 'hybrid' needs a learned checkpoint (EPACT-EE preferred); none was found")
+                    raise ValueError("method 'hybrid' needs a learned checkpoint (EPACT-EE preferred); none was found"
+                                     + why_skipped)
                 continue
             c = learned[0]
             specs.append(MethodSpec("hybrid", "hybrid", str(c.path), c.variant, c.cameras))

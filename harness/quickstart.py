@@ -22,7 +22,8 @@ import subprocess
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from robot.validate import check_fields
+
+from robot.validate import check_fields, positive_int
 
 log = logging.getLogger(__name__)
 
@@ -77,14 +78,20 @@ def run_quickstart(cfg: QuickstartConfig) -> Path:
     paths = run_comparison(CompareConfig(states=(0, 1, 2, 3, 4, 5), trials=cfg.trials, checkpoints=cfg.checkpoints,
                                          workers=cfg.compare_workers, out=cfg.out,
                                          timeout_s=cfg.timeout_s))
+    from harness.compare import remaining_errors
+
+    errors = remaining_errors(paths)
+    if errors:
+        raise RuntimeError(f"{len(errors)} comparison trial(s) ended in an infrastructure error (see "
+                           f"{paths['report']}); rerun to retry them")
     return paths["report"]
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m harness.quickstart", description=__doc__.split("\n")[0])
-    p.add_argument("--demos", type=int, default=QuickstartConfig.demos)
-    p.add_argument("--train-steps", type=int, default=QuickstartConfig.train_steps)
-    p.add_argument("--trials", type=int, default=QuickstartConfig.trials)
+    p.add_argument("--demos", type=positive_int, default=QuickstartConfig.demos)
+    p.add_argument("--train-steps", type=positive_int, default=QuickstartConfig.train_steps)
+    p.add_argument("--trials", type=positive_int, default=QuickstartConfig.trials)
     p.add_argument("--root", default=".", help="folder under which data/, checkpoints/ and results/ go")
     args = p.parse_args(argv)
     root = Path(args.root)

@@ -9,7 +9,7 @@ from collections import Counter, defaultdict
 from pathlib import Path
 from typing import Any
 
-from harness.results import TrialResult
+from harness.results import ERROR, TrialResult
 from robot.stats import paired_comparison, summarize_by_state
 
 SUCCESS = "success"
@@ -32,17 +32,33 @@ def trial_record(r: TrialResult) -> dict[str, Any]:
 def summarize(results: list[TrialResult], config: dict[str, Any]) -> dict[str, Any]:
     """The summary.json structure: per method and state, trials, successes, rate, CI, failures
     (and the judge's reasons, collateral damage, the old judge's successes); per method the
-    average rate, grasp precision, and exact McNemar tests against every other method."""
+    average rate, grasp precision, and exact McNemar tests against every other method.
+
+    A trial that ended in an infrastructure error (outcome ``error``) is no picking failure: it
+    is left out of every rate and test, counted as ``errors`` beside them (per method and state)
+    and listed in the top-level ``errors`` (a rerun retries it)."""
+    errors = [r for r in results if r.outcome == ERROR]
     by: dict[str, list[TrialResult]] = defaultdict(list)
     for r in results:
-        by[r.method].append(r)
+        if r.outcome != ERROR:
+            by[r.method].append(r)
+    for r in errors:
+        by.setdefault(r.method, [])
     methods: dict[str, Any] = {}
     for method in sorted(by, key=_method_sort_key):
         methods[method] = summarize_by_state([trial_record(r) for r in by[method]])
+        crashed = Counter(str(r.state) for r in errors if r.method == method)
+        if crashed:
+            methods[method]["errors"] = sum(crashed.values())
+            for s, n in crashed.items():
+                if s in methods[method]["states"]:
+                    methods[method]["states"][s]["errors"] = n
         grasp = _grasp_summary(by[method])
         if grasp:
             methods[method]["grasp"] = grasp
-    summary = {"config": config, "methods": methods, "paired": _paired_tests(by)}
+    summary = {"config": config, "methods": methods, "paired": _paired_tests(by),
+               "errors": [{"method": r.method, "state": r.state, "seed": r.seed, "error": r.error or "crashed"}
+                          for r in sorted(errors, key=lambda r: (r.method, r.state, r.seed))]}
     videos = _videos(by)
     if videos:
         summary["videos"] = videos
@@ -102,6 +118,7 @@ def report_markdown(summary: dict[str, Any]) -> str:
     states = sorted({int(s) for m in methods.values() for s in m["states"]})
     cfg = summary.get("config", {})
     lines = ["# Clustered strawberry picking: comparison report", ""]
+    lines += _errors_section(summary.get("errors") or [], cfg.get("skipped_checkpoints") or [])
     if cfg:
         lines.append("Configuration: " + ", ".join(f"`{k}={v}`" for k, v in sorted(cfg.items())
                                                      if not isinstance(v, (dict, list))))
@@ -111,7 +128,7 @@ def report_markdown(summary: dict[str, Any]) -> str:
               "|---|" + "---|" * (len(states) + 1)]
     for name, m in methods.items():
         cells = [_cell(m["states"].get(str(s))) for s in states]
-        lines.append(f"| {name} | " + " | ".join(cells) + f" | {_pct(m['avg_rate'])} |")
+        lines.append(f"| {name} | " + " | ".join(cells) + f" | {_pct(m['avg_rate']) if m['states'] else '–'} |")
     lines += ["", "Cells: rate (successes/trials; 95% interval). Avg. is the mean of the per-state rates.", ""]
 
     lines += _judge_table(methods)
@@ -176,6 +193,25 @@ def _video_table(videos: dict[str, Any]) -> list[str]:
             links = ", ".join(f"[seed {e['seed']}: {e['outcome']}]({quote(e['path'])})" for e in entries)
             lines.append(f"| {method} | {state} | {links} |")
     return lines + [""]
+
+
+def _errors_section(errors: list[dict[str, Any]], skipped: list[dict[str, Any]]) -> list[str]:
+    """Trials that ended in an infrastructure error (kept out of every rate) and checkpoint folders
+    that are no method, when there are any."""
+    lines: list[str] = []
+    if errors:
+        lines += [(f"**{len(errors)} trial(s) ended in an infrastructure error**, not a picking failure: they are "
+                   "left out of every rate below. Rerun the same command to retry them."), "",
+                  "| Method | State | Seed | error |", "|---|---|---|---|"]
+        lines += [f"| {e['method']} | {e['state']} | {e['seed']} | {str(e['error']).replace('|', '/')[:160]} |"
+                  for e in errors[:50]]
+        if len(errors) > 50:
+            lines.append(f"| … | | | {len(errors) - 50} more in summary.json |")
+        lines.append("")
+    if skipped:
+        lines += ["Checkpoint folders skipped (no method): "
+                  + "; ".join(f"`{s['path']}`: {s['reason']}" for s in skipped), ""]
+    return lines
 
 
 def _totals(m: dict[str, Any], key: str) -> int:

@@ -1,6 +1,6 @@
 """Per-episode results on disk: an append-only ``results.jsonl`` with resumption.
 
-Each line is one finished trial. A run folder also holds ``config.json``; a rerun into the
+Each line is one finished trial (or one that crashed: outcome ``error``, retried on resume). A run folder also holds ``config.json``; a rerun into the
 same folder must agree with it on everything that changes what a trial means (simulator
 settings, seeds, cameras, checkpoints), while methods, states and trial counts may grow.
 """
@@ -13,8 +13,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable
 
+from robot.files import read_json_object
+
 RESULTS_FILE = "results.jsonl"
 CONFIG_FILE = "config.json"
+ERROR = "error"  # the outcome of a trial that crashed (an infrastructure error, not a picking failure)
 
 
 class ConfigMismatch(ValueError):
@@ -71,8 +74,10 @@ def check_or_write_config(out_dir: Path, fixed: dict[str, Any], extendable: dict
     path = out_dir / CONFIG_FILE
     merged = dict(extendable)
     if path.exists():
-        old = json.loads(path.read_text())
+        old = read_json_object(path, "comparison config")
         old_fixed, old_ext = old.get("fixed", {}), old.get("extendable", {})
+        if not isinstance(old_fixed, dict) or not isinstance(old_ext, dict):
+            raise ValueError(f"{path}: not a comparison config ('fixed' and 'extendable' must be objects)")
         diff = sorted(k for k in set(old_fixed) | set(fixed) if old_fixed.get(k) != fixed.get(k))
         diff += sorted(k for k in set(old_ext) & set(extendable) if old_ext[k] != extendable[k])
         if diff:
@@ -112,7 +117,9 @@ class ResultStore:
         return list(latest.values())
 
     def finished(self) -> set[TrialKey]:
-        return {r.key for r in self.load()}
+        """Trials with an outcome; one that ended in an infrastructure error is not finished (a rerun
+        retries it, and its new line replaces the error)."""
+        return {r.key for r in self.load() if r.outcome != ERROR}
 
     def append(self, result: TrialResult) -> None:
         line = json.dumps(result.to_dict(), sort_keys=True, default=float)

@@ -4,7 +4,9 @@ Episodes are balanced over the states. Each attempt (state, j) has its own seed,
 reproduces it; workers write attempts under ``.pending/`` and the main process moves each
 finished one to ``episode_{n}.hdf5`` (successes, numbered 0..N-1 as ACT's loaders expect) or
 ``failed/attempt_s{state}_{j}.hdf5``. Re-running skips finished attempts; an interrupted
-attempt leaves only a ``.pending`` file, removed on the next run.
+attempt leaves only a ``.pending`` file, removed on the next run. On resume every finished file
+is verified (its arrays, the last frame of each camera, its sidecar): a corrupt one is moved to
+``corrupt/`` (kept, never deleted) and its attempt is collected again, its number reused.
 """
 
 from __future__ import annotations
@@ -22,12 +24,15 @@ from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wai
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
-from robot.validate import check_fields
+
+from robot.files import read_json_object, writable_dir
+from robot.validate import IMAGE_SIDE, check_fields, fraction, image_size, nonneg_float, nonneg_int, positive_int
 
 log = logging.getLogger(__name__)
 
 PENDING = ".pending"
 FAILED = "failed"
+CORRUPT = "corrupt"
 
 
 @dataclass(frozen=True)
@@ -54,6 +59,12 @@ class CollectConfig:
         check_fields(self)
         if not self.states:
             raise ValueError("no states to collect")
+        for name in ("image_width", "image_height"):
+            v = getattr(self, name)
+            if v is not None and not IMAGE_SIDE[0] <= v <= IMAGE_SIDE[1]:
+                raise ValueError(f"CollectConfig.{name} must lie in [{IMAGE_SIDE[0]}, {IMAGE_SIDE[1]}], got {v}")
+        if not self.max_attempts_factor >= 1.0:
+            raise ValueError(f"max_attempts_factor must be at least 1, got {self.max_attempts_factor}")
         if self.episodes < 1:
             raise ValueError("episodes must be at least 1")
         if self.workers < 1:
@@ -81,9 +92,9 @@ def _sim_config(cfg: CollectConfig) -> Any:
 
     base = SimConfig()
     changes: dict[str, Any] = {}
-    if cfg.image_width:
+    if cfg.image_width is not None:
         changes["image_width"] = cfg.image_width
-    if cfg.image_height:
+    if cfg.image_height is not None:
         changes["image_height"] = cfg.image_height
     return dataclasses.replace(base, **changes)
 
@@ -130,22 +141,80 @@ def run_attempt(cfg: CollectConfig, state: int, j: int) -> dict[str, Any]:
             "pending": str(pending)}
 
 
+def verify_attempt_file(path: Path) -> tuple[int, int]:
+    """(state, attempt) of a finished episode file, after checking it reads back: its arrays, the
+    last frame of every camera and its sidecar. ``EpisodeError`` (a ``ValueError``) if it does not."""
+    import h5py
+
+    from robot.episodes import EpisodeError, read_episode
+
+    ep = read_episode(path, load_images=False)  # arrays, frame counts and the sidecar's JSON
+    try:
+        with h5py.File(path, "r") as f:
+            for ds in f["observations/images"].values():
+                ds[ds.shape[0] - 1]  # the last chunk written: a truncated file fails here
+    except (OSError, KeyError) as exc:
+        raise EpisodeError(f"{path}: unreadable frames ({exc})") from None
+    meta = ep.sidecar or {}
+    try:
+        return int(meta.get("state", ep.attrs["state"])), int(meta.get("attempt", ep.attrs["attempt"]))
+    except (KeyError, TypeError, ValueError) as exc:
+        raise EpisodeError(f"{path}: no state/attempt recorded ({exc})") from None
+
+
+def _quarantine(path: Path, out: Path, why: str) -> None:
+    """Move a corrupt episode (and its sidecar) to ``out/corrupt/``: kept for inspection, never reused."""
+    dest = out / CORRUPT
+    dest.mkdir(parents=True, exist_ok=True)
+    stem = f"{path.parent.name}_{path.stem}" if path.parent != out else path.stem
+    k = 0
+    while (dest / f"{stem}.{k}.hdf5").exists():
+        k += 1
+    log.warning("%s is corrupt (%s): moved to %s; its attempt is collected again", path, why, dest)
+    side = path.with_suffix(".json")
+    if side.exists():
+        os.replace(side, dest / f"{stem}.{k}.json")
+    os.replace(path, dest / f"{stem}.{k}.hdf5")
+
+
 def _done_attempts(out: Path) -> tuple[dict[int, set[int]], dict[int, set[int]], int]:
-    """(successful attempts per state, failed attempts per state, number of episodes) from the files."""
+    """(successful attempts per state, failed attempts per state, number of episodes) from the files,
+    each verified (:func:`verify_attempt_file`); corrupt files are quarantined and not counted."""
     from robot.episodes import list_episodes
 
     ok: dict[int, set[int]] = {}
     bad: dict[int, set[int]] = {}
-    episodes = list_episodes(out) if out.exists() else []
-    for p in episodes:
-        meta = json.loads(p.with_suffix(".json").read_text())
-        ok.setdefault(int(meta["state"]), set()).add(int(meta["attempt"]))
+    n = 0
+    for p in list_episodes(out) if out.exists() else []:
+        try:
+            state, attempt = verify_attempt_file(p)
+        except ValueError as exc:
+            _quarantine(p, out, str(exc))
+            continue
+        ok.setdefault(state, set()).add(attempt)
+        n += 1
     failed_dir = out / FAILED
     if failed_dir.exists():
-        for p in failed_dir.glob("attempt_*.hdf5"):
-            meta = json.loads(p.with_suffix(".json").read_text())
-            bad.setdefault(int(meta["state"]), set()).add(int(meta["attempt"]))
-    return ok, bad, len(episodes)
+        for p in sorted(failed_dir.glob("attempt_*.hdf5")):
+            try:
+                state, attempt = verify_attempt_file(p)
+            except ValueError as exc:
+                _quarantine(p, out, str(exc))
+                continue
+            bad.setdefault(state, set()).add(attempt)
+    return ok, bad, n
+
+
+def _free_indices(out: Path) -> Any:
+    """Episode numbers not taken in ``out``, lowest first (a quarantined episode's number is reused)."""
+    from robot.episodes import list_episodes
+
+    taken = {int(p.stem.split("_")[1]) for p in list_episodes(out)}
+    i = 0
+    while True:
+        if i not in taken:
+            yield i
+        i += 1
 
 
 def _move_pair(src: Path, dst: Path) -> None:
@@ -166,12 +235,11 @@ def collect(cfg: CollectConfig, progress: bool = True) -> dict[str, Any]:
     """Collect until every state has its share of successful episodes; return counts."""
     from tqdm import tqdm
 
-    out = Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = writable_dir(cfg.out, "collection folder")
     cfg_path = out / "collect_config.json"
     cfg_dict = dataclasses.asdict(cfg)
     if cfg_path.exists():
-        old = json.loads(cfg_path.read_text())
+        old = read_json_object(cfg_path, "collection config")
         keys = ("states", "seed_base", "image_width", "image_height", "record_depth", "miss_probability",
                 "follow_through_s")
         # a key missing from an older file had its default, except the follow-through (absent: none)
@@ -183,9 +251,12 @@ def collect(cfg: CollectConfig, progress: bool = True) -> dict[str, Any]:
             diff.append("sim_config (the simulator or its judge changed)")
         if diff:
             raise ValueError(f"{out} was collected with other settings ({', '.join(diff)}); use another --out")
-    cfg_path.write_text(json.dumps({**cfg_dict, "sim_config": dataclasses.asdict(_sim_config(cfg))}, indent=1))
+    tmp = cfg_path.with_name(f".{cfg_path.name}.tmp")
+    tmp.write_text(json.dumps({**cfg_dict, "sim_config": dataclasses.asdict(_sim_config(cfg))}, indent=1))
+    os.replace(tmp, cfg_path)
     _clean(out)
     ok, bad, n_episodes = _done_attempts(out)
+    free = _free_indices(out)
     targets = cfg.per_state_targets()
     used = {s: set(ok.get(s, set())) | bad.get(s, set()) for s in cfg.states}  # attempts done or running
     successes = {s: len(ok.get(s, set())) for s in cfg.states}
@@ -218,7 +289,7 @@ def collect(cfg: CollectConfig, progress: bool = True) -> dict[str, Any]:
         in_flight[s] -= 1
         pending = Path(res["pending"])
         if res["success"]:
-            _move_pair(pending, out / f"episode_{n_episodes}.hdf5")
+            _move_pair(pending, out / f"episode_{next(free)}.hdf5")
             n_episodes += 1
             successes[s] += 1
             n_new += 1
@@ -264,25 +335,24 @@ def main(argv: list[str] | None = None) -> int:
 
     p = argparse.ArgumentParser(prog="python -m sim.collect", description=__doc__.split("\n")[0])
     p.add_argument("--states", default="1-5", help="states to collect (default 1-5: State 0 is never trained on)")
-    p.add_argument("--episodes", type=int, default=511, help="successful episodes in total (default 511, as in the paper)")
+    p.add_argument("--episodes", type=positive_int, default=511,
+                   help="successful episodes in total (default 511, as in the paper)")
     p.add_argument("--out", default="data/demos")
-    p.add_argument("--workers", type=int, default=2)
-    p.add_argument("--seed-base", type=int, default=0)
-    p.add_argument("--image-size", default=None, help="WxH (default: the sim's)")
+    p.add_argument("--workers", type=positive_int, default=2)
+    p.add_argument("--seed-base", type=nonneg_int, default=0)
+    p.add_argument("--image-size", type=image_size, default=None, help="WxH (default: the sim's)")
     p.add_argument("--depth", action="store_true", help="also record wrist-up depth")
-    p.add_argument("--miss-probability", type=float, default=0.0,
+    p.add_argument("--miss-probability", type=fraction, default=0.0,
                    help="recovery demonstrations: share of episodes whose first grasp is a deliberate near-miss "
                         "(a trainer learns only the recovery that follows; e.g. 1.0 with --out data/recovery)")
-    p.add_argument("--follow-through", type=float, default=CollectConfig.follow_through_s,
+    p.add_argument("--follow-through", type=nonneg_float, default=CollectConfig.follow_through_s,
                    help="seconds of the expert's pull and retreat recorded after the pick succeeds (default %(default)s; "
                         "0 ends each record at the success)")
     p.add_argument("-v", "--verbose", action="store_true")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING)
     try:
-        w = h = None
-        if args.image_size:
-            w, h = (int(v) for v in args.image_size.lower().split("x"))
+        w, h = args.image_size if args.image_size else (None, None)
         cfg = CollectConfig(states=tuple(parse_states(args.states)), episodes=args.episodes, out=args.out,
                             workers=args.workers, seed_base=args.seed_base, image_width=w, image_height=h,
                             record_depth=args.depth, miss_probability=args.miss_probability,

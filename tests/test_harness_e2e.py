@@ -81,8 +81,11 @@ def test_bad_input_is_refused_before_running(tmp_path, tiny_checkpoints):
         run_comparison(_cfg(out, tiny_checkpoints, states=(9,)), progress=False)
     with pytest.raises(ValueError, match="unknown method"):
         run_comparison(_cfg(out, tiny_checkpoints, methods=("magic",)), progress=False)
-    with pytest.raises(ValueError, match="needs a checkpoint"):
+    with pytest.raises(ValueError, match="does not exist"):  # a --checkpoints path that is not there
         run_comparison(_cfg(out, tmp_path / "nothing", methods=("act",)), progress=False)
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(ValueError, match="needs a checkpoint"):
+        run_comparison(_cfg(out, tmp_path / "empty", methods=("act",)), progress=False)
     assert not (out / "results.jsonl").exists()  # nothing ran
     run_comparison(_cfg(out, tiny_checkpoints, methods=("scripted",), states=(0,)), progress=False)
     with pytest.raises(ConfigMismatch):

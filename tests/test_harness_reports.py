@@ -55,8 +55,10 @@ def test_summary_counts_are_consistent(tmp_path):
             assert e["successes"] + sum(e["failures"].values()) == e["trials"]
             assert e["ci95"][0] <= e["rate"] <= e["ci95"][1]
     c = s["methods"]["classical"]
-    assert c["states"]["0"]["rate"] == 0.5 and c["states"]["1"]["failures"] == {"error": 1}
-    assert c["avg_rate"] == pytest.approx(0.25)
+    # the crashed trial is no picking failure: out of the rates, counted beside them
+    assert c["states"]["0"]["rate"] == 0.5 and "1" not in c["states"] and c["errors"] == 1
+    assert c["avg_rate"] == pytest.approx(0.5)
+    assert s["errors"] == [{"method": "classical", "state": 1, "seed": 3, "error": "crashed"}]
     assert list(s["methods"]) == ["classical", "epact-ee@wrist_up", "hybrid"]
     paths = write_reports(results, {"trials": 2}, tmp_path)
     for key in ("summary", "report", "success_by_state", "failures"):

@@ -203,8 +203,10 @@ def test_replicates_train_side_by_side_and_load_as_one_policy(data_dir, tmp_path
     # rerun with other seeds into the same folder: refused, the members would be mixed
     assert main(["--variant", "epact-ee", "--data", str(data_dir), "--preset", "tiny", "--out", str(out),
                  "--steps", "3", "--seed", "9", "--replicates", "2", "-q"]) == 2
-    assert main(["--variant", "epact-ee", "--data", str(data_dir), "--preset", "tiny", "--out", str(tmp_path / "o"),
-                 "--replicates", "0", "-q"]) == 2
+    with pytest.raises(SystemExit) as exit_info:  # argparse refuses it: usage and a one-line error, status 2
+        main(["--variant", "epact-ee", "--data", str(data_dir), "--preset", "tiny", "--out", str(tmp_path / "o"),
+              "--replicates", "0", "-q"])
+    assert exit_info.value.code == 2
 
 
 def test_replicates_refuse_an_empty_dataset_before_starting(tmp_path, capsys) -> None:

@@ -23,13 +23,15 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+from robot.files import read_json_object, writable_dir
 from robot.seeds import episode_seed
 from robot.stats import summarize_by_state
-from robot.validate import check_fields
+from robot.validate import check_fields, positive_float, positive_int
 
 log = logging.getLogger(__name__)
 
 TIMING_KEYS = ("perception_s", "ik_s", "planning_s", "execution_s")
+ERROR = "error"  # the category of an episode that crashed (retried on resume)
 
 
 @dataclass(frozen=True)
@@ -84,7 +86,7 @@ class _Runner:
             return run_episode(self.world, self._make_policy(seed), state, seed)
         except Exception as exc:
             log.exception("episode state %d seed %d crashed", state, seed)
-            return {"state": state, "seed": seed, "category": "error", "error": f"{type(exc).__name__}: {exc}",
+            return {"state": state, "seed": seed, "category": ERROR, "error": f"{type(exc).__name__}: {exc}",
                     "policy": {}, "steps": 0, "wall_s": 0.0}
 
     def close(self) -> None:
@@ -101,11 +103,18 @@ def _chunk_worker(args: tuple[list[tuple[int, int]], dict[str, Any]]) -> list[di
 
 
 def summarise(records: list[dict[str, Any]], states: tuple[int, ...]) -> dict[str, Any]:
-    """Per state: the project's rate entry (robot.stats) plus the classical pipeline's median timings."""
-    out = summarize_by_state(records, states)["states"]
+    """Per state: the project's rate entry (robot.stats) plus the classical pipeline's median timings.
+
+    Episodes that crashed (category ``error``) are no picking failures: they are left out of the
+    rate and counted as ``errors`` beside it (a rerun retries them)."""
+    judged = [r for r in records if r["category"] != ERROR]
+    out = summarize_by_state(judged, states)["states"]
     for s in states:
-        rs = [r for r in records if r["state"] == s]
+        rs = [r for r in judged if r["state"] == s]
         out[str(s)]["median_timings_s"] = {key: _median([r["policy"].get(key) for r in rs]) for key in TIMING_KEYS}
+        crashed = sum(r["category"] == ERROR for r in records if r["state"] == s)
+        if crashed:
+            out[str(s)]["errors"] = crashed
     return out
 
 
@@ -136,12 +145,12 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m baselines.perceive_plan_pick.evaluate",
                                      description="Evaluate the classical perceive-plan-pick baseline in the sim.")
     parser.add_argument("--states", default="all")
-    parser.add_argument("--trials", type=int, default=20)
+    parser.add_argument("--trials", type=positive_int, default=20)
     parser.add_argument("--seed-base", type=int, default=0, help="episode seeds base + 1000*state + trial "
                         "(default 0: development seeds; report on a fresh base, robot.seeds)")
-    parser.add_argument("--timeout", type=float, default=EvalConfig.timeout_s, help="episode timeout, sim seconds")
+    parser.add_argument("--timeout", type=positive_float, default=EvalConfig.timeout_s, help="episode timeout, sim seconds")
     parser.add_argument("--out", type=Path, default=Path("results/classical"))
-    parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--workers", type=positive_int, default=1)
     args = parser.parse_args(argv)
     try:
         states = tuple(parse_states(args.states))
@@ -151,7 +160,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.workers < 1:
         parser.error("--workers must be >= 1")
     logging.basicConfig(level=logging.WARNING)
-    args.out.mkdir(parents=True, exist_ok=True)
+    try:
+        writable_dir(args.out, "--out folder")
+    except ValueError as exc:
+        parser.error(str(exc))
     cfg_path = args.out / "config.json"
     from baselines.perceive_plan_pick.policy import PickConfig
 
@@ -159,7 +171,10 @@ def main(argv: list[str] | None = None) -> int:
     saved = {**cfg_d, "policy": PickConfig().to_dict()}  # the resolved policy config beside the results
     episodes = args.out / "episodes.jsonl"
     if cfg_path.exists():
-        old = json.loads(cfg_path.read_text())
+        try:
+            old = read_json_object(cfg_path, "evaluation config")
+        except ValueError as exc:
+            parser.error(str(exc))
         if {k: v for k, v in old.items() if k not in ("states", "trials")} != \
                 json.loads(json.dumps({k: v for k, v in saved.items() if k not in ("states", "trials")})):
             parser.error(f"{args.out} holds results of a different configuration; use another --out")
@@ -167,10 +182,14 @@ def main(argv: list[str] | None = None) -> int:
     done: dict[tuple[int, int], dict[str, Any]] = {}
     if episodes.exists():
         for line in episodes.read_text().splitlines():
-            if line.strip():
-                r = json.loads(line)
-                done[(r["state"], r["seed"])] = r
-    jobs = [job for job in cfg.jobs() if job not in done]
+            try:
+                r = json.loads(line) if line.strip() else None
+                key = (r["state"], r["seed"]) if isinstance(r, dict) else None
+            except (json.JSONDecodeError, KeyError, TypeError):
+                continue  # a line torn by a kill mid-write: that episode runs again
+            if key is not None:
+                done[key] = r
+    jobs = [job for job in cfg.jobs() if job not in done or done[job]["category"] == ERROR]  # crashes: retried
     from tqdm import tqdm
 
     with tqdm(total=len(jobs), desc="classical", unit="ep") as bar, episodes.open("a") as fh:
@@ -199,8 +218,14 @@ def main(argv: list[str] | None = None) -> int:
     wanted = set(cfg.jobs())
     records = [r for key, r in done.items() if key in wanted]
     summary = summarise(records, states)
-    (args.out / "summary.json").write_text(json.dumps({"config": saved, "states": summary}, indent=2) + "\n")
+    errors = [{k: r.get(k) for k in ("state", "seed", "error")} for r in records if r["category"] == ERROR]
+    (args.out / "summary.json").write_text(json.dumps({"config": saved, "states": summary, "errors": errors},
+                                                      indent=2) + "\n")
     print(format_table(summary))
+    if errors:
+        print(f"error: {len(errors)} episode(s) crashed (left out of the rates; rerun to retry them): "
+              + "; ".join(f"state {e['state']} seed {e['seed']}: {e['error']}" for e in errors[:3]), file=sys.stderr)
+        return 1
     return 0
 
 

@@ -3,6 +3,8 @@
 A checkpoint is a ``torch.save`` dict holding the run config (model + training), the model
 ``state_dict`` (which includes the normaliser's statistics), the optimiser state, the step,
 the best validation loss and the data it was trained on (cameras and their frame sizes).
+The run config names the variant and cameras, so the file itself says what it holds (the harness
+checks it against the ``config.json`` beside it). A file with NaN or infinite weights is refused.
 """
 
 from __future__ import annotations
@@ -65,6 +67,12 @@ def load_checkpoint(path: Path | str, map_location: str | torch.device = "cpu") 
     missing = [f"normalizer.{k}_{s}" for k in KEYS for s in ("mean", "std") if f"normalizer.{k}_{s}" not in state]
     if missing or "normalizer.fitted" not in state or not bool(state["normalizer.fitted"]):
         raise ValueError(f"{p}: checkpoint lacks normalisation statistics ({missing or ['normalizer.fitted']})")
+    for key in ("model", "raw_model"):
+        bad = [k for k, v in (ckpt.get(key) or {}).items()
+               if torch.is_tensor(v) and v.is_floating_point() and not bool(torch.isfinite(v).all())]
+        if bad:
+            raise ValueError(f"{p}: non-finite weights in {key} ({', '.join(bad[:3])}"
+                             f"{', ...' if len(bad) > 3 else ''}): a diverged training; retrain it")
     ckpt["path"] = str(p)
     return ckpt
 

@@ -226,7 +226,11 @@ class RunConfig:
                    preset=d.get("preset", "custom"), data=d.get("data", ""))
 
     def write(self, path: Path) -> None:
-        Path(path).write_text(json.dumps(self.to_dict(), indent=1))
+        """Write atomically (a kill mid-write leaves the previous file, never half of one)."""
+        path = Path(path)
+        tmp = path.with_name(f".{path.name}.tmp")
+        tmp.write_text(json.dumps(self.to_dict(), indent=1))
+        tmp.replace(path)
 
 
 def preset(name: str, variant: str = "epact-ee", cameras: str | tuple[str, ...] = CAMERA_NAMES,

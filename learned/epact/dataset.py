@@ -128,12 +128,16 @@ class DatasetIndex:
         """
         roots = [Path(r) for r in (root if isinstance(root, (list, tuple)) else str(root).split(",")) if str(r)]
         if len(roots) > 1:
+            from learned.epact.dedupe import check_distinct_roots, drop_duplicates
+
+            check_distinct_roots(roots)  # a folder given twice: refused before anything is read
             parts = [cls.scan(r, cameras=cameras, progress=progress) for r in roots]
             labels = [r.name if [x.name for x in roots].count(r.name) == 1 else str(r) for r in roots]
             records = [replace(rec, name=f"{lab}/{rec.path.name}") for part, lab in zip(parts, labels)
                        for rec in part.records]
-            merged = cls(root=roots[0], records=records, skipped=[m for part in parts for m in part.skipped],
-                         roots=tuple(roots))
+            records, duplicates = drop_duplicates(records)  # the same episode in two folders: kept once
+            merged = cls(root=roots[0], records=records,
+                         skipped=[m for part in parts for m in part.skipped] + duplicates, roots=tuple(roots))
             if cameras is not None:
                 merged._check_frame_sizes(cameras)
             return merged
@@ -173,7 +177,10 @@ class DatasetIndex:
         if not records:
             raise ValueError(f"dataset folder {root}: no usable episodes ({len(skipped)} skipped: "
                              f"{skipped[:2]})")
-        index = cls(root=root, records=records, skipped=skipped, roots=(root,))
+        from learned.epact.dedupe import drop_duplicates
+
+        records, duplicates = drop_duplicates(records)  # a copied or linked episode file: kept once
+        index = cls(root=root, records=records, skipped=skipped + duplicates, roots=(root,))
         if cameras is not None:
             index._check_frame_sizes(cameras)
         return index
@@ -461,8 +468,10 @@ def main(argv: list[str] | None = None) -> int:
             info = dataset_info(args.dir)
             print(json.dumps(info, indent=1) if args.json else _format_info(info))
         elif args.cmd == "split":
+            from learned.epact.dedupe import split_by_scene
+
             index = DatasetIndex.scan(args.dir)
-            train, val = split_episodes(len(index.records), args.val, args.seed)
+            train, val = split_by_scene(index.records, args.val, args.seed)
             print(json.dumps({"train": [index.records[i].name for i in train],
                               "val": [index.records[i].name for i in val]}, indent=1))
         elif args.cmd == "export-lerobot":

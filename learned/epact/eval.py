@@ -21,13 +21,16 @@ from typing import Any
 
 from tqdm import tqdm
 
+from robot.files import writable_file
 from robot.interface import Policy, Robot
 from robot.seeds import DEV_BASE, episode_seed
 from robot.stats import summarize_by_state
+from robot.validate import finite_float, positive_float, positive_int
 
 log = logging.getLogger(__name__)
 
 DEFAULT_SEED = DEV_BASE
+ERROR = "error"  # the category of an episode that crashed
 
 
 def evaluate(policy: Policy, make_world: Callable[[], Robot], states: list[int], trials: int,
@@ -44,15 +47,31 @@ def evaluate(policy: Policy, make_world: Callable[[], Robot], states: list[int],
 
 
 def _episode_record(world: Robot, policy: Policy, seed: int, state: int, trial: int) -> dict[str, Any]:
+    """One judged episode's record; an exception in it becomes an ``error`` record (an infrastructure
+    error, kept out of the rates by :func:`summarize_records`) and the evaluation goes on."""
     from sim.episode import run_judged_episode
 
-    record, _ = run_judged_episode(world, policy, state, episode_seed(seed, state, trial))
+    s = episode_seed(seed, state, trial)
+    try:
+        record, _ = run_judged_episode(world, policy, state, s)
+    except Exception as exc:  # recorded, reported apart, never counted as a failed pick
+        log.exception("episode state %d seed %d crashed", state, s)
+        return {"trial": trial, "state": state, "seed": s, "category": ERROR, "error": f"{type(exc).__name__}: {exc}"}
     return {"trial": trial, **record}
 
 
 def summarize_records(records: list[dict[str, Any]], states: list[int]) -> dict[str, Any]:
-    """Per-state successes, Wilson intervals, failures and median close distance, plus the records."""
-    return {**summarize_by_state(records, states), "episodes": records}
+    """Per-state successes, Wilson intervals, failures and median close distance, plus the records.
+
+    Episodes that crashed (``error``) are no picking failures: they are left out of every rate
+    (the average covers the states with a judged episode) and listed in ``errors``."""
+    judged = [r for r in records if r["category"] != ERROR]
+    out = {**summarize_by_state(judged, states), "episodes": records,
+           "errors": [{k: r.get(k) for k in ("state", "seed", "trial", "error")} for r in records
+                      if r["category"] == ERROR]}
+    rates = [e["rate"] for e in out["states"].values() if e["trials"]]
+    out["avg_rate"] = sum(rates) / len(rates) if rates else 0.0
+    return out
 
 
 class _WorkerEpisodes:
@@ -122,20 +141,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--checkpoint", required=True, help="run folder (best.pt, else last.pt) or a .pt file; several, "
                     "separated by commas (training replicates of one config), make one policy averaging their chunks")
     ap.add_argument("--states", default="all", help='"all", "0,2,5" or "1-5"')
-    ap.add_argument("--trials", type=int, default=10)
+    ap.add_argument("--trials", type=positive_int, default=10)
     ap.add_argument("--seed", type=int, default=DEFAULT_SEED)
     ap.add_argument("--variant", help="refuse a checkpoint of another variant")
     ap.add_argument("--cameras", help="refuse a checkpoint trained on other cameras")
     ap.add_argument("--no-ensemble", action="store_true", help="plain chunk execution instead of temporal ensembling")
-    ap.add_argument("--query-every", type=int, help="with --no-ensemble: steps between queries (default: chunk)")
-    ap.add_argument("--m", type=float, default=0.01, help="temporal-ensemble weight exp(-m*i), i = 0 for the oldest prediction (default 0.01, as ACT; "
+    ap.add_argument("--query-every", type=positive_int, help="with --no-ensemble: steps between queries (default: chunk)")
+    ap.add_argument("--m", type=finite_float, default=0.01, help="temporal-ensemble weight exp(-m*i), i = 0 for the oldest prediction (default 0.01, as ACT; "
                          "negative: the newest weighs most)")
     ap.add_argument("--raw-weights", action="store_true", help="a run that kept a weight average: evaluate its "
                     "optimiser's weights (raw_model) instead of the average it serves")
-    ap.add_argument("--timeout", type=float, help="episode timeout in sim seconds (default: the sim's)")
+    ap.add_argument("--timeout", type=positive_float, help="episode timeout in sim seconds (default: the sim's)")
     ap.add_argument("--device")
-    ap.add_argument("--workers", type=int, default=1, help="episodes in parallel processes (one torch thread each)")
-    ap.add_argument("--threads", type=int, help="torch threads of a one-process run (default: torch's); float32 "
+    ap.add_argument("--workers", type=positive_int, default=1, help="episodes in parallel processes (one torch thread each)")
+    ap.add_argument("--threads", type=positive_int, help="torch threads of a one-process run (default: torch's); float32 "
                          "results differ in the last digits between thread counts")
     ap.add_argument("--out", help="write the results JSON here")
     ap.add_argument("-q", "--quiet", action="store_true")
@@ -148,6 +167,8 @@ def main(argv: list[str] | None = None) -> int:
         from sim.world import StrawberryWorld
 
         states = parse_states(args.states)
+        if args.out:  # test-written now: an evaluation is never lost because its JSON cannot be saved
+            writable_file(args.out, "--out file")
         if args.workers < 1:
             raise ValueError(f"--workers must be at least 1, got {args.workers}")
         if args.threads is not None:
@@ -183,8 +204,14 @@ def main(argv: list[str] | None = None) -> int:
                  if "median_close_dist_cm" in v else ""))
     print(f"  average: {100 * result['avg_rate']:.1f}%")
     if args.out:
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.out).write_text(json.dumps(result, indent=1))
+        tmp = Path(args.out).with_name(f".{Path(args.out).name}.tmp")
+        tmp.write_text(json.dumps(result, indent=1))
+        tmp.replace(args.out)
+    if result["errors"]:
+        print(f"error: {len(result['errors'])} episode(s) crashed (left out of the rates): "
+              + "; ".join(f"state {e['state']} seed {e['seed']}: {e['error']}" for e in result["errors"][:3]),
+              file=sys.stderr)
+        return 1
     return 0
 
 

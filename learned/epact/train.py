@@ -14,6 +14,13 @@ faster on CPUs with AMX/AVX512-BF16; the weights and the optimiser stay fp32). `
 ema_decay=0.999`` keeps an exponential moving average of the weights: checkpoints then serve the
 average as ``model`` (what policies load) and keep the trained weights as ``raw_model`` (for
 resumption); validation losses are the average's, ``val_loss_raw`` the trained weights'.
+
+Faults: a non-finite loss or gradient norm (a diverging training, e.g. ``--lr 1e12``) stops the
+run at once with an error (exit 2); no checkpoint with non-finite weights is ever written, so
+``last.pt`` keeps the last good step. Ctrl-C finishes the current step, writes ``last.pt`` and
+exits 130 saying the step to resume from (a second Ctrl-C stops at once, keeping the last
+checkpoint). ``--no-resume`` removes the folder's old checkpoints and loss log before it writes
+its config, so no folder ever holds one run's weights under another run's config.
 """
 
 from __future__ import annotations
@@ -25,7 +32,9 @@ import csv
 import json
 import logging
 import math
+import signal
 import sys
+import threading
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -38,13 +47,59 @@ from tqdm import tqdm
 
 from learned.epact.checkpoint import BEST, LAST, load_checkpoint, save_checkpoint
 from learned.epact.config import PRESETS, VARIANTS, RunConfig, preset
-from learned.epact.dataset import ChunkDataset, DatasetIndex, images_to_float, split_episodes
+from learned.epact.dataset import ChunkDataset, DatasetIndex, images_to_float
+from learned.epact.dedupe import split_by_scene
 from learned.epact.model import EpactModel, count_parameters
+from robot.files import writable_dir
+from robot.validate import nonneg_int, positive_float, positive_int
 
 log = logging.getLogger(__name__)
 
 CSV_FIELDS = ("step", "train_loss", "train_l1", "train_kl", "train_end_pose", "val_loss", "val_l1", "val_kl",
               "val_end_pose", "val_loss_raw", "samples_per_s", "elapsed_s")
+
+
+class TrainingDiverged(RuntimeError):
+    """The loss, a gradient norm or the weights became NaN or infinite; nothing bad was saved."""
+
+
+class TrainingInterrupted(RuntimeError):
+    """Ctrl-C stopped a training; ``resume_step`` is the step ``last.pt`` holds (None: nothing saved)."""
+
+    def __init__(self, step: int, resume_step: int | None, out: Path) -> None:
+        self.step, self.resume_step, self.out = step, resume_step, out
+        where = (f"resumable from step {resume_step} ({out / LAST}): rerun the same command"
+                 if resume_step is not None else "no checkpoint was written yet: rerun to start again")
+        super().__init__(f"interrupted at step {step}; {where}")
+
+
+class _StopRequest:
+    """The first Ctrl-C (SIGINT) asks the loop to save and stop after the current step; a second
+    one interrupts at once. Installed only in the main thread (signals reach no other)."""
+
+    def __init__(self) -> None:
+        self.requested = False
+        self._previous: Any = None
+
+    def __enter__(self) -> _StopRequest:
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.signal(signal.SIGINT, self._handler)
+        return self
+
+    def _handler(self, signum: int, frame: Any) -> None:
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+        log.warning("interrupt: saving after this step (Ctrl-C again to stop at once)")
+
+    def __exit__(self, *exc: object) -> None:
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+
+
+def _non_finite(state: dict[str, torch.Tensor]) -> list[str]:
+    """Names of the floating-point tensors of ``state`` holding NaN or inf."""
+    return [k for k, v in state.items() if torch.is_tensor(v) and v.is_floating_point() and not bool(torch.isfinite(v).all())]
 
 
 def default_device() -> torch.device:
@@ -202,16 +257,19 @@ def train(run: RunConfig, data: Path | str, out: Path | str, resume: bool = True
                     if mc.to_dict().get(k) != v}
             raise ValueError(f"{out} holds a run with a different model config (checkpoint vs requested: {diff}); "
                              "use another --out or --no-resume")
-    elif not resume and last_path.exists():
-        log.warning("--no-resume: starting afresh in %s (old checkpoints will be overwritten)", out)
+    stale = [out / name for name in (LAST, BEST, "losses.csv", "losses.png") if (out / name).exists()]
+    if ckpt is None and stale:
+        # Starting from step 0 over an old run: its files go before this run's config is written, so
+        # no folder holds one run's weights (best.pt) under another's config.json.
+        log.warning("starting afresh in %s: removing the old run's %s", out, ", ".join(p.name for p in stale))
 
     index = DatasetIndex.scan(data, cameras=mc.cameras, progress=progress)
     if index.skipped:
-        log.warning("%d episode file(s) skipped as unreadable", len(index.skipped))
+        log.warning("%d episode file(s) skipped (unreadable or duplicates, listed above)", len(index.skipped))
     frame_hw = {cam: list(index.frame_hw(cam)) for cam in mc.cameras}
     if ckpt is not None and ckpt["data"]["frame_hw"] != frame_hw:
         raise ValueError(f"{out} was trained on frames {ckpt['data']['frame_hw']}, the data has {frame_hw}")
-    train_idx, val_idx = split_episodes(len(index.records), tc.val_episodes, tc.seed)
+    train_idx, val_idx = split_by_scene(index.records, tc.val_episodes, tc.seed)  # duplicates are gone already
     names = [r.name for r in index.records]
     if ckpt is not None and ckpt["data"].get("val_episodes") != [names[i] for i in val_idx]:
         log.warning("the dataset changed since %s was written: the validation split differs now", last_path)
@@ -235,7 +293,9 @@ def train(run: RunConfig, data: Path | str, out: Path | str, resume: bool = True
         opt.load_state_dict(ckpt["optimizer"])
         step, best = int(ckpt["step"]), float(ckpt["best"])
         log.info("resuming %s at step %d", out, step)
-    out.mkdir(parents=True, exist_ok=True)
+    writable_dir(out, "training output folder")
+    for old in stale if ckpt is None else ():
+        old.unlink()
     run = replace(run, data=str(data))
     run.write(out / "config.json")
     csv_path = out / "losses.csv"
@@ -260,12 +320,26 @@ def train(run: RunConfig, data: Path | str, out: Path | str, resume: bool = True
 
     served = ema if ema is not None else model
 
+    saved_step: int | None = step if ckpt is not None else None
+
     def checkpoint(path: Path) -> None:
+        nonlocal saved_step
         payload = {"run": run.to_dict(), "model": served.state_dict(), "optimizer": opt.state_dict(),
                    "step": step, "best": best, "data": meta}
         if ema is not None:
             payload["raw_model"] = model.state_dict()
+        bad = _non_finite(payload["model"]) + _non_finite(payload.get("raw_model", {}))
+        if bad:
+            diverged(f"non-finite weights ({', '.join(bad[:3])}{', ...' if len(bad) > 3 else ''})", step)
         save_checkpoint(path, payload)
+        if path == last_path:
+            saved_step = step
+
+    def diverged(what: str, at: int) -> None:
+        kept = (f"{last_path} still holds step {saved_step}" if saved_step is not None
+                else "no checkpoint was written")
+        raise TrainingDiverged(f"training diverged at step {at}: {what}; {kept}. Lower the learning rate "
+                               f"(--lr, now {tc.lr:g}) or the gradient clip (--set grad_clip=..., now {tc.grad_clip:g})")
 
     log_every = max(1, min(tc.val_every, 50))
     acc: dict[str, float] = {}
@@ -275,58 +349,74 @@ def train(run: RunConfig, data: Path | str, out: Path | str, resume: bool = True
     elapsed0 = float(rows[-1]["elapsed_s"]) if rows and rows[-1].get("elapsed_s") != "" else 0.0
     model.train()
     bar = tqdm(total=tc.steps, initial=step, desc=f"train {mc.variant}", disable=not progress, dynamic_ncols=True)
-    while step < tc.steps:
-        batch = _to_device(next(batches), device)
-        if tc.augment:
-            batch["images"] = random_shift(batch["images"], max(1, mc.image_hw[0] // 18), aug_gen)
-        for group, base in zip(opt.param_groups, (tc.lr, tc.lr_backbone)):
-            group["lr"] = base * tc.lr_factor(step)
-        with autocast(device, tc.precision):
-            losses = model.loss(batch)
-        opt.zero_grad(set_to_none=True)
-        losses["loss"].backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), tc.grad_clip)
-        opt.step()
-        step += 1
-        if ema is not None:
-            update_ema(ema, model, tc.ema_factor(step))
-        for k, v in losses.items():
-            acc[k] = acc.get(k, 0.0) + float(v.detach())
-        n_acc += 1
-        bar.update(1)
-        do_val = step % tc.val_every == 0 or step == tc.steps
-        if step % log_every == 0 or do_val:
-            now = time.monotonic()
-            row: dict[str, Any] = {"step": step, "train_loss": acc["loss"] / n_acc, "train_l1": acc["l1"] / n_acc,
-                                   "train_kl": acc["kl"] / n_acc, "train_end_pose": acc.get("end_pose", 0.0) / n_acc,
-                                   "samples_per_s": n_acc * tc.batch_size / max(now - t_log, 1e-9),
-                                   "elapsed_s": elapsed0 + now - t_start}
-            acc, n_acc, t_log = {}, 0, now
-            bar.set_postfix(loss=f"{row['train_loss']:.3f}")
-            if do_val:
-                if val_ds is not None:
-                    v = evaluate_loss(served, val_ds, tc.batch_size, tc.val_batches, tc.seed, device)
-                    row.update({"val_loss": v["loss"], "val_l1": v["l1"], "val_kl": v["kl"],
-                                "val_end_pose": v.get("end_pose", 0.0)})
-                    if ema is not None:
-                        row["val_loss_raw"] = evaluate_loss(model, val_ds, tc.batch_size, tc.val_batches,
-                                                            tc.seed, device)["loss"]
-                    score = v["loss"]
-                else:
-                    score = row["train_loss"]
-                if score < best:
-                    best = score
-                    checkpoint(out / BEST)
-                bar.set_postfix(loss=f"{row['train_loss']:.3f}", val=f"{row.get('val_loss', float('nan')):.3f}")
-            rows.append(row)
-            _write_csv(csv_path, rows)
-            if do_val:
-                _write_plot(rows, out / "losses.png")
-        if step % tc.ckpt_every == 0 or step == tc.steps:
-            checkpoint(last_path)
-    bar.close()
+    try:
+        with _StopRequest() as stop:
+            while step < tc.steps:
+                batch = _to_device(next(batches), device)
+                if tc.augment:
+                    batch["images"] = random_shift(batch["images"], max(1, mc.image_hw[0] // 18), aug_gen)
+                for group, base in zip(opt.param_groups, (tc.lr, tc.lr_backbone)):
+                    group["lr"] = base * tc.lr_factor(step)
+                with autocast(device, tc.precision):
+                    losses = model.loss(batch)
+                opt.zero_grad(set_to_none=True)
+                if not bool(torch.isfinite(losses["loss"])):
+                    diverged(f"the loss is {float(losses['loss'])}", step + 1)
+                losses["loss"].backward()
+                grad_norm = float(torch.nn.utils.clip_grad_norm_(model.parameters(), tc.grad_clip))
+                if not math.isfinite(grad_norm):
+                    diverged(f"the gradient norm is {grad_norm}", step + 1)
+                opt.step()
+                step += 1
+                if ema is not None:
+                    update_ema(ema, model, tc.ema_factor(step))
+                for k, v in losses.items():
+                    acc[k] = acc.get(k, 0.0) + float(v.detach())
+                n_acc += 1
+                bar.update(1)
+                do_val = step % tc.val_every == 0 or step == tc.steps
+                if step % log_every == 0 or do_val:
+                    now = time.monotonic()
+                    row: dict[str, Any] = {
+                        "step": step, "train_loss": acc["loss"] / n_acc, "train_l1": acc["l1"] / n_acc,
+                        "train_kl": acc["kl"] / n_acc, "train_end_pose": acc.get("end_pose", 0.0) / n_acc,
+                        "samples_per_s": n_acc * tc.batch_size / max(now - t_log, 1e-9),
+                        "elapsed_s": elapsed0 + now - t_start}
+                    acc, n_acc, t_log = {}, 0, now
+                    bar.set_postfix(loss=f"{row['train_loss']:.3f}")
+                    if do_val:
+                        if val_ds is not None:
+                            v = evaluate_loss(served, val_ds, tc.batch_size, tc.val_batches, tc.seed, device)
+                            row.update({"val_loss": v["loss"], "val_l1": v["l1"], "val_kl": v["kl"],
+                                        "val_end_pose": v.get("end_pose", 0.0)})
+                            if ema is not None:
+                                row["val_loss_raw"] = evaluate_loss(model, val_ds, tc.batch_size, tc.val_batches,
+                                                                    tc.seed, device)["loss"]
+                            score = v["loss"]
+                            if not math.isfinite(score):
+                                diverged(f"the validation loss is {score}", step)
+                        else:
+                            score = row["train_loss"]
+                        if score < best:
+                            best = score
+                            checkpoint(out / BEST)
+                        bar.set_postfix(loss=f"{row['train_loss']:.3f}",
+                                        val=f"{row.get('val_loss', float('nan')):.3f}")
+                    rows.append(row)
+                    _write_csv(csv_path, rows)
+                    if do_val:
+                        _write_plot(rows, out / "losses.png")
+                if step % tc.ckpt_every == 0 or step == tc.steps or stop.requested:
+                    checkpoint(last_path)
+                if stop.requested:
+                    raise TrainingInterrupted(step, saved_step, out)
+    except KeyboardInterrupt:
+        raise TrainingInterrupted(step, saved_step, out) from None
+    finally:
+        bar.close()
     return {"step": step, "best_val": best, "out": str(out), "params": count_parameters(model),
             "elapsed_s": time.monotonic() - t_start, "train_episodes": len(train_idx), "val_episodes": len(val_idx)}
+
 
 
 def parse_set_value(text: str) -> Any:
@@ -359,19 +449,19 @@ def main(argv: list[str] | None = None) -> int:
                     help="folder of episode_*.hdf5 files, or several separated by commas (data/demos,data/recovery)")
     ap.add_argument("--preset", choices=PRESETS, default="cpu")
     ap.add_argument("--out", required=True)
-    ap.add_argument("--steps", type=int)
-    ap.add_argument("--batch-size", type=int)
-    ap.add_argument("--lr", type=float)
-    ap.add_argument("--val-episodes", type=int)
+    ap.add_argument("--steps", type=positive_int)
+    ap.add_argument("--batch-size", type=positive_int)
+    ap.add_argument("--lr", type=positive_float)
+    ap.add_argument("--val-episodes", type=nonneg_int)
     ap.add_argument("--seed", type=int)
-    ap.add_argument("--num-workers", type=int)
+    ap.add_argument("--num-workers", type=nonneg_int)
     ap.add_argument("--pretrained-backbone", help="local torchvision resnet18 weights file (never downloaded)")
     ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                     help="override any model/train config field, e.g. --set chunk=60")
     ap.add_argument("--device", help="cuda or cpu (default: cuda if available)")
-    ap.add_argument("--threads", type=int, help="torch CPU threads")
+    ap.add_argument("--threads", type=positive_int, help="torch CPU threads")
     ap.add_argument("--no-resume", action="store_true")
-    ap.add_argument("--replicates", type=int, default=1,
+    ap.add_argument("--replicates", type=positive_int, default=1,
                     help="train this many seeds (--seed, --seed+1, ...) side by side into OUT/replicate-<i>, "
                          "used as one policy averaging them (learned/epact/replicates.py)")
     ap.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
@@ -401,14 +491,21 @@ def main(argv: list[str] | None = None) -> int:
             from learned.epact.replicates import train_replicates
 
             DatasetIndex.scan(args.data, cameras=run.model.cameras)  # a bad dataset fails here, before any work
+            writable_dir(args.out, "--out folder")
             return train_replicates(sys.argv[1:] if argv is None else list(argv), args.out, args.replicates,
                                     run.train.seed, threads=args.threads, steps=run.train.steps,
                                     progress=not args.quiet)
         summary = train(run, args.data, args.out, resume=not args.no_resume, device=args.device,
                         progress=not args.quiet)
-    except ValueError as exc:
+    except (ValueError, TrainingDiverged) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except TrainingInterrupted as exc:
+        print(f"{exc}", file=sys.stderr)
+        return 130
+    except KeyboardInterrupt:
+        print("interrupted before training started; nothing was lost", file=sys.stderr)
+        return 130
     print(json.dumps(summary, indent=1))
     return 0
 
