@@ -249,7 +249,7 @@ def preset(name: str, variant: str = "epact-ee", cameras: str | tuple[str, ...] 
                             hidden=128, heads=4, ff=512, enc_layers=2, dec_layers=2, cvae_layers=2,
                             chunk=40, beta=10.0, gamma=1.0, ik_hidden=128, ik_layers=2, dropout=0.1)
         train = TrainConfig(steps=8000, batch_size=16, lr=2e-4, lr_backbone=2e-4, val_every=500,
-                            ckpt_every=250, cache_mb=1536, augment=True, lr_schedule="cosine",
+                            ckpt_every=250, cache_mb=2048, augment=True, lr_schedule="cosine",
                             warmup_steps=200, precision="auto", ema_decay=0.999)
     else:  # tiny
         model = ModelConfig(variant=variant, cameras=cams, image_hw=(32, 40), backbone="resnet18-l2",
