@@ -21,6 +21,9 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from robot.files import writable_dir  # noqa: E402
+from robot.validate import fraction, nonneg_float, nonneg_int, positive_int  # noqa: E402
+
 
 def run_one(args: tuple[int, int, dict]) -> dict[str, Any]:
     from sim.config import SimConfig
@@ -76,20 +79,25 @@ def main(argv: list[str] | None = None) -> int:
 
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--states", default="0-5")
-    p.add_argument("--seeds", type=int, default=100)
-    p.add_argument("--seed-base", type=int, default=0)
-    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--seeds", type=positive_int, default=100)
+    p.add_argument("--seed-base", type=nonneg_int, default=0)
+    p.add_argument("--workers", type=positive_int, default=2)
     p.add_argument("--out", type=Path, help="folder for results.jsonl and summary.json")
-    p.add_argument("--push-penalty", type=float, help="ExpertConfig.push_penalty (default: the expert's own)")
-    p.add_argument("--miss-probability", type=float,
+    p.add_argument("--push-penalty", type=nonneg_float, help="ExpertConfig.push_penalty (default: the expert's own)")
+    p.add_argument("--miss-probability", type=fraction,
                    help="ExpertConfig.miss_probability: recovery demonstrations (default: the expert's own, 0)")
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                    help="any other ExpertConfig field, e.g. --set leaf_weight=2")
     args = p.parse_args(argv)
-    states = parse_states(args.states)
-    overrides = {k: v for k, v in (("push_penalty", args.push_penalty), ("miss_probability", args.miss_probability))
-                 if v is not None}
-    overrides.update(parse_overrides(args.set))
+    try:
+        states = parse_states(args.states)
+        overrides = {k: v for k, v in (("push_penalty", args.push_penalty), ("miss_probability", args.miss_probability))
+                     if v is not None}
+        overrides.update(parse_overrides(args.set))
+        if args.out:  # test-written before the episodes: their results are never lost at the end
+            writable_dir(args.out, "--out folder")
+    except ValueError as exc:
+        p.error(str(exc))
     jobs = [(s, episode_seed(args.seed_base, s, i), overrides) for s in states for i in range(args.seeds)]
     with ProcessPoolExecutor(args.workers, mp_context=mp.get_context("spawn")) as pool:
         records = list(tqdm(pool.map(run_one, jobs, chunksize=4), total=len(jobs), desc="expert episodes"))

@@ -18,6 +18,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from robot.validate import nonneg_int, positive_int  # noqa: E402
+
 
 def main(argv: list[str] | None = None) -> int:
     from baselines.perceive_plan_pick.policy import PerceivePlanPickPolicy
@@ -26,8 +28,8 @@ def main(argv: list[str] | None = None) -> int:
     from sim.world import StrawberryWorld
 
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--seeds", type=int, default=20)
-    p.add_argument("--seed-base", type=int, default=2000)
+    p.add_argument("--seeds", type=positive_int, default=20)
+    p.add_argument("--seed-base", type=nonneg_int, default=2000)
     p.add_argument("--thresholds", default="0.2,0.25,0.3,0.35,0.4,0.45")
     args = p.parse_args(argv)
     thresholds = [float(t) for t in args.thresholds.split(",")]

@@ -16,6 +16,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from robot.validate import nonneg_int, positive_int  # noqa: E402
+
 
 def main(argv: list[str] | None = None) -> int:
     import numpy as np
@@ -27,8 +29,8 @@ def main(argv: list[str] | None = None) -> int:
 
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--states", default="0-5")
-    p.add_argument("--seeds", type=int, default=60)
-    p.add_argument("--seed-base", type=int, default=5000, help="scenes seed_base + 10000*state + i")
+    p.add_argument("--seeds", type=positive_int, default=60)
+    p.add_argument("--seed-base", type=nonneg_int, default=5000, help="scenes seed_base + 10000*state + i")
     args = p.parse_args(argv)
     radius = ExpertConfig().leaf_drag_radius
     print(f"| state | scenes | nearest blade min | median | scenes within {100 * radius:.0f} cm |")

@@ -19,6 +19,8 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from robot.validate import nonneg_int, positive_int  # noqa: E402
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
@@ -97,9 +99,9 @@ def main() -> int:
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--states", default="all")
-    ap.add_argument("--seeds", type=int, default=10)
-    ap.add_argument("--seed-base", type=int, default=100)
-    ap.add_argument("--wall-runs", type=int, default=5)
+    ap.add_argument("--seeds", type=positive_int, default=10)
+    ap.add_argument("--seed-base", type=nonneg_int, default=100)
+    ap.add_argument("--wall-runs", type=positive_int, default=5)
     ap.add_argument("--planners", default="RRTConnect,RRT,BKPIECE1")
     args = ap.parse_args()
     import logging

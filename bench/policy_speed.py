@@ -32,6 +32,7 @@ from learned.epact.model import EpactModel, count_parameters
 from learned.epact.policy import EpactPolicy
 from learned.epact.train import autocast, parse_set_items, resolve_precision
 from robot.interface import CameraFrame, Observation
+from robot.validate import positive_int
 
 CAMERA_SETS = {"up": ("wrist_up",), "down": ("wrist_down",), "both": ("wrist_up", "wrist_down")}
 FRAME_HW = {"paper": (480, 640), "cpu": (96, 128), "tiny": (32, 40)}
@@ -102,9 +103,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--variants", default=",".join(VARIANTS))
     ap.add_argument("--cameras", default="up,down,both")
     ap.add_argument("--devices", default="auto", help="auto (cpu, plus cuda when present), cpu, cuda")
-    ap.add_argument("--reps", type=int, default=30, help="timed calls per configuration (cpu preset)")
-    ap.add_argument("--paper-reps-cpu", type=int, default=3, help="timed calls for the paper preset on a CPU")
-    ap.add_argument("--threads", type=int, help="torch CPU threads (default: torch's)")
+    ap.add_argument("--reps", type=positive_int, default=30, help="timed calls per configuration (cpu preset)")
+    ap.add_argument("--paper-reps-cpu", type=positive_int, default=3, help="timed calls for the paper preset on a CPU")
+    ap.add_argument("--threads", type=positive_int, help="torch CPU threads (default: torch's)")
     ap.add_argument("--train", action="store_true", help="also measure training samples/s at the preset's batch")
     ap.add_argument("--precision", default="fp32", choices=PRECISIONS,
                     help="training forward pass precision for --train (bf16: autocast)")

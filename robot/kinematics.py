@@ -24,6 +24,7 @@ import numpy as np
 
 from robot.model import (DEFAULT_SPEC, FINGER_JOINT_NAMES, JOINT_DIM, JOINT_NAMES, TCP_FRAME,
                          URDF_PATH, ScaraSpec)
+from robot.validate import finite_float
 
 _LIMIT_TOL = 1e-9
 
@@ -184,9 +185,9 @@ def _main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m robot.kinematics", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="cmd", required=True)
     p_fk = sub.add_parser("fk", help="forward kinematics of joints J1 J2 J3 J4")
-    p_fk.add_argument("joints", nargs=4, type=float)
+    p_fk.add_argument("joints", nargs=4, type=finite_float)
     p_ik = sub.add_parser("ik", help="every IK branch for tool point X Y Z and heading YAW")
-    p_ik.add_argument("pose", nargs=4, type=float, metavar="X Y Z YAW")
+    p_ik.add_argument("pose", nargs=4, type=finite_float, metavar="X Y Z YAW")
     args = parser.parse_args(argv)
     kin = ScaraKinematics()
     try:

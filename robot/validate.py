@@ -170,6 +170,8 @@ positive_float = _number_type(float, "a positive finite number", lambda v: v > 0
 nonneg_float = _number_type(float, "a finite number >= 0", lambda v: v >= 0)
 finite_float = _number_type(float, "a finite number", lambda v: True)
 fraction = _number_type(float, "a number in [0, 1]", lambda v: 0 <= v <= 1)
+image_side = _number_type(int, f"an image side in [{IMAGE_SIDE[0]}, {IMAGE_SIDE[1]}] pixels",
+                          lambda v: IMAGE_SIDE[0] <= v <= IMAGE_SIDE[1])
 
 
 def parse_image_size(text: str) -> tuple[int, int]:

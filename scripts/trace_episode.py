@@ -17,13 +17,15 @@ import numpy as np
 
 
 def main(argv: list[str] | None = None) -> int:
+    from robot.validate import positive_float, positive_int
+
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--checkpoint", required=True, help="as learned.epact.eval --checkpoint")
     ap.add_argument("--state", type=int, required=True)
     ap.add_argument("--seed", type=int, required=True)
-    ap.add_argument("--timeout", type=float, default=12.0, help="sim seconds")
-    ap.add_argument("--every", type=int, default=6, help="print every N control steps")
-    ap.add_argument("--threads", type=int, default=1, help="torch threads")
+    ap.add_argument("--timeout", type=positive_float, default=12.0, help="sim seconds")
+    ap.add_argument("--every", type=positive_int, default=6, help="print every N control steps")
+    ap.add_argument("--threads", type=positive_int, default=1, help="torch threads")
     args = ap.parse_args(argv)
 
     import torch

@@ -12,7 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
+from robot.files import writable_dir
 from robot.model import CameraSpec
+from robot.validate import image_side
 from sim import camera as cam_mod
 from sim.config import SimConfig
 from sim.states import STATES
@@ -80,10 +82,14 @@ def _main(argv: list[str] | None = None) -> int:
     ap.add_argument("--state", type=int, required=True, choices=sorted(STATES))
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, required=True)
-    ap.add_argument("--width", type=int, default=320)
-    ap.add_argument("--height", type=int, default=240)
+    ap.add_argument("--width", type=image_side, default=320)
+    ap.add_argument("--height", type=image_side, default=240)
     ap.add_argument("--no-noise", action="store_true", help="render without camera noise (smaller PNGs)")
     args = ap.parse_args(argv)
+    try:
+        writable_dir(args.out, "--out folder")
+    except ValueError as exc:
+        ap.error(str(exc))
     for p in render_state(args.state, args.seed, args.out, args.width, args.height, noise=not args.no_noise):
         print(p)
     return 0

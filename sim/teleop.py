@@ -28,9 +28,10 @@ from typing import Any, Callable
 import numpy as np
 
 from robot.episodes import list_episodes, write_episode
+from robot.files import writable_dir
 from robot.interface import make_action
 from robot.kinematics import ScaraKinematics, wrap_angle
-from robot.validate import check_fields
+from robot.validate import check_fields, image_size, nonneg_float, nonneg_int
 
 log = logging.getLogger(__name__)
 
@@ -164,18 +165,22 @@ def main(argv: list[str] | None = None) -> int:
     from sim.world import StrawberryWorld
 
     p = argparse.ArgumentParser(prog="python -m sim.teleop", description=__doc__.split("\n")[0])
-    p.add_argument("--state", type=int, default=1)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--state", type=int, default=1, choices=range(6), metavar="{0..5}")
+    p.add_argument("--seed", type=nonneg_int, default=0)
     p.add_argument("--out", default="data/teleop")
-    p.add_argument("--image-size", default=None, help="WxH of the recorded camera images")
-    p.add_argument("--follow-through", type=float, default=0.5,
+    p.add_argument("--image-size", type=image_size, default=None, help="WxH of the recorded camera images")
+    p.add_argument("--follow-through", type=nonneg_float, default=0.5,
                    help="seconds still recorded after the judge's verdict: your retreat (default 0.5)")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO)
     changes: dict[str, Any] = {"gui": True}
     if args.image_size:
-        w, h = (int(v) for v in args.image_size.lower().split("x"))
+        w, h = args.image_size
         changes.update(image_width=w, image_height=h)
+    try:
+        writable_dir(args.out, "--out folder")  # before the session: no demonstration is lost at its end
+    except ValueError as exc:
+        p.error(str(exc))
     try:
         cfg = dataclasses.replace(SimConfig(), **changes)
         world = StrawberryWorld(cfg)

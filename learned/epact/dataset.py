@@ -47,6 +47,7 @@ from torch.utils.data import Dataset
 from tqdm import tqdm
 
 from robot.episodes import EpisodeError, list_episodes, read_episode
+from robot.validate import nonneg_int, positive_int
 
 log = logging.getLogger(__name__)
 
@@ -436,13 +437,13 @@ def main(argv: list[str] | None = None) -> int:
     p_info.add_argument("--json", action="store_true", help="print JSON instead of text")
     p_split = sub.add_parser("split", help="the validation split fixed by a seed")
     p_split.add_argument("dir")
-    p_split.add_argument("--val", type=int, default=6)
+    p_split.add_argument("--val", type=nonneg_int, default=6)
     p_split.add_argument("--seed", type=int, default=0)
     p_exp = sub.add_parser("export", help="one episode as a contact sheet (png/jpg) or video (mp4/avi)")
     p_exp.add_argument("dir")
-    p_exp.add_argument("--episode", type=int, required=True)
+    p_exp.add_argument("--episode", type=nonneg_int, required=True)
     p_exp.add_argument("--out", required=True)
-    p_exp.add_argument("--every", type=int, default=10, help="contact sheet: every N-th frame")
+    p_exp.add_argument("--every", type=positive_int, default=10, help="contact sheet: every N-th frame")
     p_lr = sub.add_parser("export-lerobot", help="the episodes as a LeRobotDataset v3 folder (parquet, H.264 mp4)")
     p_lr.add_argument("dir", help="episode folder (or folders joined by commas)")
     p_lr.add_argument("--out", required=True, help="the dataset folder to write")

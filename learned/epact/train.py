@@ -361,7 +361,7 @@ def train(run: RunConfig, data: Path | str, out: Path | str, resume: bool = True
                     losses = model.loss(batch)
                 opt.zero_grad(set_to_none=True)
                 if not bool(torch.isfinite(losses["loss"])):
-                    diverged(f"the loss is {float(losses['loss'])}", step + 1)
+                    diverged(f"the loss is {float(losses['loss'].detach())}", step + 1)
                 losses["loss"].backward()
                 grad_norm = float(torch.nn.utils.clip_grad_norm_(model.parameters(), tc.grad_clip))
                 if not math.isfinite(grad_norm):

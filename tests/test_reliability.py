@@ -1,0 +1,491 @@
+"""Reliability (docs/reliability.md): no silent wrong results, every bad input refused before work
+starts, no finished work lost. Each test drives public commands or APIs with bad input or a fault."""
+
+from __future__ import annotations
+
+import io
+import json
+import shutil
+import signal
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from learned.epact.checkpoint import load_checkpoint, save_checkpoint
+from learned.epact.config import preset
+from learned.epact.synthetic import write_synthetic_dataset
+from learned.epact.train import TrainingDiverged, TrainingInterrupted, train
+
+ROOT = Path(__file__).resolve().parents[1]
+DRY_RUN = ROOT / "hardware" / "configs" / "dry_run.json"
+HW = (24, 32)  # the synthetic demonstrations' frames (H, W)
+
+
+@pytest.fixture(scope="module")
+def demos(tmp_path_factory) -> Path:
+    return write_synthetic_dataset(tmp_path_factory.mktemp("rel") / "demos", episodes=3, length=12, hw=HW)
+
+
+@pytest.fixture(scope="module")
+def ckpts(demos) -> Path:
+    """A folder holding one tiny EPACT-EE run (trained on 32x24 synthetic frames at 30 Hz)."""
+    root = demos.parent / "checkpoints"
+    train(preset("tiny", "epact-ee", steps=2, val_every=2, ckpt_every=2), demos, root / "epact-ee", progress=False,
+          device="cpu")
+    return root
+
+
+def _train_cli(demos: Path, out: Path, *extra: str) -> list[str]:
+    return ["--variant", "epact-ee", "--data", str(demos), "--preset", "tiny", "--out", str(out), "-q",
+            "--set", "ckpt_every=2", "--set", "val_every=2", *extra]
+
+
+def _blocked(tmp_path: Path) -> Path:
+    """A path that can never be created: its parent is a regular file."""
+    (tmp_path / "a_file").write_text("x")
+    return tmp_path / "a_file" / "out"
+
+
+# ---- silent wrong results ---------------------------------------------------------------------------------------
+
+def test_diverging_training_stops_and_keeps_the_last_good_checkpoint(demos, tmp_path, capsys):
+    from learned.epact.train import main
+
+    out = tmp_path / "run"
+    assert main(_train_cli(demos, out, "--steps", "2")) == 0
+    assert main(_train_cli(demos, out, "--steps", "12", "--lr", "1e12")) == 2  # resumes at step 2, then blows up
+    err = capsys.readouterr().err
+    assert "training diverged at step" in err and "still holds step 2" in err
+    ck = load_checkpoint(out / "last.pt")  # the good one, loadable (non-finite weights would be refused)
+    assert ck["step"] == 2
+    with pytest.raises(TrainingDiverged, match="no checkpoint was written"):  # diverging from the start
+        train(preset("tiny", "act", steps=20, ckpt_every=20, val_every=20, lr=1e12), demos, tmp_path / "fresh",
+              progress=False, device="cpu")
+    assert not (tmp_path / "fresh" / "last.pt").exists()
+
+
+def test_non_finite_checkpoint_weights_are_refused_on_load(ckpts, tmp_path):
+    from learned.epact.policy import EpactPolicy
+
+    ck = torch.load(ckpts / "epact-ee" / "last.pt", weights_only=True)
+    name = next(k for k, v in ck["model"].items() if v.is_floating_point() and v.numel() > 1)
+    ck["model"][name][0] = float("nan")
+    save_checkpoint(tmp_path / "bad.pt", {k: v for k, v in ck.items() if k != "format"})
+    with pytest.raises(ValueError, match="non-finite weights"):
+        load_checkpoint(tmp_path / "bad.pt")
+    with pytest.raises(ValueError, match="non-finite weights"):
+        EpactPolicy.from_checkpoint(tmp_path / "bad.pt", device="cpu")
+
+
+def test_duplicate_data_folders_are_refused_and_duplicate_episodes_dropped(demos, tmp_path, capsys):
+    import os
+
+    from learned.epact.dataset import DatasetIndex
+    from learned.epact.train import main
+
+    with pytest.raises(ValueError, match="given twice"):
+        DatasetIndex.scan(f"{demos},{demos}")
+    os.symlink(demos, tmp_path / "link")  # another spelling of the same folder
+    assert main(_train_cli(f"{demos},{tmp_path / 'link'}", tmp_path / "run", "--steps", "2")) == 2
+    assert "given twice" in capsys.readouterr().err and not (tmp_path / "run").exists()
+    # a copied episode in a second folder (same content), and a hard link inside one folder
+    other = tmp_path / "more"
+    other.mkdir()
+    for suffix in (".hdf5", ".json"):
+        shutil.copy(demos / f"episode_1{suffix}", other / f"episode_0{suffix}")
+    os.link(demos / "episode_2.hdf5", other / "episode_1.hdf5")
+    shutil.copy(demos / "episode_2.json", other / "episode_1.json")
+    index = DatasetIndex.scan(f"{demos},{other}")
+    assert [r.name for r in index.records] == ["demos/episode_0.hdf5", "demos/episode_1.hdf5", "demos/episode_2.hdf5"]
+    assert len(index.skipped) == 2 and all("duplicate" in m for m in index.skipped)
+
+
+def test_one_scene_stays_on_one_side_of_the_split():
+    from types import SimpleNamespace
+
+    from learned.epact.dataset import split_episodes
+    from learned.epact.dedupe import split_by_scene
+
+    unique = [SimpleNamespace(attrs={"sim": True, "state": 1, "seed": i}) for i in range(20)]
+    assert split_by_scene(unique, 4, seed=3) == split_episodes(20, 4, seed=3)  # no repeated scene: the old split
+    for seed in range(10):  # a demonstration and a recovery demonstration of every scene
+        twins = unique + [SimpleNamespace(attrs={"sim": True, "state": 1, "seed": i, "train_start": 5})
+                          for i in range(20)]
+        train_idx, val_idx = split_by_scene(twins, 6, seed=seed)
+        scene = {i: twins[i].attrs["seed"] for i in range(40)}
+        assert val_idx and not {scene[i] for i in train_idx} & {scene[i] for i in val_idx}
+        assert sorted(train_idx + val_idx) == list(range(40))
+
+
+def test_no_resume_restart_removes_the_old_runs_checkpoints(demos, tmp_path, monkeypatch, capsys):
+    import learned.epact.train as train_mod
+    from harness.methods import read_checkpoint_info
+
+    out = tmp_path / "run"
+    train(preset("tiny", "act", steps=2, val_every=2, ckpt_every=2), demos, out, progress=False, device="cpu")
+    assert read_checkpoint_info(out).variant == "act"
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(train_mod, "_to_device", interrupted)  # Ctrl-C before the first checkpoint
+    rc = train_mod.main(_train_cli(demos, out, "--steps", "4", "--no-resume"))
+    assert rc == 130 and "no checkpoint was written yet" in capsys.readouterr().err
+    assert json.loads((out / "config.json").read_text())["model"]["variant"] == "epact-ee"
+    assert not (out / "best.pt").exists() and not (out / "last.pt").exists()  # act's weights are gone
+    with pytest.raises(ValueError, match="neither"):
+        read_checkpoint_info(out)  # so the folder is no method at all, never "epact-ee" with act's weights
+
+
+def test_checkpoint_of_another_variant_than_its_config_is_refused_by_the_harness(ckpts, tmp_path):
+    from harness.compare import CompareConfig, run_comparison
+    from harness.methods import resolve_methods, scan_checkpoints
+
+    root = tmp_path / "ckpts"
+    shutil.copytree(ckpts / "epact-ee", root / "act")  # weights of EPACT-EE ...
+    cfg = json.loads((root / "act" / "config.json").read_text())
+    cfg["model"]["variant"] = "act"  # ... under a config that says ACT
+    (root / "act" / "config.json").write_text(json.dumps(cfg))
+    found, skipped = scan_checkpoints(root)
+    assert found == [] and len(skipped) == 1
+    assert "holds a epact-ee policy" in skipped[0].reason and "describes a act policy" in skipped[0].reason
+    with pytest.raises(ValueError, match="skipped folders: .*holds a epact-ee policy"):
+        resolve_methods(["act"], found, None, skipped)
+    with pytest.raises(ValueError, match="holds a epact-ee policy"):
+        run_comparison(CompareConfig(states=(0,), methods=("act",), trials=1, checkpoints=str(root), workers=1,
+                                     out=str(tmp_path / "cmp")), progress=False)
+    assert not (tmp_path / "cmp" / "results.jsonl").exists()
+
+
+def test_comparison_refuses_methods_that_do_not_fit_its_world(ckpts, tmp_path):
+    from harness.cli import main
+    from harness.compare import CompareConfig, plan_comparison
+
+    slow = tmp_path / "slow" / "epact-ee"  # the same policy, but said to be trained at 10 Hz
+    shutil.copytree(ckpts / "epact-ee", slow)
+    for name in ("best.pt", "last.pt"):
+        ck = torch.load(slow / name, weights_only=True)
+        ck["data"]["control_hz"] = 10.0
+        save_checkpoint(slow / name, {k: v for k, v in ck.items() if k != "format"})
+    with pytest.raises(ValueError, match="epact-ee: was trained on 32x24 frames, the world renders 128x96"):
+        plan_comparison(CompareConfig(states=(0,), methods=("epact-ee",), checkpoints=str(ckpts)))
+    with pytest.raises(ValueError, match="hybrid: was trained at 10 Hz, the world runs at 30 Hz"):
+        plan_comparison(CompareConfig(states=(0,), methods=("hybrid",), checkpoints=str(slow.parent),
+                                      image_width=HW[1], image_height=HW[0]))
+    methods, tasks, _ = plan_comparison(CompareConfig(states=(0,), methods=("epact-ee", "hybrid"),
+                                                      checkpoints=str(ckpts), image_width=HW[1], image_height=HW[0]))
+    assert [m.name for m in methods] == ["epact-ee", "hybrid"] and len(tasks) == 20  # at its own frames it fits
+    out = tmp_path / "cmp"  # the command line: a one-line error, nothing run, nothing written
+    assert main(["--states", "0", "--trials", "1", "--methods", "scripted,epact-ee", "--checkpoints", str(ckpts),
+                 "--workers", "1", "--out", str(out)]) == 2
+    assert not out.exists()
+
+
+def test_infrastructure_errors_are_no_failures_are_retried_and_fail_the_command(tmp_path, monkeypatch, capsys):
+    import harness.runner as runner
+    from harness.cli import main
+    from harness.results import ResultStore, TrialResult
+
+    out = tmp_path / "cmp"
+    (tmp_path / "none").mkdir()
+    args = ["--states", "0", "--trials", "2", "--methods", "scripted", "--checkpoints", str(tmp_path / "none"),
+            "--workers", "1", "--out", str(out)]
+
+    def crash_first(task, t_wall):
+        if task.trial == 0:
+            raise RuntimeError("the render server went away")
+        return TrialResult(method=task.method.name, state=task.state, seed=task.seed, trial=task.trial,
+                           outcome="success", cycle_time_s=3.0)
+
+    monkeypatch.setattr(runner, "_run_trial", crash_first)
+    assert main(args) == 1  # an infrastructure error remains: not a clean run
+    assert "1 trial(s) ended in an infrastructure error" in capsys.readouterr().err
+    summary = json.loads((out / "summary.json").read_text())
+    entry = summary["methods"]["scripted"]["states"]["0"]
+    assert (entry["trials"], entry["successes"], entry["rate"], entry["failures"]) == (1, 1, 1.0, {})
+    assert entry["errors"] == 1 and summary["methods"]["scripted"]["avg_rate"] == 1.0
+    assert [e["error"] for e in summary["errors"]] == ["RuntimeError: the render server went away"]
+    assert "infrastructure error" in (out / "report.md").read_text()
+    assert len(ResultStore(out).finished()) == 1  # the crashed trial is not finished ...
+
+    def succeed(task, t_wall):
+        return TrialResult(method=task.method.name, state=task.state, seed=task.seed, trial=task.trial,
+                           outcome="trajectory_error", cycle_time_s=20.0)
+
+    monkeypatch.setattr(runner, "_run_trial", succeed)
+    assert main(args) == 0  # ... so a rerun retries it (and only it)
+    summary = json.loads((out / "summary.json").read_text())
+    entry = summary["methods"]["scripted"]["states"]["0"]
+    assert (entry["trials"], entry["successes"], "errors" in entry, summary["errors"]) == (2, 1, False, [])
+    assert len((out / "results.jsonl").read_text().splitlines()) == 3
+
+
+def test_missing_checkpoints_path_is_an_error_and_skipped_folders_are_named(ckpts, tmp_path, caplog):
+    from harness.compare import CompareConfig, plan_comparison
+    from harness.methods import scan_checkpoints
+
+    with pytest.raises(ValueError, match="does not exist"):
+        scan_checkpoints(tmp_path / "nowhere")
+    with pytest.raises(ValueError, match="does not exist"):
+        plan_comparison(CompareConfig(states=(0,), checkpoints=str(tmp_path / "nowhere")))
+    root = tmp_path / "ckpts"
+    shutil.copytree(ckpts / "epact-ee", root / "good")
+    (root / "half").mkdir()
+    (root / "half" / "config.json").write_text((ckpts / "epact-ee" / "config.json").read_text())  # no .pt yet
+    shutil.copytree(ckpts / "epact-ee", root / "broken")
+    (root / "broken" / "best.pt").write_bytes(b"not a checkpoint")
+    shutil.copytree(ckpts / "epact-ee", root / "badjson")
+    (root / "badjson" / "config.json").write_text("[1, 2]")
+    with caplog.at_level("WARNING"):
+        found, skipped = scan_checkpoints(root)
+    assert [c.path.name for c in found] == ["good"]
+    reasons = {s.path.name: s.reason for s in skipped}
+    assert set(reasons) == {"half", "broken", "badjson"}
+    assert "neither" in reasons["half"] and "unreadable" in reasons["broken"] and "JSON object" in reasons["badjson"]
+    assert all(f"skipping checkpoint folder {root / name}" in caplog.text for name in reasons)
+    methods, _, identity = plan_comparison(CompareConfig(states=(0,), checkpoints=str(root), image_width=HW[1],
+                                                         image_height=HW[0]))
+    assert "epact-ee" in [m.name for m in methods]
+    assert {Path(s["path"]).name for s in identity["skipped"]} == {"half", "broken", "badjson"}
+
+
+def test_numeric_options_and_config_fields_are_finite_in_range_or_refused(tmp_path):
+    from harness.cli import main as compare_main
+    from hardware.config import HardwareConfig
+    from hardware.deploy import _main as deploy_main
+    from learned.epact.train import main as train_main
+    from robot.fake import KinematicRobot
+    from sim.collect import CollectConfig
+    from sim.collect import main as collect_main
+    from sim.config import SimConfig
+
+    nan, inf = float("nan"), float("inf")
+    for argv in (["--image-size", "0x0"], ["--image-size", "abc"], ["--follow-through", "nan"],
+                 ["--episodes", "-3"], ["--miss-probability", "2"]):
+        with pytest.raises(SystemExit) as e:
+            collect_main([*argv, "--out", str(tmp_path / "c")])
+        assert e.value.code == 2
+    for argv in (["--trials", "0"], ["--timeout", "inf"], ["--hybrid-threshold", "1.5"], ["--image-size", "64x0"],
+                 ["--workers", "0"]):
+        with pytest.raises(SystemExit) as e:
+            compare_main(["--out", str(tmp_path / "x"), *argv])
+        assert e.value.code == 2
+    for argv in (["--seconds", "-1"], ["--seconds", "nan"]):
+        with pytest.raises(SystemExit) as e:
+            deploy_main(["--config", str(DRY_RUN), "--policy", "hold", "--virtual-time", *argv])
+        assert e.value.code == 2
+    for argv in (["--lr", "nan"], ["--steps", "0"], ["--batch-size", "2.5"]):
+        with pytest.raises(SystemExit) as e:
+            train_main(["--variant", "act", "--data", "x", "--out", str(tmp_path / "t"), *argv])
+        assert e.value.code == 2
+    assert not (tmp_path / "c").exists() and not (tmp_path / "x").exists() and not (tmp_path / "t").exists()
+    for bad in (dict(image_width=0), dict(image_height=5000), dict(follow_through_s=nan), dict(episodes=1.5),
+                dict(max_attempts_factor=inf), dict(workers=True)):
+        with pytest.raises(ValueError):
+            CollectConfig(**bad)
+    for bad in (dict(control_hz=nan), dict(timeout_s=inf), dict(rgb_noise_std=nan), dict(image_width=96.0),
+                dict(camera_noise="yes"), dict(detach_force_jitter=nan)):
+        with pytest.raises(ValueError):
+            SimConfig(**bad)
+    for bad in (dict(lr=nan), dict(beta=inf), dict(chunk="abc"), dict(steps=1.5), dict(dropout=nan),
+                dict(ema_decay=nan), dict(grad_clip=nan)):
+        with pytest.raises(ValueError):
+            preset("tiny", **bad)
+    for hz in (nan, inf, -inf, 0.0, -5.0, 1j):
+        with pytest.raises(ValueError, match="control_hz"):
+            KinematicRobot(control_hz=hz)
+    data = json.loads(DRY_RUN.read_text())
+    data["control_hz"] = nan
+    with pytest.raises(ValueError, match="control_hz must be finite"):
+        HardwareConfig.from_dict(data)
+
+
+def test_complex_text_and_non_finite_actions_are_refused():
+    from hardware.safety import ActionGuard
+    from robot.fake import KinematicRobot
+    from robot.interface import validate_action
+    from robot.model import DEFAULT_SPEC
+
+    robot = KinematicRobot()
+    robot.reset(seed=0)
+    for bad in ([1j, 0, 0.1, 0, 0.01], np.array([0, 0, 0.1, 0, 0.01]) * 1j, ["0", "0", "0.1", "0", "0.01"],
+                [True, False, True, False, True], [0, 0, np.nan, 0, 0.01], [0, 0, 0.1, np.inf, 0.01]):
+        with pytest.raises(ValueError):
+            validate_action(bad)
+        with pytest.raises(ValueError):
+            robot.act(bad)
+        action, reason = ActionGuard(DEFAULT_SPEC).check(bad)
+        assert action is None and reason
+    assert validate_action([0, 0, 0.1, 0, np.float32(0.01)]).dtype == np.float64  # real numbers still pass
+
+
+# ---- work lost at the end ---------------------------------------------------------------------------------------
+
+def test_unwritable_outputs_are_refused_before_any_work(demos, tmp_path, monkeypatch, capsys):
+    import builtins
+
+    from hardware.calibration import _main as calibrate_main
+    from hardware.deploy import _main as deploy_main
+    from harness.cli import main as compare_main
+    from learned.epact.eval import main as eval_main
+    from learned.epact.train import main as train_main
+    from sim.collect import main as collect_main
+
+    bad = _blocked(tmp_path)
+    # learned evaluation: refused before the checkpoint is even loaded (it does not exist here)
+    assert eval_main(["--checkpoint", str(tmp_path / "nope"), "--out", str(bad / "eval.json"), "-q"]) == 2
+    assert "cannot write" in capsys.readouterr().err
+    # deployment: refused before the arm is connected or moved
+    monkeypatch.setattr("hardware.factory.make_robot", lambda *a, **k: pytest.fail("the arm was connected"))
+    assert deploy_main(["--config", str(DRY_RUN), "--policy", "hold", "--virtual-time", "--out", str(bad)]) == 2
+    assert "cannot write" in capsys.readouterr().err
+    # calibration: refused before the operator is asked for anything
+    monkeypatch.setattr(builtins, "input", lambda *a: pytest.fail("the operator was asked"))
+    assert calibrate_main(["--config", str(DRY_RUN), "--out", str(bad / "cal.json")]) == 2
+    assert "cannot write" in capsys.readouterr().err
+    # training, collection and the comparison
+    assert train_main(_train_cli(demos, bad, "--steps", "2")) == 2
+    assert "cannot write" in capsys.readouterr().err
+    assert collect_main(["--states", "0", "--episodes", "1", "--out", str(bad), "--workers", "1"]) == 2
+    assert "cannot write" in capsys.readouterr().err
+    (tmp_path / "none").mkdir()
+    assert compare_main(["--states", "0", "--methods", "scripted", "--checkpoints", str(tmp_path / "none"),
+                         "--out", str(bad)]) == 2
+    assert "cannot write" in capsys.readouterr().err
+
+
+# ---- clear errors instead of tracebacks -------------------------------------------------------------------------
+
+@pytest.mark.parametrize("mistake,expected", [
+    (lambda d: d["follower"].pop("port"), "follower: missing 'port'"),
+    (lambda d: d["follower"].pop("motors"), "follower.motors: missing"),
+    (lambda d: d["follower"]["motors"][1].update(id=1), "ids must be unique"),
+    (lambda d: d["follower"]["motors"][2].update(id=300), r"follower.motors\[2\]: motor j3: servo id 300"),
+    (lambda d: d["follower"]["motors"][2].update(id=1.5), r"follower.motors\[2\]: MotorConfig.id must be an integer"),
+    (lambda d: d["follower"]["motors"][2].update(id="3"), r"follower.motors\[2\]: MotorConfig.id must be an integer"),
+    (lambda d: d.update(control_hz=float("nan")), "HardwareConfig.control_hz must be finite"),
+    (lambda d: d["safety"].update(watchdog_s=float("inf")), "safety: SafetyConfig.watchdog_s must be finite"),
+    (lambda d: d["cameras"][0].update(width="wide"), r"cameras\[0\]: CameraConfig.width must be an integer"),
+])
+def test_hardware_config_mistakes_are_one_line_errors_naming_the_field(mistake, expected, tmp_path, capsys):
+    from hardware.deploy import _main as deploy_main
+
+    data = json.loads(DRY_RUN.read_text())
+    data.setdefault("safety", {})
+    mistake(data)
+    for cal in ("dry_run_follower_calibration.json", "dry_run_leader_calibration.json"):
+        shutil.copy(DRY_RUN.parent / cal, tmp_path / cal)
+    (tmp_path / "cfg.json").write_text(json.dumps(data))
+    assert deploy_main(["--config", str(tmp_path / "cfg.json"), "--policy", "hold", "--virtual-time"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    assert str(tmp_path / "cfg.json") in err
+    import re
+
+    assert re.search(expected, err), err
+
+
+def test_hardware_config_that_is_no_object_is_refused(tmp_path):
+    from hardware.config import HardwareConfig
+
+    (tmp_path / "list.json").write_text("[1, 2]")
+    with pytest.raises(ValueError, match="config must be a JSON object"):
+        HardwareConfig.load(tmp_path / "list.json")
+    with pytest.raises(ValueError, match="no hardware config file"):
+        HardwareConfig.load(tmp_path / "missing.json")
+
+
+@pytest.mark.parametrize("content", ["{not json", "[1, 2, 3]", '{"fixed": [], "extendable": {}}'])
+def test_bad_json_in_a_comparison_folder_names_the_file(content, tmp_path, capsys):
+    from harness.cli import main
+
+    out = tmp_path / "cmp"
+    out.mkdir()
+    (out / "config.json").write_text(content)
+    (tmp_path / "none").mkdir()
+    assert main(["--states", "0", "--methods", "scripted", "--checkpoints", str(tmp_path / "none"),
+                 "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and str(out / "config.json") in err and "Traceback" not in err
+
+
+def test_bad_option_values_are_one_line_errors(demos, tmp_path, capsys):
+    from harness.cli import main as compare_main
+    from learned.epact.train import main as train_main
+
+    for item, field in (("chunk=abc", "chunk"), ("steps=1.5", "steps"), ("lr=NaN", "lr"), ("augment=1", "augment"),
+                        ("nosuchfield=3", "nosuchfield"), ("chunk", "FIELD=VALUE")):
+        try:
+            rc = train_main(_train_cli(demos, tmp_path / "run", "--set", item))
+        except SystemExit as exc:  # argparse's own refusal of a malformed item
+            rc = exc.code
+        err = capsys.readouterr().err
+        assert rc == 2 and field in err and "Traceback" not in err, (item, err)
+    with pytest.raises(SystemExit):
+        compare_main(["--image-size", "abc", "--out", str(tmp_path / "x")])
+    assert "--image-size: image size must look like 128x96" in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()
+
+
+def test_calibration_without_terminal_input_is_a_clean_error(tmp_path, monkeypatch, capsys):
+    from hardware.calibration import _main as calibrate_main
+
+    monkeypatch.setattr("sys.stdin", io.StringIO(""))  # no terminal: input() meets end of file
+    assert calibrate_main(["--config", str(DRY_RUN), "--out", str(tmp_path / "cal.json")]) == 2
+    err = capsys.readouterr().err
+    assert "needs an operator at a terminal" in err and "Traceback" not in err
+    assert not (tmp_path / "cal.json").exists()
+
+
+def test_ctrl_c_during_training_saves_and_says_where_to_resume(demos, tmp_path, monkeypatch, capsys):
+    import learned.epact.train as train_mod
+
+    real = train_mod._Batches.__next__  # called once per training step
+    handler = signal.getsignal(signal.SIGINT)
+    calls = {"n": 0}
+
+    def ctrl_c_at_call(n: int, times: int):
+        def next_batch(self):
+            calls["n"] += 1
+            if calls["n"] == n:
+                for _ in range(times):
+                    signal.raise_signal(signal.SIGINT)
+            return real(self)
+        return next_batch
+
+    out = tmp_path / "run"
+    monkeypatch.setattr(train_mod._Batches, "__next__", ctrl_c_at_call(3, 1))  # Ctrl-C once, during step 3
+    assert train_mod.main(_train_cli(demos, out, "--steps", "8")) == 130
+    err = capsys.readouterr().err
+    assert "interrupted at step 3; resumable from step 3" in err and "Traceback" not in err
+    assert load_checkpoint(out / "last.pt")["step"] == 3  # the step finished and was saved
+    calls["n"] = 0
+    monkeypatch.setattr(train_mod._Batches, "__next__", ctrl_c_at_call(2, 2))  # twice, in step 5: stop at once
+    assert train_mod.main(_train_cli(demos, out, "--steps", "8")) == 130
+    assert "interrupted at step 4; resumable from step 4" in capsys.readouterr().err  # step 4's checkpoint kept
+    monkeypatch.setattr(train_mod._Batches, "__next__", real)
+    assert train_mod.main(_train_cli(demos, out, "--steps", "8")) == 0
+    assert load_checkpoint(out / "last.pt")["step"] == 8
+    assert signal.getsignal(signal.SIGINT) is handler  # the handler was put back
+
+
+def test_resumed_collection_verifies_and_recollects_a_corrupt_episode(tmp_path):
+    from robot.episodes import read_episode
+    from sim.collect import CollectConfig, collect
+
+    cfg = CollectConfig(states=(0,), episodes=2, out=str(tmp_path / "demos"), workers=1, image_width=32,
+                        image_height=24, follow_through_s=0.0)
+    collect(cfg, progress=False)
+    first = read_episode(tmp_path / "demos" / "episode_0.hdf5")
+    path = tmp_path / "demos" / "episode_0.hdf5"
+    path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])  # a truncated file (a disk that filled up)
+    (tmp_path / "demos" / "episode_1.json").write_text("{torn")  # a torn sidecar
+    summary = collect(cfg, progress=False)
+    assert summary["new_episodes"] == 2 and summary["episodes"] == 2
+    assert sorted(p.name for p in (tmp_path / "demos" / "corrupt").glob("*.hdf5")) == ["episode_0.0.hdf5",
+                                                                                       "episode_1.0.hdf5"]
+    again = read_episode(tmp_path / "demos" / "episode_0.hdf5")  # the same attempt, collected again
+    np.testing.assert_array_equal(again.action, first.action)
+    read_episode(tmp_path / "demos" / "episode_1.hdf5")
