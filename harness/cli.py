@@ -84,6 +84,10 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> int:
     except (ValueError, ImportError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(f"interrupted: every finished trial is in {args.out}/results.jsonl; rerun the same command to resume",
+              file=sys.stderr)
+        return 130
     print(f"report: {paths['report']}")
     print(f"summary: {paths['summary']}")
     print((paths["report"]).read_text())

@@ -55,8 +55,8 @@ class HybridConfig:
             raise ValueError(f"threshold must lie in [0, 1], got {self.threshold}")
         if min(self.w_hidden, self.w_neighbours, self.w_leaf, self.w_clutter) < 0:
             raise ValueError("weights must be >= 0")
-        if min(self.neighbour_saturation, self.clutter_saturation, self.clutter_radius) <= 0:
-            raise ValueError("saturations and clutter_radius must be positive")
+        if min(self.neighbour_saturation, self.clutter_saturation, self.clutter_radius, self.neighbour_radius) <= 0:
+            raise ValueError("saturations, clutter_radius and neighbour_radius must be positive")
 
 
 def occlusion_score(metrics: dict[str, float], config: HybridConfig = HybridConfig()) -> float:

@@ -45,6 +45,8 @@ class QuickstartConfig:
         check_fields(self)
         if self.demos < 5 or self.train_steps < 1 or self.trials < 1:
             raise ValueError("need demos >= 5, train_steps >= 1 and trials >= 1")
+        if self.collect_workers < 1 or self.compare_workers < 1 or self.timeout_s <= 0:
+            raise ValueError("need collect_workers >= 1, compare_workers >= 1 and timeout_s > 0")
 
 
 def _train_in_parallel(cfg: QuickstartConfig) -> None:

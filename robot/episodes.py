@@ -164,8 +164,10 @@ def read_episode(path: Path | str, load_images: bool = True) -> Episode:
     if sidecar_path.exists():
         try:
             sidecar = json.loads(sidecar_path.read_text())
-        except json.JSONDecodeError as exc:
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
             raise EpisodeError(f"{sidecar_path}: corrupt sidecar ({exc})") from None
+        if not isinstance(sidecar, dict):
+            raise EpisodeError(f"{sidecar_path}: corrupt sidecar (a JSON {type(sidecar).__name__}, not an object)")
     ep = Episode(action=action, images=images, depth=depth, attrs=attrs, sidecar=sidecar, **arrays)
     if load_images:
         ep.validate(str(path))

@@ -361,6 +361,10 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(f"interrupted: every finished episode in {args.out} is kept; rerun the same command to resume",
+              file=sys.stderr)
+        return 130
     print(json.dumps(summary, indent=1))
     return 0
 

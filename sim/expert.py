@@ -78,6 +78,20 @@ class ExpertConfig:
             raise ValueError("heading_samples must be >= 1 and clearance positive")
         if not 0.0 <= self.miss_probability <= 1.0:
             raise ValueError(f"miss_probability must lie in [0, 1], got {self.miss_probability}")
+        for name in ("pregrasp_distance", "move_speed", "approach_speed", "close_time", "pull_time", "miss_offset",
+                     "miss_dwell"):
+            lo, hi = getattr(self, name)
+            if not 0 <= lo <= hi or (name != "miss_dwell" and lo <= 0):
+                raise ValueError(f"ExpertConfig.{name} must be a range 0 < lo <= hi, got {getattr(self, name)}")
+        for name in ("track_freeze_distance", "leaf_drag_radius", "retreat_distance", "choice_temperature"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"ExpertConfig.{name} must be positive, got {getattr(self, name)}")
+        for name in ("approach_overshoot", "heading_span_deg", "max_reaims", "max_regrasps", "leaf_weight",
+                     "leaf_push_weight", "pull_distance", "pull_drop", "waypoint_noise", "push_penalty"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"ExpertConfig.{name} must be >= 0, got {getattr(self, name)}")
+        if not self.approach_openings or min(self.approach_openings) <= 0:
+            raise ValueError(f"ExpertConfig.approach_openings must be positive, got {self.approach_openings}")
 
 
 def _min_jerk(s: float) -> float:

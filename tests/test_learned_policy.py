@@ -272,8 +272,10 @@ def test_eval_workers_give_the_same_episodes_as_one_process(tmp_path) -> None:
     strip = [[{k: v for k, v in r.items() if k not in timing} for r in res["episodes"]] for res in results.values()]
     assert strip[0] == strip[1] and len(strip[0]) == 4
     assert results[1]["states"] == results[2]["states"]
-    assert main(["--checkpoint", str(tmp_path / "run"), "--workers", "0"]) == 2
-    assert main(["--checkpoint", str(tmp_path / "run"), "--threads", "0"]) == 2
+    for option in ("--workers", "--threads"):  # refused by argparse: usage and a one-line error, status 2
+        with pytest.raises(SystemExit) as exit_info:
+            main(["--checkpoint", str(tmp_path / "run"), option, "0"])
+        assert exit_info.value.code == 2
 
 
 def test_trace_script_prints_the_episode(tmp_path, capsys) -> None:

@@ -489,3 +489,60 @@ def test_resumed_collection_verifies_and_recollects_a_corrupt_episode(tmp_path):
     again = read_episode(tmp_path / "demos" / "episode_0.hdf5")  # the same attempt, collected again
     np.testing.assert_array_equal(again.action, first.action)
     read_episode(tmp_path / "demos" / "episode_1.hdf5")
+
+
+def test_killed_evaluation_resumes_and_a_crashed_episode_is_no_failure(tmp_path):
+    from learned.epact.eval import EpisodeJournal, evaluate
+    from robot.fake import KinematicRobot
+    from robot.interface import make_action
+    from robot.seeds import episode_seed
+
+    crash_seed, kill = episode_seed(50_000, 2, 0), {"at": 3, "resets": 0}
+
+    class JudgedFake(KinematicRobot):
+        """Success when the gripper is closed; a reset can crash (one seed) or be killed (Ctrl-C)."""
+
+        def _reset(self, seed=None, **options):
+            options.pop("state", None)
+            kill["resets"] += 1
+            if kill["resets"] == kill["at"]:
+                raise KeyboardInterrupt
+            if seed == crash_seed:
+                raise RuntimeError("the renderer died")
+            self.steps = 0
+            return super()._reset(seed, **options)
+
+        def _apply(self, action):
+            super()._apply(action)
+            self.steps += 1
+
+        @property
+        def done(self):
+            return self.steps >= 3
+
+        def outcome(self):
+            from sim.judge import EpisodeOutcome
+
+            return EpisodeOutcome(category="success", done=self.done, time_s=self.steps / self.control_hz,
+                                  detached=(), peak_target_force_n=0.0, bruised=False)
+
+    class Closer:
+        def reset(self):
+            pass
+
+        def act(self, obs):
+            return make_action(obs.qpos, 0.0)
+
+    identity = {"checkpoints": [["x.pt", 1, 2]], "seed": 50_000}
+    path = tmp_path / "eval.json.episodes.jsonl"
+    with pytest.raises(KeyboardInterrupt):  # killed while starting its third episode
+        evaluate(Closer(), JudgedFake, [1, 2], 2, seed=50_000, progress=False, journal=EpisodeJournal(path, identity))
+    assert len(path.read_text().splitlines()) == 1 + 2  # the header and the two finished episodes
+    kill.update(at=-1, resets=0)
+    res = evaluate(Closer(), JudgedFake, [1, 2], 2, seed=50_000, progress=False, journal=EpisodeJournal(path, identity))
+    assert kill["resets"] == 2  # only the two unfinished episodes ran
+    assert [e["seed"] for e in res["errors"]] == [crash_seed]
+    assert res["states"]["2"]["trials"] == 1 and res["states"]["2"]["failures"] == {}  # the crash is no failure
+    assert res["avg_rate"] == 1.0 and len(res["episodes"]) == 4
+    with pytest.raises(ValueError, match="another evaluation"):
+        EpisodeJournal(path, {**identity, "seed": 1})

@@ -171,6 +171,10 @@ class TrainConfig:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
         if self.lr <= 0 or self.lr_backbone < 0 or self.weight_decay < 0:
             raise ValueError("lr must be positive; lr_backbone and weight_decay non-negative")
+        if self.grad_clip <= 0:  # 0 would zero every gradient: a run that trains nothing, silently
+            raise ValueError(f"grad_clip must be positive, got {self.grad_clip}")
+        if self.seed < 0:
+            raise ValueError(f"seed must be non-negative, got {self.seed}")
         if self.val_episodes < 0 or self.num_workers < 0 or self.cache_mb < 0 or self.warmup_steps < 0:
             raise ValueError("val_episodes, num_workers, cache_mb and warmup_steps must be non-negative")
         if self.lr_schedule not in ("constant", "cosine"):

@@ -7,6 +7,10 @@ the development base, 50000: a reported table takes a fresh base of its own, see
 :mod:`robot.seeds`). The world renders the checkpoint's cameras at the frame size the policy
 was trained on. Episodes are judged sim episodes (:func:`sim.episode.run_judged_episode`), the
 same as in ``compare.py``, so both agree episode for episode.
+
+With ``--out``, every finished episode is also appended to ``OUT.episodes.jsonl`` as it lands, so a
+killed evaluation resumes where it stopped (that file goes once ``OUT`` is complete). An episode
+that crashes is an ``error`` record, kept out of the rates; the command then exits 1.
 """
 
 from __future__ import annotations
@@ -14,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -33,17 +38,70 @@ DEFAULT_SEED = DEV_BASE
 ERROR = "error"  # the category of an episode that crashed
 
 
+class EpisodeJournal:
+    """Every finished episode record of one evaluation, one JSON line each (written and synced as it
+    lands), so a killed evaluation resumes where it stopped. The first line names the evaluation
+    (checkpoint files, policy options, world, seed base); a journal of another one is refused.
+    Crashed episodes (``error``) are not kept: a rerun runs them again."""
+
+    def __init__(self, path: Path | str, identity: dict[str, Any]) -> None:
+        self.path = Path(path)
+        self.identity = json.loads(json.dumps(identity))
+        self.done: dict[tuple[int, int], dict[str, Any]] = {}
+        if not self.path.exists():
+            self._write({"evaluation": self.identity})
+            return
+        lines = self.path.read_text().splitlines()
+        try:
+            header = json.loads(lines[0]) if lines else None
+        except json.JSONDecodeError:
+            header = None
+        if not isinstance(header, dict) or header.get("evaluation") != self.identity:
+            raise ValueError(f"{self.path} holds episodes of another evaluation (other checkpoint files, options or "
+                             "world); delete it or use another --out")
+        for line in lines[1:]:
+            try:
+                r = json.loads(line)
+                if isinstance(r, dict) and r.get("category") != ERROR:
+                    self.done[(int(r["state"]), int(r["seed"]))] = r
+            except (json.JSONDecodeError, KeyError, TypeError, ValueError):
+                continue  # a line torn by a kill: that episode runs again
+        if self.done:
+            log.info("resuming: %d episodes already in %s", len(self.done), self.path)
+
+    def _write(self, item: dict[str, Any]) -> None:
+        with open(self.path, "a", encoding="utf-8") as f:
+            f.write(json.dumps(item, default=float) + "\n")
+            f.flush()
+            os.fsync(f.fileno())
+
+    def append(self, record: dict[str, Any]) -> None:
+        if record.get("category") != ERROR:
+            self._write(record)
+            self.done[(int(record["state"]), int(record["seed"]))] = record
+
+    def remove(self) -> None:
+        self.path.unlink(missing_ok=True)
+
+
 def evaluate(policy: Policy, make_world: Callable[[], Robot], states: list[int], trials: int,
-             seed: int = DEFAULT_SEED, progress: bool = True) -> dict[str, Any]:
-    """Run ``trials`` episodes per state; return per-episode records and a per-state summary."""
+             seed: int = DEFAULT_SEED, progress: bool = True, journal: EpisodeJournal | None = None) -> dict[str, Any]:
+    """Run ``trials`` episodes per state; return per-episode records and a per-state summary.
+
+    ``journal``: episodes already in it are not run again; each new one is added as it finishes."""
     if trials <= 0:
         raise ValueError("trials must be positive")
-    records = []
-    with make_world() as world:
-        pairs = [(s, i) for s in states for i in range(trials)]
-        for state, trial in tqdm(pairs, desc="eval", disable=not progress):
-            records.append(_episode_record(world, policy, seed, state, trial))
-    return summarize_records(records, states)
+    pairs = [(s, i) for s in states for i in range(trials)]
+    done = journal.done if journal is not None else {}
+    records = {(s, i): done[(s, episode_seed(seed, s, i))] for s, i in pairs if (s, episode_seed(seed, s, i)) in done}
+    todo = [p for p in pairs if p not in records]
+    if todo:
+        with make_world() as world:
+            for state, trial in tqdm(todo, desc="eval", disable=not progress):
+                records[(state, trial)] = r = _episode_record(world, policy, seed, state, trial)
+                if journal is not None:
+                    journal.append(r)
+    return summarize_records([records[p] for p in pairs], states)
 
 
 def _episode_record(world: Robot, policy: Policy, seed: int, state: int, trial: int) -> dict[str, Any]:
@@ -103,7 +161,8 @@ class _WorkerEpisodes:
 
 
 def evaluate_parallel(policy_kwargs: dict[str, Any], sim_kwargs: dict[str, Any], states: list[int], trials: int,
-                      seed: int, workers: int, progress: bool = True) -> dict[str, Any]:
+                      seed: int, workers: int, progress: bool = True,
+                      journal: EpisodeJournal | None = None) -> dict[str, Any]:
     """:func:`evaluate` over ``workers`` processes (same seeds, same records).
 
     Each worker loads the policy and builds its world once, then runs episodes one task at a time
@@ -114,11 +173,35 @@ def evaluate_parallel(policy_kwargs: dict[str, Any], sim_kwargs: dict[str, Any],
 
     if trials <= 0:
         raise ValueError("trials must be positive")
-    jobs = [(seed, s, i) for s in states for i in range(trials)]
-    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_WorkerEpisodes.start,
-                             initargs=(policy_kwargs, sim_kwargs)) as pool:
-        records = list(tqdm(pool.map(_WorkerEpisodes.run, jobs), total=len(jobs), desc="eval", disable=not progress))
-    return summarize_records(records, states)
+    pairs = [(s, i) for s in states for i in range(trials)]
+    done = journal.done if journal is not None else {}
+    records = {(s, i): done[(s, episode_seed(seed, s, i))] for s, i in pairs if (s, episode_seed(seed, s, i)) in done}
+    jobs = [(seed, s, i) for s, i in pairs if (s, i) not in records]
+    if jobs:
+        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_WorkerEpisodes.start,
+                                 initargs=(policy_kwargs, sim_kwargs)) as pool:
+            for job, r in zip(jobs, tqdm(pool.map(_WorkerEpisodes.run, jobs), total=len(jobs), desc="eval",
+                                         disable=not progress)):
+                records[(job[1], job[2])] = r
+                if journal is not None:
+                    journal.append(r)
+    return summarize_records([records[p] for p in pairs], states)
+
+
+def journal_path(out: Path | str) -> Path:
+    """Where an evaluation written to ``out`` keeps its finished episodes while it runs."""
+    out = Path(out)
+    return out.with_name(f"{out.name}.episodes.jsonl")
+
+
+def checkpoint_fingerprint(path: str) -> list[list[Any]]:
+    """The checkpoint files an evaluation loads, with their sizes and modification times (a retrained
+    checkpoint is another evaluation)."""
+    from learned.epact.checkpoint import resolve_checkpoint
+    from learned.epact.policy import split_checkpoint_paths
+
+    files = [resolve_checkpoint(p) for p in split_checkpoint_paths(path)]
+    return [[str(f.resolve()), f.stat().st_size, f.stat().st_mtime_ns] for f in files]
 
 
 def sim_config_kwargs(policy: Any, timeout_s: float | None = None) -> dict[str, Any]:
@@ -182,16 +265,25 @@ def main(argv: list[str] | None = None) -> int:
                              raw_weights=args.raw_weights)
         policy = EpactPolicy.from_checkpoint(**policy_kwargs)  # checks the checkpoint before any episode
         cfg_kwargs = sim_config_kwargs(policy, args.timeout)
+        journal = None
+        if args.out:  # every finished episode is kept beside --out: a killed evaluation resumes
+            identity = {"checkpoints": checkpoint_fingerprint(args.checkpoint), "seed": args.seed, "sim": cfg_kwargs,
+                        "policy": {k: v for k, v in policy_kwargs.items() if k not in ("path", "device")}}
+            journal = EpisodeJournal(journal_path(args.out), identity)
         if args.workers > 1:
             result = evaluate_parallel(policy_kwargs, cfg_kwargs, states, args.trials, args.seed, args.workers,
-                                       progress=not args.quiet)
+                                       progress=not args.quiet, journal=journal)
         else:
             cfg = SimConfig(**cfg_kwargs)
             result = evaluate(policy, lambda: StrawberryWorld(cfg), states, args.trials, args.seed,
-                              progress=not args.quiet)
+                              progress=not args.quiet, journal=journal)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("interrupted" + (f"; the finished episodes are in {journal_path(args.out)}: rerun the same command to "
+                               "resume" if args.out else " (without --out nothing is kept)"), file=sys.stderr)
+        return 130
     result["checkpoint"] = str(args.checkpoint)
     result["variant"] = policy.variant
     result["cameras"] = list(policy.cameras)
@@ -207,6 +299,8 @@ def main(argv: list[str] | None = None) -> int:
         tmp = Path(args.out).with_name(f".{Path(args.out).name}.tmp")
         tmp.write_text(json.dumps(result, indent=1))
         tmp.replace(args.out)
+        if not result["errors"] and journal is not None:
+            journal.remove()  # everything is in --out now; a crashed episode keeps it for the rerun
     if result["errors"]:
         print(f"error: {len(result['errors'])} episode(s) crashed (left out of the rates): "
               + "; ".join(f"state {e['state']} seed {e['seed']}: {e['error']}" for e in result["errors"][:3]),

@@ -21,6 +21,8 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from robot.files import read_json_object
+
 log = logging.getLogger(__name__)
 
 REPLICATES_FILE = "replicates.json"
@@ -38,7 +40,7 @@ def write_replicates(out: Path | str, seeds: list[int]) -> Path:
     path = out / REPLICATES_FILE
     payload = {"format": FORMAT, "members": [member_name(i) for i in range(len(seeds))], "seeds": list(seeds)}
     if path.is_file():
-        previous = json.loads(path.read_text())
+        previous = read_json_object(path, "replicates file")
         if previous.get("members") != payload["members"] or previous.get("seeds") != payload["seeds"]:
             raise ValueError(f"{out} already holds replicates {previous.get('seeds')}, not {seeds}; use another --out")
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
@@ -52,10 +54,7 @@ def replicate_members(folder: Path | str) -> list[Path] | None:
     path = Path(folder) / REPLICATES_FILE
     if not path.is_file():
         return None
-    try:
-        payload = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{path}: unreadable ({exc})") from None
+    payload = read_json_object(path, "replicates file")
     if payload.get("format") != FORMAT or not payload.get("members"):
         raise ValueError(f"{path}: not a replicates file of format {FORMAT}")
     return [Path(folder) / name for name in payload["members"]]
