@@ -89,10 +89,11 @@ class ModelConfig:
     end_pose_frame: str = "base"               # EPACT end-pose head: base (absolute, the paper) | tool (see below)
 
     def __post_init__(self) -> None:
+        if isinstance(self.cameras, (str, list, tuple)):  # "wrist_up,wrist_down" / "both" -> a tuple first
+            object.__setattr__(self, "cameras", parse_cameras(self.cameras))
         check_fields(self)
         if self.variant not in VARIANTS:
             raise ValueError(f"unknown variant {self.variant!r}; choose from {list(VARIANTS)}")
-        object.__setattr__(self, "cameras", parse_cameras(self.cameras))
         object.__setattr__(self, "image_hw", tuple(int(v) for v in self.image_hw))
         object.__setattr__(self, "fovea_cameras", tuple(self.fovea_cameras))
         for cam in self.fovea_cameras:
