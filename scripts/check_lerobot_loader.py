@@ -27,17 +27,18 @@ import numpy as np
 MAX_MEAN_ABS_ERROR = 8.0  # grey levels per frame, averaged over an episode
 
 
-def _source_episodes(folder: Path) -> list[dict[str, np.ndarray]]:
+def _source_episodes(folder: Path) -> list[dict[str, object]]:
+    """Each source episode's small arrays, and its open file for frames read on demand."""
     import h5py
 
     pat = re.compile(r"^episode_(\d+)\.hdf5$")
     files = sorted((int(m.group(1)), p) for p in folder.iterdir() if (m := pat.match(p.name)))
     eps = []
     for _, p in files:
-        with h5py.File(p, "r") as f:
-            obs = f["observations"]
-            eps.append({"qpos": obs["qpos"][()], "gripper": obs["gripper"][()], "action": f["action"][()],
-                        "images": {c: ds[()] for c, ds in obs["images"].items()}})
+        f = h5py.File(p, "r")
+        obs = f["observations"]
+        eps.append({"qpos": obs["qpos"][()], "gripper": obs["gripper"][()], "action": f["action"][()],
+                    "images": obs["images"]})
     return eps
 
 
