@@ -16,7 +16,7 @@ import torch
 from learned.epact.checkpoint import load_checkpoint, save_checkpoint
 from learned.epact.config import preset
 from learned.epact.synthetic import write_synthetic_dataset
-from learned.epact.train import TrainingDiverged, TrainingInterrupted, train
+from learned.epact.train import TrainingDiverged, train
 
 ROOT = Path(__file__).resolve().parents[1]
 DRY_RUN = ROOT / "hardware" / "configs" / "dry_run.json"
@@ -252,9 +252,9 @@ def test_missing_checkpoints_path_is_an_error_and_skipped_folders_are_named(ckpt
 
 
 def test_numeric_options_and_config_fields_are_finite_in_range_or_refused(tmp_path):
-    from harness.cli import main as compare_main
     from hardware.config import HardwareConfig
     from hardware.deploy import _main as deploy_main
+    from harness.cli import main as compare_main
     from learned.epact.train import main as train_main
     from robot.fake import KinematicRobot
     from sim.collect import CollectConfig
@@ -281,18 +281,26 @@ def test_numeric_options_and_config_fields_are_finite_in_range_or_refused(tmp_pa
             train_main(["--variant", "act", "--data", "x", "--out", str(tmp_path / "t"), *argv])
         assert e.value.code == 2
     assert not (tmp_path / "c").exists() and not (tmp_path / "x").exists() and not (tmp_path / "t").exists()
-    for bad in (dict(image_width=0), dict(image_height=5000), dict(follow_through_s=nan), dict(episodes=1.5),
-                dict(max_attempts_factor=inf), dict(workers=True)):
+    for bad in ({"image_width": 0}, {"image_height": 5000}, {"follow_through_s": nan}, {"episodes": 1.5},
+                {"max_attempts_factor": inf}, {"workers": True}):
         with pytest.raises(ValueError):
             CollectConfig(**bad)
-    for bad in (dict(control_hz=nan), dict(timeout_s=inf), dict(rgb_noise_std=nan), dict(image_width=96.0),
-                dict(camera_noise="yes"), dict(detach_force_jitter=nan)):
+    for bad in ({"control_hz": nan}, {"timeout_s": inf}, {"rgb_noise_std": nan}, {"image_width": 96.0},
+                {"camera_noise": "yes"}, {"detach_force_jitter": nan}):
         with pytest.raises(ValueError):
             SimConfig(**bad)
-    for bad in (dict(lr=nan), dict(beta=inf), dict(chunk="abc"), dict(steps=1.5), dict(dropout=nan),
-                dict(ema_decay=nan), dict(grad_clip=nan)):
+    for bad in ({"lr": nan}, {"beta": inf}, {"chunk": "abc"}, {"steps": 1.5}, {"dropout": nan},
+                {"ema_decay": nan}, {"grad_clip": nan}, {"grad_clip": 0.0}, {"seed": -1}):
         with pytest.raises(ValueError):
             preset("tiny", **bad)
+    from harness.hybrid import HybridConfig
+    from sim.expert import ExpertConfig
+
+    for cls, bad in ((ExpertConfig, {"move_speed": (-0.1, 0.1)}), (ExpertConfig, {"pull_time": (0.8, 0.5)}),
+                     (ExpertConfig, {"heading_samples": 2.5}), (HybridConfig, {"w_clutter": nan}),
+                     (HybridConfig, {"neighbour_radius": 0.0})):
+        with pytest.raises(ValueError):
+            cls(**bad)
     for hz in (nan, inf, -inf, 0.0, -5.0, 1j):
         with pytest.raises(ValueError, match="control_hz"):
             KinematicRobot(control_hz=hz)
