@@ -12,7 +12,7 @@ import dataclasses
 import logging
 import sys
 
-from robot.validate import fraction, image_size, positive_float, positive_int
+from robot.validate import fraction, image_size, nonneg_int, positive_float, positive_int
 
 DEFAULT_CHECKPOINTS = "checkpoints"
 
@@ -23,7 +23,7 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--methods", default=None,
                    help="comma-separated subset of scripted,classical,act,epact-l,epact-ee,hybrid (default: all available)")
     p.add_argument("--trials", type=positive_int, default=10, help="trials per method and state (default 10, as in the paper)")
-    p.add_argument("--seed", type=int, default=100_000, help="base seed of the (state, seed) list")
+    p.add_argument("--seed", type=nonneg_int, default=100_000, help="base seed of the (state, seed) list")
     p.add_argument("--cameras", choices=("wrist_up", "wrist_down", "both"), default=None,
                    help="only learned checkpoints trained on this camera set (default: every checkpoint)")
     p.add_argument("--checkpoints", default=None,

@@ -46,6 +46,8 @@ class CompareConfig:
             raise ValueError(f"trials must be at least 1, got {self.trials}")
         if self.workers < 1:
             raise ValueError(f"workers must be at least 1, got {self.workers}")
+        if self.seed < 0:  # a negative episode seed would fail in every trial, not here
+            raise ValueError(f"seed must be non-negative, got {self.seed}")
 
 
 def _sim_config(cfg: CompareConfig) -> dict[str, Any]:

@@ -30,7 +30,7 @@ from robot.files import writable_file
 from robot.interface import Policy, Robot
 from robot.seeds import DEV_BASE, episode_seed
 from robot.stats import summarize_by_state
-from robot.validate import finite_float, positive_float, positive_int
+from robot.validate import finite_float, nonneg_int, positive_float, positive_int
 
 log = logging.getLogger(__name__)
 
@@ -225,7 +225,7 @@ def main(argv: list[str] | None = None) -> int:
                     "separated by commas (training replicates of one config), make one policy averaging their chunks")
     ap.add_argument("--states", default="all", help='"all", "0,2,5" or "1-5"')
     ap.add_argument("--trials", type=positive_int, default=10)
-    ap.add_argument("--seed", type=int, default=DEFAULT_SEED)
+    ap.add_argument("--seed", type=nonneg_int, default=DEFAULT_SEED)
     ap.add_argument("--variant", help="refuse a checkpoint of another variant")
     ap.add_argument("--cameras", help="refuse a checkpoint trained on other cameras")
     ap.add_argument("--no-ensemble", action="store_true", help="plain chunk execution instead of temporal ensembling")
