@@ -8,10 +8,10 @@ for clusters). Results, summary.json, report.md and plots go to ``--out``; a rer
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import logging
 import sys
 
+from robot.seeds import STRICT_JUDGE_BASE
 from robot.validate import fraction, image_size, nonneg_int, positive_float, positive_int
 
 DEFAULT_CHECKPOINTS = "checkpoints"
@@ -23,7 +23,9 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--methods", default=None,
                    help="comma-separated subset of scripted,classical,act,epact-l,epact-ee,hybrid (default: all available)")
     p.add_argument("--trials", type=positive_int, default=10, help="trials per method and state (default 10, as in the paper)")
-    p.add_argument("--seed", type=nonneg_int, default=100_000, help="base seed of the (state, seed) list")
+    p.add_argument("--seed", type=nonneg_int, default=STRICT_JUDGE_BASE,
+                   help="base of the episode seeds base + 1000*state + trial (default: the current round's "
+                        "reported base, robot.seeds.STRICT_JUDGE_BASE; develop on another)")
     p.add_argument("--cameras", choices=("wrist_up", "wrist_down", "both"), default=None,
                    help="only learned checkpoints trained on this camera set (default: every checkpoint)")
     p.add_argument("--checkpoints", default=None,
@@ -41,13 +43,6 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
     return p
 
 
-def supports_videos() -> bool:
-    """Whether the comparison's configuration carries the ``videos`` option (harness.compare)."""
-    from harness.compare import CompareConfig
-
-    return "videos" in {f.name for f in dataclasses.fields(CompareConfig)}
-
-
 def main(argv: list[str] | None = None, prog: str | None = None) -> int:
     args = build_parser(prog).parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
@@ -58,8 +53,6 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> int:
     try:
         extra = {}
         if args.videos:
-            if not supports_videos():
-                raise ValueError("--videos needs the videos option of harness.compare.CompareConfig")
             from robot.video import require_av
 
             require_av()

@@ -14,6 +14,7 @@ from harness.preflight import check_methods
 from harness.report import write_reports
 from harness.results import ResultStore, TrialResult, check_or_write_config
 from harness.runner import TrialTask, run_tasks
+from harness.videos import VIDEO_FOLDER
 from robot.seeds import STRICT_JUDGE_BASE, episode_seed
 from robot.validate import check_fields
 
@@ -37,6 +38,7 @@ class CompareConfig:
     timeout_s: float | None = None  # episode timeout in sim seconds; None: the simulator's default
     hybrid_threshold: float | None = None  # None: HybridConfig's default
     pictures: bool = True
+    videos: bool = False  # every episode as an H.264 mp4 under out/videos (harness.videos), linked from report.md
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -111,14 +113,18 @@ def plan_comparison(cfg: CompareConfig) -> tuple[list[MethodSpec], list[TrialTas
     hybrid = _hybrid_config(cfg) if needs_hybrid else None
     out = Path(cfg.out)
     pictures = str(out / "pictures") if cfg.pictures else None
+    videos = str(out / VIDEO_FOLDER) if cfg.videos else None
     tasks = []
     for m in methods:
         for s in cfg.states:
             for i in range(cfg.trials):
                 # Only the first trial per (method, state) keeps pictures, to bound disk and time.
                 pic = pictures if (i == 0 and m.kind in ("learned", "hybrid")) else None
-                tasks.append(TrialTask(m, s, episode_seed(cfg.seed, s, i), i, sim_config, hybrid, pic))
-    identity = {"fixed": {"seed": cfg.seed, "sim": sim_config},
+                tasks.append(TrialTask(m, s, episode_seed(cfg.seed, s, i), i, sim_config, hybrid, pic, videos))
+    # A folder made with videos keeps making them and one without refuses them: a resumed run reports
+    # alike. Folders made before the option existed carry no "videos" entry, so they still resume.
+    fixed = {"seed": cfg.seed, "sim": sim_config, **({"videos": True} if cfg.videos else {})}
+    identity = {"fixed": fixed,
                 "extendable": {m.name: {"checkpoint": m.checkpoint, "fingerprint": _fingerprint(m.checkpoint),
                                         "hybrid": hybrid if m.kind == "hybrid" else None} for m in methods},
                 "skipped": [s.to_dict() for s in skipped]}
@@ -142,7 +148,7 @@ def run_comparison(cfg: CompareConfig, progress: bool = True) -> dict[str, Path]
     results = report_results(store.load(), tasks)
     summary_cfg = {"states": list(cfg.states), "trials": cfg.trials, "seed": cfg.seed, "cameras": cfg.cameras,
                    "methods": sorted({r.method for r in results}), "run_methods": [m.name for m in methods],
-                   "sim": identity["fixed"]["sim"],
+                   "sim": identity["fixed"]["sim"], "videos": cfg.videos,
                    "hybrid": next((e["hybrid"] for e in method_entries.values() if e.get("hybrid")), None),
                    "skipped_checkpoints": identity["skipped"]}
     return write_reports(results, summary_cfg, out)

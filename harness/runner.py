@@ -113,7 +113,10 @@ class _PictureRecorder(Hook):
             return
         from harness.visualize import draw_trajectory
 
-        panels = [draw_trajectory(obs.images[cam], np.asarray(predicted)[:, :3]) for cam in sorted(obs.images)]
+        cams = sorted(getattr(obs.images, "rendered", obs.images))  # what the policy read (frames are lazy)
+        if not cams:
+            return
+        panels = [draw_trajectory(obs.images[cam], np.asarray(predicted)[:, :3]) for cam in cams]
         self.frames.append(np.concatenate(panels, axis=0))
 
     def save(self) -> str | None:

@@ -121,10 +121,11 @@ def check_robot_contract(make_robot: Callable[[], Robot], opts: ContractOptions 
 
         if opts.deterministic:
             a = robot.reset(seed=11, **reset_kwargs)
+            first = {name: frame.rgb for name, frame in a.images.items()}  # frames are valid until the next reset
             b = robot.reset(seed=11, **reset_kwargs)
             assert np.array_equal(a.qpos, b.qpos), "the same seed gave different initial joints"
-            for name in a.images:
-                assert np.array_equal(a.images[name].rgb, b.images[name].rgb), f"{name}: same seed, other image"
+            for name, rgb in first.items():
+                assert np.array_equal(rgb, b.images[name].rgb), f"{name}: same seed, other image"
     finally:
         robot.close()
     robot.close()  # idempotent

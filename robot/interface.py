@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import abc
 import logging
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import TracebackType
 from typing import Any, Protocol, runtime_checkable
@@ -67,12 +68,16 @@ class CameraFrame:
 
 @dataclass(frozen=True, eq=False)
 class Observation:
-    """What a policy may see at one control step: proprioception and camera frames."""
+    """What a policy may see at one control step: proprioception and camera frames.
+
+    ``images`` maps camera names to frames. A back-end may render them when first read (the
+    simulator does, ``sim.frames``): read them before the robot's next ``act`` or ``reset``.
+    """
 
     qpos: np.ndarray
     gripper: float
     time: float
-    images: dict[str, CameraFrame] = field(default_factory=dict)
+    images: Mapping[str, CameraFrame] = field(default_factory=dict)
     qvel: np.ndarray = field(default_factory=lambda: np.zeros(JOINT_DIM))
 
     def __post_init__(self) -> None:

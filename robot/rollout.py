@@ -77,6 +77,10 @@ class Hook:
     def on_start(self, episode: Episode) -> None:
         pass
 
+    def on_observe(self, episode: Episode, obs: Observation) -> None:
+        """Right after ``obs`` was observed, before the policy acts on it (read camera frames here:
+        a simulated observation's frames are only valid until the robot moves on)."""
+
     def on_step(self, episode: Episode, obs: Observation, action: np.ndarray) -> None:
         """After ``action`` (as applied by the robot) was applied to the observation ``obs``."""
 
@@ -126,6 +130,8 @@ def _step(episode: Episode, hooks: Sequence[Hook]) -> None:
     try:
         obs = robot.observe()  # the sim caches it per step: free right after reset or act
         episode.obs = obs
+        for h in hooks:
+            h.on_observe(episode, obs)
         t0 = time.perf_counter()
         action = policy.act(obs)
         episode.last_policy_s = time.perf_counter() - t0

@@ -57,10 +57,15 @@ def add_noise(rgb: np.ndarray, depth: np.ndarray | None, rng: np.random.Generato
               depth_rel: float, far: float) -> tuple[np.ndarray, np.ndarray | None]:
     """Seeded sensor noise: Gaussian pixel noise; depth noise proportional to depth, none past ``far``."""
     noisy = rgb
-    if rgb_std > 0:
-        noisy = np.clip(rgb.astype(np.float32) + rng.normal(0.0, rgb_std, rgb.shape), 0, 255).astype(np.uint8)
+    if rgb_std > 0:  # in place: the same values as clip(rgb + noise) with two fewer temporaries
+        n = rng.normal(0.0, rgb_std, rgb.shape)
+        n += rgb
+        np.clip(n, 0, 255, out=n)
+        noisy = n.astype(np.uint8)
     d = depth
     if depth is not None and depth_rel > 0:
-        d = depth * (1.0 + rng.normal(0.0, depth_rel, depth.shape)).astype(np.float32)
+        f = rng.normal(0.0, depth_rel, depth.shape)
+        f += 1.0
+        d = depth * f.astype(np.float32)
         d = np.where(depth >= 0.999 * far, depth, d).astype(np.float32)
     return noisy, d

@@ -25,6 +25,7 @@ class EpisodeRecorder(Hook):
         self.kin = kin
         self.world = world
         self.verdict_step: int | None = None
+        self._frames: tuple[dict[str, np.ndarray], dict[str, np.ndarray]] | None = None
         self.cameras = cameras
         self.depth_cameras = depth_cameras
         self.qpos: list[np.ndarray] = []
@@ -34,23 +35,35 @@ class EpisodeRecorder(Hook):
         self.images: dict[str, list[np.ndarray]] = {c: [] for c in cameras}
         self.depth: dict[str, list[np.ndarray]] = {c: [] for c in depth_cameras}
 
+    def on_observe(self, episode: Any, obs: Observation) -> None:
+        self._frames = self._read_frames(obs)  # before the step: a sim frame is only valid until then
+
     def on_step(self, episode: Any, obs: Observation, action: np.ndarray) -> None:
-        self.add(obs, action)
+        self.add(obs, action, self._frames)
         if self.verdict_step is None and self.world is not None and self.world.done:
             self.verdict_step = len(self)
 
-    def add(self, obs: Observation, applied_action: np.ndarray) -> None:
+    def _read_frames(self, obs: Observation) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+        depth = {}
+        for c in self.depth_cameras:
+            d = obs.images[c].depth
+            if d is None:
+                raise ValueError(f"camera {c} gives no depth to record")
+            depth[c] = d
+        return {c: obs.images[c].rgb for c in self.cameras}, depth
+
+    def add(self, obs: Observation, applied_action: np.ndarray,
+            frames: tuple[dict[str, np.ndarray], dict[str, np.ndarray]] | None = None) -> None:
+        """Record one step; ``frames`` (rgb, depth by camera) as read from ``obs`` before the step."""
+        rgb, depth = frames if frames is not None else self._read_frames(obs)
         self.qpos.append(obs.qpos.copy())
         self.qvel.append(obs.qvel.copy())
         self.gripper.append(obs.gripper)
         self.actions.append(np.asarray(applied_action, dtype=np.float64).copy())
         for c in self.cameras:
-            self.images[c].append(obs.images[c].rgb)
+            self.images[c].append(rgb[c])
         for c in self.depth_cameras:
-            d = obs.images[c].depth
-            if d is None:
-                raise ValueError(f"camera {c} gives no depth to record")
-            self.depth[c].append(d)
+            self.depth[c].append(depth[c])
 
     def __len__(self) -> int:
         return len(self.actions)

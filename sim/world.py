@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -27,6 +28,7 @@ from robot.kinematics import ScaraKinematics
 from robot.model import DEFAULT_SPEC, FINGER_JOINT_NAMES, JOINT_NAMES, TCP_FRAME, URDF_PATH
 from sim import camera as cam_mod
 from sim.config import SimConfig
+from sim.frames import LazyFrames
 from sim.judge import EpisodeOutcome, Judge, StepFacts
 from sim.layouts import build_scene
 from sim.plant import PlantBuilder, SceneBodies
@@ -41,11 +43,14 @@ _RESET_OPTIONS = ("scene",)
 class StrawberryWorld(Robot):
     """PyBullet back-end of the robot interface with plants, judged outcomes and privileged state."""
 
-    def __init__(self, config: SimConfig = SimConfig()) -> None:  # noqa: B008 (frozen, immutable)
+    def __init__(self, config: SimConfig = SimConfig(), lazy_images: bool = True) -> None:  # noqa: B008 (frozen)
+        """``lazy_images``: render each camera when its frame is first read (``sim.frames``; the same
+        pixels as rendering every camera at every observation, which ``False`` does)."""
         if not isinstance(config, SimConfig):
             raise ValueError(f"config must be a SimConfig, got {type(config).__name__}")  # noqa: TRY004
         super().__init__(DEFAULT_SPEC, config.control_hz, config.cameras)
         self.config = config
+        self.lazy_images = bool(lazy_images)
         self.kin = ScaraKinematics(self.spec)
         self._p = bullet_client.BulletClient(connection_mode=pb.GUI if config.gui else pb.DIRECT)
         self._scene: SceneSpec | None = None
@@ -59,6 +64,7 @@ class StrawberryWorld(Robot):
         self._step = 0
         self._seed = 0
         self._obs_cache: tuple[int, Observation] | None = None
+        self._episodes = 0  # resets so far: frames of an older episode's observation are stale
         self._forces: list[tuple[int, int, np.ndarray]] = []  # (body, link, force) applied each substep
         self._over: dict[int, int] = {}  # berry index -> consecutive substeps above its threshold
         self._last_target_force = 0.0
@@ -183,6 +189,7 @@ class StrawberryWorld(Robot):
             p.stepSimulation()
         self._time = 0.0
         self._step = 0
+        self._episodes += 1
         self._obs_cache = None
         self._last_target_force = 0.0
 
@@ -326,19 +333,25 @@ class StrawberryWorld(Robot):
         return res, cam.intrinsics(w, h), T
 
     def observe(self) -> Observation:
+        """Joints, gripper and the wrist cameras (rendered on first read unless ``lazy_images`` is off)."""
         self._check_open()
         self._require_episode()
         if self._obs_cache is not None and self._obs_cache[0] == self._step:
             return self._obs_cache[1]
         q, qd = self.joint_state()
-        images: dict[str, CameraFrame] = {}
-        for name in self.camera_names:
-            res, K, T = self.render_camera(name)
-            depth = res.depth if self.spec.camera(name).has_depth else None
-            images[name] = CameraFrame(rgb=res.rgb, K=K, pose=T, depth=depth, timestamp=self._time)
+        tick = (self._episodes, self._step)
+        images: Mapping[str, CameraFrame] = LazyFrames(
+            tuple(self.camera_names), self._frame, lambda: (self._episodes, self._step) == tick)
+        if not self.lazy_images:
+            images = {name: images[name] for name in self.camera_names}
         obs = Observation(qpos=q, qvel=qd, gripper=self.gripper_opening(), time=self._time, images=images)
         self._obs_cache = (self._step, obs)
         return obs
+
+    def _frame(self, name: str) -> CameraFrame:
+        res, K, T = self.render_camera(name)
+        depth = res.depth if self.spec.camera(name).has_depth else None
+        return CameraFrame(rgb=res.rgb, K=K, pose=T, depth=depth, timestamp=self._time)
 
     def _close(self) -> None:
         if self._privileged is not None:

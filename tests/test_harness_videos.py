@@ -88,10 +88,8 @@ def test_report_links_the_videos(tmp_path):
 
 
 def test_compare_cli_videos_end_to_end_and_resume(tmp_path):
-    from harness.cli import main, supports_videos
+    from harness.cli import main
 
-    if not supports_videos():
-        pytest.skip("harness.compare.CompareConfig has no videos option yet")
     out = tmp_path / "cmp"
     args = ["--states", "0", "--methods", "scripted", "--trials", "1", "--workers", "1", "--image-size", "32x24",
             "--timeout", "8", "--out", str(out)]

@@ -106,6 +106,7 @@ def test_observation_has_no_privileged_data_and_geometry(world):
 
 def test_scene_description_rebuilds_the_episode(world):
     obs = world.reset(seed=4, state=2)
+    first = obs.images["wrist_up"].rgb  # frames are valid until the world moves on
     desc = world.scene_description()
     import json
 
@@ -113,7 +114,7 @@ def test_scene_description_rebuilds_the_episode(world):
     assert SimConfig.from_dict(desc["config"]) == world.config
     again = world.reset(scene=desc)
     assert np.array_equal(obs.qpos, again.qpos)
-    assert np.array_equal(obs.images["wrist_up"].rgb, again.images["wrist_up"].rgb)
+    assert np.array_equal(first, again.images["wrist_up"].rgb)
 
 
 def test_config_validation():
