@@ -23,7 +23,7 @@ from robot.validate import nonneg_int, positive_int  # noqa: E402
 
 def main(argv: list[str] | None = None) -> int:
     from baselines.perceive_plan_pick.policy import PerceivePlanPickPolicy
-    from harness.hybrid import HybridConfig, HybridPolicy
+    from policies.hybrid import HybridConfig, HybridPolicy
     from sim.config import SimConfig
     from sim.world import StrawberryWorld
 

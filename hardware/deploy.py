@@ -12,21 +12,29 @@ the loop does about them:
   servo that stops answering, a joint past its limit or too fast, an e-stop -> safe stop
   (hold if possible, torque off) and the loop ends with the reason in the statistics.
 
+A policy that says it is done (the classical pipeline after its pick, or after giving up) ends
+the run held, with its reason.
+
 Command line::
 
-    python -m hardware.deploy --config hardware/configs/my_arm.json --policy runs/epact_ee/ --seconds 30
+    python -m hardware.deploy --config hardware/configs/my_arm.json --policy hybrid --checkpoint runs/epact_ee/
+    python -m hardware.deploy --config hardware/configs/my_arm.json --policy epact-ee --checkpoint policy.onnx
     python -m hardware.deploy --config hardware/configs/dry_run.json --policy hold --virtual-time
 
-``--policy`` is ``hold`` (a dry run that holds the home pose), ``module:factory`` (any
-importable callable returning a Policy, called with no arguments), or a checkpoint file or
-run folder of ``learned.epact`` (loaded with ``EpactPolicy.from_checkpoint``).
+``--policy`` is any name of :func:`policies.factory.make_policy`, the factory the comparison uses
+too: ``hybrid``, ``classical``, ``act``, ``epact-l``, ``epact-ee`` (these and ``hybrid`` with
+``--checkpoint``: a training folder, a replicates folder or an ``.onnx`` export), ``onnx:FILE``,
+``hold`` (a dry run that holds the home pose) or ``module:factory`` (any importable callable
+returning a Policy, called with no arguments); a checkpoint path alone is still taken for the
+learned policy it holds. ``scripted`` needs the simulator and is refused. Before the arm is
+enabled, the policy's cameras, frame sizes and depth (the classical pipeline perceives in RGB-D
+on ``wrist_up``) are checked against the config.
 """
 
 from __future__ import annotations
 
 import argparse
 import concurrent.futures as cf
-import importlib
 import json
 import logging
 import sys
@@ -42,22 +50,18 @@ from hardware.config import HardwareConfig, SafetyConfig
 from hardware.errors import FrameDropped, HardwareError
 from hardware.robot import RealScara
 from hardware.safety import ActionGuard, EStop, FaultCounter
+from policies.factory import NAMES_HELP, is_policy_name, make_policy
+from policies.fit import Backend, CameraSetup, fit_problems, policy_needs
+from policies.hold import HoldPolicy  # noqa: F401  (hardware.deploy:HoldPolicy, as before)
 from robot.files import writable_dir
-from robot.interface import Observation, Policy, make_action
-from robot.rollout import Hook, MaxSteps, SkipStep, When, rollout
-from robot.validate import positive_float
+from robot.interface import Observation, Policy
+from robot.model import DEFAULT_SPEC, ScaraSpec
+from robot.rollout import Hook, MaxSteps, SkipStep, When, WhenPolicyDone, rollout
+from robot.validate import fraction, nonneg_int, positive_float
 
 log = logging.getLogger(__name__)
 
-
-class HoldPolicy:
-    """Commands the observed joints and gripper: the arm stays where it is (dry runs)."""
-
-    def reset(self) -> None:
-        pass
-
-    def act(self, obs: Observation) -> np.ndarray:
-        return make_action(obs.qpos, obs.gripper)
+POLICY_DONE = "policy done"
 
 
 @dataclass
@@ -75,6 +79,7 @@ class DeployStats:
     workspace_holds: int = 0
     overruns: int = 0
     refusal_reasons: list[str] = field(default_factory=list)
+    policy_info: dict[str, Any] = field(default_factory=dict)  # the policy's last info (hybrid dispatch, ...)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -123,6 +128,10 @@ class _GuardedPolicy:
 
     def reset(self) -> None:
         self.policy.reset()
+
+    @property
+    def done(self) -> bool:
+        return bool(getattr(self.policy, "done", False))
 
     def act(self, obs: Observation) -> np.ndarray:
         t0 = time.perf_counter()
@@ -207,7 +216,7 @@ def run_policy(robot: RealScara, policy: Policy, max_steps: int, safety: SafetyC
     stats = DeployStats()
     guarded = _GuardedPolicy(policy, robot, safety, stats)
     faults, periods = _Faults(safety.max_consecutive_faults), _Periods(robot)
-    stop: list[Any] = [faults, MaxSteps(max_steps, reason="completed")]
+    stop: list[Any] = [faults, WhenPolicyDone(0, reason=POLICY_DONE), MaxSteps(max_steps, reason="completed")]
     if estop is not None:
         stop.insert(0, When(lambda: estop.triggered, "e-stop"))
     t_start = robot.clock.now()
@@ -229,12 +238,17 @@ def run_policy(robot: RealScara, policy: Policy, max_steps: int, safety: SafetyC
         robot.safe_stop(stats.stop_reason)
         raise
     else:
-        if stats.stop_reason != "completed":
+        if stats.stop_reason == POLICY_DONE:
+            why = _plain(getattr(policy, "info", None)).get("reason")
+            stats.stop_reason = f"{POLICY_DONE} ({why})" if why else POLICY_DONE
+            robot.hold()
+        elif stats.stop_reason != "completed":
             robot.safe_stop(stats.stop_reason)
         else:
             robot.hold()
     finally:
         guarded.close()
+        stats.policy_info = _plain(getattr(policy, "info", None))
         stats.duration_s = robot.clock.now() - t_start
         stats.period_ms = _summary(periods.periods[1:])
         stats.policy_ms = _summary(guarded.latencies)
@@ -243,53 +257,58 @@ def run_policy(robot: RealScara, policy: Policy, max_steps: int, safety: SafetyC
     return stats
 
 
-def load_policy(spec: str) -> Policy:
-    """``hold``, ``module:factory`` or a learned.epact checkpoint path (see the module docs)."""
-    if spec == "hold":
-        return HoldPolicy()
-    path = Path(spec)
-    if ":" in spec and not path.exists():
-        module_name, _, attr = spec.partition(":")
-        try:
-            factory = getattr(importlib.import_module(module_name), attr)
-        except (ImportError, AttributeError) as exc:
-            raise ValueError(f"policy {spec!r}: cannot import {attr} from {module_name} ({exc})") from None
-        policy = factory()
-    elif path.exists():
-        try:
-            from learned.epact.policy import EpactPolicy
-        except ImportError as exc:
-            raise ValueError(f"policy {spec!r} looks like a checkpoint, but learned.epact cannot be imported "
-                             f"({exc})") from None
-        policy = EpactPolicy.from_checkpoint(path)
-    else:
-        raise ValueError(f"policy {spec!r}: not 'hold', not module:factory and no such checkpoint path")
-    if not (callable(getattr(policy, "act", None)) and callable(getattr(policy, "reset", None))):
-        raise ValueError(f"policy {spec!r} did not give an object with reset() and act(obs)")
-    return policy
+def _plain(info: Any) -> dict[str, Any]:
+    """A policy's ``info`` as plain JSON data (numpy values as numbers or lists)."""
+    if not isinstance(info, dict):
+        return {}
+    return json.loads(json.dumps(info, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o)))
+
+
+def ended_normally(stop_reason: str) -> bool:
+    """The run ended by its own rules (its length, or the policy finishing), not by a fault."""
+    return stop_reason == "completed" or stop_reason.startswith(POLICY_DONE)
+
+
+def load_policy(name: str, checkpoint: str | None = None, spec: ScaraSpec = DEFAULT_SPEC, control_hz: float = 30.0,
+                seed: int = 0, hybrid: Any = None) -> Policy:
+    """The policy ``name`` of :func:`policies.factory.make_policy` for the arm, or, for an existing path
+    given as the name, the learned policy it holds. ``ValueError`` names what is wrong."""
+    if not is_policy_name(name):
+        if Path(name).exists() and checkpoint is None:
+            from policies.factory import learned_policy
+
+            return learned_policy(name)
+        raise ValueError(f"policy {name!r}: no such checkpoint path, and no policy of that name; choose from "
+                         f"{NAMES_HELP}")
+    return make_policy(name, spec, control_hz, seed, checkpoint=checkpoint, hybrid=hybrid)
+
+
+def hardware_backend(cfg: HardwareConfig) -> Backend:
+    """The cameras a hardware config delivers, as :func:`policies.fit.fit_problems` reads them."""
+    return Backend({c.name: CameraSetup(c.height, c.width, c.depth) for c in cfg.cameras}, None,
+                   has="the hardware config has",
+                   depth_hint=' (an RGB-D camera there, e.g. a RealSense with "depth": true)')
 
 
 def check_policy_fits(policy: Any, cfg: HardwareConfig) -> None:
-    """Refuse, before the arm moves, a policy that wants cameras or frame sizes the config lacks."""
-    wanted = tuple(getattr(policy, "cameras", ()) or ())
-    frame_hw = getattr(policy, "frame_hw", None) or {}
-    have = {c.name: (c.height, c.width) for c in cfg.cameras}
-    missing = [c for c in wanted if c not in have]
-    if missing:
-        raise ValueError(f"the policy needs camera(s) {missing}; the hardware config has {sorted(have)}")
-    wrong = [f"{c}: config {have[c][1]}x{have[c][0]}, policy trained on {hw[1]}x{hw[0]}"
-             for c, hw in frame_hw.items() if c in have and tuple(hw) != have[c]]
-    if wrong and not getattr(policy, "allow_resize", False):
-        raise ValueError("camera frame sizes differ from the policy's training frames (" + "; ".join(wrong) + ")")
+    """Refuse, before the arm moves, a policy that wants cameras, frame sizes or depth the config lacks."""
+    problems = fit_problems(policy, hardware_backend(cfg))
+    if problems:
+        raise ValueError("the policy does not fit the hardware config: " + "; ".join(problems))
 
 
 def _main(argv: list[str] | None = None) -> int:
     from hardware.factory import is_simulated, make_robot
-    from robot.model import DEFAULT_SPEC
 
     p = argparse.ArgumentParser(prog="python -m hardware.deploy", description=__doc__.split("\n")[0])
     p.add_argument("--config", required=True, help="hardware config JSON")
-    p.add_argument("--policy", required=True, help="hold | module:factory | checkpoint path")
+    p.add_argument("--policy", required=True, help=f"{NAMES_HELP} (or a checkpoint path)")
+    p.add_argument("--checkpoint", default=None,
+                   help="the learned policy of act, epact-l, epact-ee and hybrid: a training folder, a replicates "
+                        "folder, a,b or an .onnx export")
+    p.add_argument("--seed", type=nonneg_int, default=0, help="seed of the classical pipeline's planner")
+    p.add_argument("--hybrid-threshold", type=fraction, default=None,
+                   help="occlusion score above which the hybrid picker uses the learned policy")
     p.add_argument("--seconds", type=positive_float, default=30.0)
     p.add_argument("--out", default="", help="folder for stats.json and the resolved config")
     p.add_argument("--stop-file", default="", help="creating this file stops the run (e-stop hook)")
@@ -302,12 +321,19 @@ def _main(argv: list[str] | None = None) -> int:
             raise ValueError("--virtual-time needs a config whose buses and cameras are all simulated")
         if args.out:  # test-written now: the statistics of a run are never lost at its end
             writable_dir(args.out, "--out folder")
-        policy = load_policy(args.policy)
+        hybrid = None
+        if args.hybrid_threshold is not None:
+            if args.policy != "hybrid":
+                raise ValueError("--hybrid-threshold applies to --policy hybrid only")
+            from policies.hybrid import HybridConfig
+
+            hybrid = HybridConfig(threshold=args.hybrid_threshold)
+        policy = load_policy(args.policy, args.checkpoint, DEFAULT_SPEC, cfg.control_hz, args.seed, hybrid)
         check_policy_fits(policy, cfg)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    hz = getattr(policy, "control_hz", None)
+    hz = policy_needs(policy).control_hz
     if hz and abs(float(hz) - cfg.control_hz) > 1e-6:
         log.warning("the policy was trained at %.1f Hz, the arm runs at %.1f Hz", hz, cfg.control_hz)
     estop = EStop(args.stop_file or None)
@@ -322,9 +348,10 @@ def _main(argv: list[str] | None = None) -> int:
         print(f"error: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 2
     if args.out:
-        (Path(args.out) / "stats.json").write_text(json.dumps({**stats.to_dict(), "policy": args.policy}, indent=2))
+        (Path(args.out) / "stats.json").write_text(json.dumps({**stats.to_dict(), "policy": args.policy,
+                                                                "checkpoint": args.checkpoint}, indent=2))
     print(json.dumps(stats.to_dict(), indent=2))
-    return 0 if stats.stop_reason == "completed" else 1
+    return 0 if ended_normally(stats.stop_reason) else 1
 
 
 if __name__ == "__main__":

@@ -21,7 +21,8 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog=prog, description="Compare picking methods across occlusion states.")
     p.add_argument("--states", default="all", help="'all', a list '0,2,5' or a range '1-5'")
     p.add_argument("--methods", default=None,
-                   help="comma-separated subset of scripted,classical,act,epact-l,epact-ee,hybrid (default: all available)")
+                   help="comma-separated subset of scripted,classical,act,epact-l,epact-ee,hybrid (default: all "
+                        "available), and onnx:FILE for an ONNX export of learned.epact.export")
     p.add_argument("--trials", type=positive_int, default=10, help="trials per method and state (default 10, as in the paper)")
     p.add_argument("--seed", type=nonneg_int, default=STRICT_JUDGE_BASE,
                    help="base of the episode seeds base + 1000*state + trial (default: the current round's "

@@ -68,7 +68,7 @@ def _sim_config(cfg: CompareConfig) -> dict[str, Any]:
 
 
 def _hybrid_config(cfg: CompareConfig) -> dict[str, Any]:
-    from harness.hybrid import HybridConfig
+    from policies.hybrid import HybridConfig
 
     hc = HybridConfig() if cfg.hybrid_threshold is None else HybridConfig(threshold=cfg.hybrid_threshold)
     return dataclasses.asdict(hc)
@@ -81,7 +81,7 @@ def _fingerprint(path: str | None) -> str | None:
     p = Path(path)
     h = hashlib.sha1()
     for f in sorted(p.rglob("*") if p.is_dir() else [p]):
-        if f.is_file() and f.suffix in (".json", ".pt", ".pth"):
+        if f.is_file() and f.suffix in (".json", ".pt", ".pth", ".onnx"):
             st = f.stat()
             h.update(f"{f.relative_to(p) if p.is_dir() else f.name}:{st.st_size}:{int(st.st_mtime)}".encode())
     return h.hexdigest()[:16]
@@ -119,7 +119,7 @@ def plan_comparison(cfg: CompareConfig) -> tuple[list[MethodSpec], list[TrialTas
         for s in cfg.states:
             for i in range(cfg.trials):
                 # Only the first trial per (method, state) keeps pictures, to bound disk and time.
-                pic = pictures if (i == 0 and m.kind in ("learned", "hybrid")) else None
+                pic = pictures if (i == 0 and m.kind in ("learned", "hybrid", "onnx")) else None
                 tasks.append(TrialTask(m, s, episode_seed(cfg.seed, s, i), i, sim_config, hybrid, pic, videos))
     # A folder made with videos keeps making them and one without refuses them: a resumed run reports
     # alike. Folders made before the option existed carry no "videos" entry, so they still resume.

@@ -3,7 +3,11 @@
 Method names: ``scripted``, ``classical``, ``act``, ``epact-l``, ``epact-ee``, ``hybrid``;
 a learned method trained on a camera subset other than both cameras carries a suffix,
 e.g. ``epact-ee@wrist_up``; one of N averaged training replicates (``train --replicates N``)
-another, ``epact-ee-x2``.
+another, ``epact-ee-x2``. ``onnx:FILE`` (requested by name only) runs an ONNX export
+(``learned.epact.export``) with onnxruntime; it is reported as ``epact-ee-onnx`` etc.
+
+The policies themselves are built by :func:`policies.factory.make_policy`, the factory the real
+arm's deployment uses too.
 """
 
 from __future__ import annotations
@@ -14,9 +18,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from policies.factory import LEARNED_NAMES as LEARNED_VARIANTS
+from policies.factory import ONNX_PREFIX
+
 log = logging.getLogger(__name__)
 
-LEARNED_VARIANTS = ("act", "epact-l", "epact-ee")
 ALL_METHODS = ("scripted", "classical", *LEARNED_VARIANTS, "hybrid")
 BOTH_CAMERAS = ("wrist_up", "wrist_down")
 CAMERA_CHOICES = {"wrist_up": ("wrist_up",), "wrist_down": ("wrist_down",), "both": BOTH_CAMERAS}
@@ -27,7 +33,7 @@ class MethodSpec:
     """A runnable method: its report name, kind and (for learned ones) checkpoint."""
 
     name: str
-    kind: str  # "scripted" | "classical" | "learned" | "hybrid"
+    kind: str  # "scripted" | "classical" | "learned" | "hybrid" | "onnx"
     checkpoint: str | None = None
     variant: str | None = None
     cameras: tuple[str, ...] = ()
@@ -38,12 +44,15 @@ class MethodSpec:
                 "cameras": list(self.cameras), "options": dict(self.options)}
 
 
-def method_name(variant: str, cameras: tuple[str, ...], end_pose_frame: str = "base", replicates: int = 1) -> str:
+def method_name(variant: str, cameras: tuple[str, ...], end_pose_frame: str = "base", replicates: int = 1,
+                runtime: str = "torch") -> str:
     """``epact-ee``, ``epact-ee@wrist_up``; a tool-frame EPACT (not the paper's form) adds ``-tool``,
-    N averaged replicates ``-xN``."""
+    N averaged replicates ``-xN``, an ONNX export ``-onnx``."""
     base = variant if end_pose_frame == "base" else f"{variant}-{end_pose_frame}"
     if replicates > 1:
         base = f"{base}-x{replicates}"
+    if runtime != "torch":
+        base = f"{base}-{runtime}"
     return base if tuple(cameras) == BOTH_CAMERAS else f"{base}@{'+'.join(cameras)}"
 
 
@@ -159,8 +168,8 @@ def resolve_methods(requested: list[str] | None, checkpoints: list[CheckpointInf
     why_skipped = ("; skipped folders: " + "; ".join(f"{s.path}: {s.reason}" for s in skipped)) if skipped else ""
     names = list(ALL_METHODS) if not requested else requested
     for n in names:
-        if n not in ALL_METHODS:
-            raise ValueError(f"unknown method {n!r}; choose from {', '.join(ALL_METHODS)}")
+        if n not in ALL_METHODS and not n.startswith(ONNX_PREFIX):
+            raise ValueError(f"unknown method {n!r}; choose from {', '.join(ALL_METHODS)} or onnx:FILE")
     if cameras is not None and cameras not in CAMERA_CHOICES:
         raise ValueError(f"unknown --cameras {cameras!r}; choose from {', '.join(CAMERA_CHOICES)}")
     wanted_cams = CAMERA_CHOICES.get(cameras) if cameras else None
@@ -197,33 +206,51 @@ def resolve_methods(requested: list[str] | None, checkpoints: list[CheckpointInf
                 continue
             c = learned[0]
             specs.append(MethodSpec("hybrid", "hybrid", str(c.path), c.variant, c.cameras))
+        elif n.startswith(ONNX_PREFIX):
+            specs.append(onnx_method(n[len(ONNX_PREFIX):], taken={m.name for m in specs}))
     return specs
+
+
+def onnx_method(path: str, taken: set[str] = frozenset()) -> MethodSpec:  # type: ignore[assignment]
+    """The method of an ONNX export, named from its metadata (``epact-ee-onnx``, ``act-onnx@wrist_up``).
+
+    ``ValueError`` for a file that is missing, unreadable or no export of ``learned.epact.export``,
+    and for a name another method of the run already has."""
+    from learned.epact.onnx_policy import read_onnx_metadata
+
+    if not path:
+        raise ValueError("method 'onnx:' needs a file: onnx:policy.onnx")
+    meta = read_onnx_metadata(path)
+    cams = tuple(meta["cameras"])
+    name = method_name(meta["variant"], cams, meta.get("end_pose_frame", "base"), int(meta.get("replicates", 1)),
+                       runtime="onnx")
+    if name in taken:
+        raise ValueError(f"onnx:{path} would be reported as {name!r}, the name of another method of this run: "
+                         "compare one export of a kind per run")
+    return MethodSpec(name, "onnx", str(path), meta["variant"], cams)
+
+
+def method_policy(spec: MethodSpec, robot_spec: Any = None, control_hz: float = 30.0, seed: int = 0,
+                  privileged: Any = None, hybrid_config: Any = None, device: str | None = None) -> Any:
+    """The policy of ``spec`` through :func:`policies.factory.make_policy`."""
+    from policies.factory import make_policy
+    from robot.model import DEFAULT_SPEC
+
+    names = {"scripted": "scripted", "classical": "classical", "hybrid": "hybrid"}
+    if spec.kind == "learned":
+        name, checkpoint = str(spec.variant), spec.checkpoint
+    elif spec.kind == "onnx":
+        name, checkpoint = f"{ONNX_PREFIX}{spec.checkpoint}", None
+    elif spec.kind in names:
+        name, checkpoint = names[spec.kind], spec.checkpoint if spec.kind == "hybrid" else None
+    else:
+        raise ValueError(f"unknown method kind {spec.kind!r}")
+    return make_policy(name, robot_spec or DEFAULT_SPEC, control_hz, seed, checkpoint=checkpoint,
+                       privileged=privileged, hybrid=hybrid_config, device=device)
 
 
 def build_policy(spec: MethodSpec, world: Any, seed: int, hybrid_config: Any = None) -> Any:
     """Construct the policy for one episode in ``world`` (privileged access only for scripted)."""
-    if spec.kind == "scripted":
-        from sim.expert import ScriptedExpert
-
-        return ScriptedExpert(world.privileged, world.spec, seed=seed, control_hz=world.control_hz)
-    if spec.kind == "classical":
-        return _classical(world, seed)
-    if spec.kind == "learned":
-        from learned.epact.policy import EpactPolicy
-
-        return EpactPolicy.from_checkpoint(spec.checkpoint)
-    if spec.kind == "hybrid":
-        from harness.hybrid import HybridConfig, HybridPolicy
-        from learned.epact.policy import EpactPolicy
-
-        return HybridPolicy(
-            classical=_classical(world, seed),
-            learned=EpactPolicy.from_checkpoint(spec.checkpoint),
-            config=hybrid_config or HybridConfig())
-    raise ValueError(f"unknown method kind {spec.kind!r}")
-
-
-def _classical(world: Any, seed: int) -> Any:
-    from baselines.perceive_plan_pick.policy import PerceivePlanPickPolicy, PickConfig
-
-    return PerceivePlanPickPolicy(spec=world.spec, config=PickConfig(control_hz=world.control_hz, seed=seed))
+    return method_policy(spec, world.spec, world.control_hz, seed,
+                         privileged=world.privileged if spec.kind == "scripted" else None,
+                         hybrid_config=hybrid_config)

@@ -59,7 +59,7 @@ def _run_trial(task: TrialTask, t_wall: float) -> TrialResult:
 
     hybrid_config = None
     if task.hybrid_config is not None:
-        from harness.hybrid import HybridConfig
+        from policies.hybrid import HybridConfig
 
         hybrid_config = HybridConfig(**task.hybrid_config)
     sim_fields = dict(task.sim_config)

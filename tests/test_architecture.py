@@ -6,7 +6,7 @@ import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-LOWER = ("robot", "sim", "baselines", "learned", "hardware")
+LOWER = ("robot", "sim", "baselines", "learned", "policies", "hardware")
 SOURCES = [p for p in ROOT.rglob("*.py") if ".venv" not in p.parts and "tests" not in p.parts]
 
 
@@ -27,7 +27,7 @@ def test_lower_layers_never_import_the_harness():
 
 
 def test_robot_layer_imports_nothing_above_it():
-    above = ("sim", "baselines", "learned", "hardware", "harness")
+    above = ("sim", "baselines", "learned", "policies", "hardware", "harness")
     bad = [f"{p.relative_to(ROOT)} imports {m}" for p in (ROOT / "robot").rglob("*.py")
            for m in _imports(p) if m.split(".")[0] in above]
     assert not bad, bad

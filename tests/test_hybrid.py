@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from harness.hybrid import HybridConfig, HybridPolicy, occlusion_score
+from policies.hybrid import HybridConfig, HybridPolicy, occlusion_score
 from robot.interface import Observation
 
 

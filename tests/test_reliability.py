@@ -293,7 +293,7 @@ def test_numeric_options_and_config_fields_are_finite_in_range_or_refused(tmp_pa
                 {"ema_decay": nan}, {"grad_clip": nan}, {"grad_clip": 0.0}, {"seed": -1}):
         with pytest.raises(ValueError):
             preset("tiny", **bad)
-    from harness.hybrid import HybridConfig
+    from policies.hybrid import HybridConfig
     from sim.expert import ExpertConfig
 
     for cls, bad in ((ExpertConfig, {"move_speed": (-0.1, 0.1)}), (ExpertConfig, {"pull_time": (0.8, 0.5)}),

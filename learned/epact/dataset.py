@@ -46,31 +46,11 @@ import torch
 from torch.utils.data import Dataset
 from tqdm import tqdm
 
+from learned.epact.frames import network_frame, resize_frame  # noqa: F401  (re-exported)
 from robot.episodes import EpisodeError, list_episodes, read_episode
 from robot.validate import nonneg_int, positive_int
 
 log = logging.getLogger(__name__)
-
-
-def resize_frame(rgb: np.ndarray, hw: tuple[int, int]) -> np.ndarray:
-    """Resize an H×W×3 uint8 frame to ``hw`` (area interpolation); identity when it fits."""
-    h, w = hw
-    if rgb.shape[:2] == (h, w):
-        return rgb
-    return cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA)
-
-
-def network_frame(rgb: np.ndarray, hw: tuple[int, int], fovea: bool = False) -> np.ndarray:
-    """A camera frame as the network sees it: the whole frame resized to ``hw``, or, with
-    ``fovea``, its central ``hw`` window at full resolution (finer detail of what lies between
-    the jaws, less context). A frame smaller than ``hw`` in either side is resized instead.
-    Dataset and policy both call this, so training and run time see the same pixels.
-    """
-    h, w = hw
-    if fovea and rgb.shape[0] >= h and rgb.shape[1] >= w:
-        top, left = (rgb.shape[0] - h) // 2, (rgb.shape[1] - w) // 2
-        return np.ascontiguousarray(rgb[top:top + h, left:left + w])
-    return resize_frame(rgb, hw)
 
 
 def end_pose_labels(action: np.ndarray, fk: torch.nn.Module | None = None) -> np.ndarray:

@@ -31,44 +31,17 @@ import numpy as np
 import torch
 
 from learned.epact.checkpoint import load_checkpoint, model_from_checkpoint
+from learned.epact.chunking import ChunkedPolicy, TemporalEnsembler  # noqa: F401  (re-exported)
 from learned.epact.config import RunConfig
-from learned.epact.dataset import images_to_float, network_frame
+from learned.epact.dataset import images_to_float
+from learned.epact.frames import network_images
 from learned.epact.model import EpactModel
 from robot.interface import Observation
 
 log = logging.getLogger(__name__)
 
 
-class TemporalEnsembler:
-    """ACT's temporal ensemble over overlapping chunk predictions.
-
-    The i-th prediction for a step, oldest first, weighs exp(-m*i): ACT's m = 0.01 weighs the
-    oldest slightly most; a negative m weighs the newest most (an option, not ACT's).
-    """
-
-    def __init__(self, chunk: int, m: float = 0.01) -> None:
-        if chunk <= 0 or not np.isfinite(m):
-            raise ValueError("chunk must be positive and m finite")
-        self.chunk, self.m = chunk, m
-        self.chunks: list[tuple[int, np.ndarray]] = []  # (start step, (k, D) predictions), oldest first
-
-    def reset(self) -> None:
-        self.chunks.clear()
-
-    def add(self, t: int, chunk: np.ndarray) -> None:
-        self.chunks.append((t, np.asarray(chunk, dtype=np.float64)))
-
-    def step(self, t: int) -> np.ndarray:
-        """The ensembled action for step ``t`` (drops chunks that end before t)."""
-        self.chunks = [(t0, c) for t0, c in self.chunks if t0 + len(c) > t]
-        preds = [c[t - t0] for t0, c in self.chunks if t0 <= t]
-        if not preds:
-            raise RuntimeError(f"no chunk covers step {t}")
-        w = np.exp(-self.m * np.arange(len(preds)))
-        return (np.stack(preds) * (w / w.sum())[:, None]).sum(axis=0)
-
-
-class EpactPolicy:
+class EpactPolicy(ChunkedPolicy):
     """ACT / EPACT-L / EPACT-EE policy (implements :class:`robot.interface.Policy`)."""
 
     def __init__(self, model: EpactModel | Sequence[EpactModel], frame_hw: dict[str, tuple[int, int]],
@@ -92,13 +65,8 @@ class EpactPolicy:
         self.control_hz = control_hz  # the demonstrations' control rate, when known
         self.cameras = self.config.cameras
         self.frame_hw = {c: tuple(frame_hw[c]) for c in self.cameras}
-        self.temporal_ensemble = temporal_ensemble
-        k = self.config.chunk
-        self.query_every = k if query_every is None else int(query_every)
-        if not 1 <= self.query_every <= k:
-            raise ValueError(f"query_every must lie in [1, {k}], got {query_every}")
         self.allow_resize = allow_resize
-        self.ensembler = TemporalEnsembler(k, m)
+        self._init_chunking(self.config.chunk, temporal_ensemble, m, query_every)
         self._fk = None
         self.reset()
 
@@ -128,28 +96,11 @@ class EpactPolicy:
     def variant(self) -> str:
         return self.config.variant
 
-    def reset(self) -> None:
-        self.t = 0
-        self.ensembler.reset()
-        self._chunk: np.ndarray | None = None
-        self._chunk_t0 = 0
-        self.future_end_poses: np.ndarray | None = None   # (k, 6) from the latest query
-        self.future_actions: np.ndarray | None = None     # (k, 5) from the latest query
-
     # -- observation checks and preprocessing ----------------------------------------------
     def _images(self, obs: Observation) -> torch.Tensor:
-        frames = []
-        for cam in self.cameras:
-            if cam not in obs.images:
-                raise ValueError(f"observation lacks camera {cam!r} (has {sorted(obs.images)}); "
-                                 f"this policy was trained on {list(self.cameras)}")
-            rgb = obs.images[cam].rgb
-            if rgb.shape[:2] != self.frame_hw[cam] and not self.allow_resize:
-                raise ValueError(f"camera {cam}: image is {rgb.shape[0]}x{rgb.shape[1]} but the policy was trained "
-                                 f"on {self.frame_hw[cam][0]}x{self.frame_hw[cam][1]} frames "
-                                 "(render at that size, or pass allow_resize=True)")
-            frames.append(network_frame(rgb, self.config.image_hw, cam in self.config.fovea_cameras))
-        return images_to_float(torch.from_numpy(np.stack(frames)[None]).to(self.device))
+        frames = network_images(obs.images, self.cameras, self.frame_hw, self.config.image_hw,
+                                self.config.fovea_cameras, self.allow_resize)
+        return images_to_float(torch.from_numpy(frames[None]).to(self.device))
 
     def predict_chunk(self, obs: Observation) -> dict[str, np.ndarray]:
         """One network query: action chunk (k, 5) and end poses (k, 6) in physical units."""
@@ -170,22 +121,6 @@ class EpactPolicy:
             self._fk = TorchFK()
         with torch.no_grad():
             return self._fk(torch.as_tensor(joints, dtype=torch.float64)).numpy()
-
-    def act(self, obs: Observation) -> np.ndarray:
-        t = self.t
-        if self.temporal_ensemble:
-            pred = self.predict_chunk(obs)
-            self.ensembler.add(t, pred["action"])
-            action = self.ensembler.step(t)
-            self.future_end_poses, self.future_actions = pred["end_pose"], pred["action"]
-        else:
-            if self._chunk is None or t - self._chunk_t0 >= self.query_every:
-                pred = self.predict_chunk(obs)
-                self._chunk, self._chunk_t0 = pred["action"], t
-                self.future_end_poses, self.future_actions = pred["end_pose"], pred["action"]
-            action = self._chunk[t - self._chunk_t0].copy()
-        self.t += 1
-        return action
 
 
 def split_checkpoint_paths(path: Path | str | Sequence[Path | str]) -> list[Path]:
