@@ -1,6 +1,8 @@
-"""Parameter counts and per-step inference latency of every ACT/EPACT variant x camera set (Table III).
+"""Parameter counts and per-step inference latency of every ACT/EPACT variant x camera set (Table III),
+with torch and with onnxruntime (the ONNX export of ``learned.epact.export``) side by side.
 
     python bench/policy_speed.py                      # both presets, CPU (and CUDA when present)
+    python bench/policy_speed.py --presets cpu --runtimes torch   # torch only (no export)
     python bench/policy_speed.py --presets cpu --train  # also training throughput at the preset's batch
     python bench/policy_speed.py --presets cpu --variants epact-ee --cameras both --train \
         --set backbone=resnet18-l2 --set image_hw=[64,86]   # a variant of the preset
@@ -10,17 +12,25 @@ Latency is one ``EpactPolicy.act`` call (preprocessing, network query, temporal 
 on observations at the frames the preset expects (sim 96x128 for ``cpu``, 480x640 for
 ``paper``), batch 1, after warm-up; median and 95th percentile over ``--reps`` calls (the
 paper preset runs fewer repetitions on a CPU: it is slow there). Weights are random: speed
-and size do not depend on them.
+and size do not depend on them. The onnxruntime column runs the same model exported once per
+configuration (into a temporary folder, or ``--onnx-dir``) through :class:`OnnxPolicy`: the same
+preprocessing and temporal ensembling, the network in onnxruntime with as many threads as torch
+has (CPU execution provider; on a GPU the CUDA one when onnxruntime has it); ``ort/torch`` is the
+ratio of the medians, and ``max |diff|`` the largest difference of the two runtimes' chunks on the
+benchmark's observation.
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import platform
 import sys
+import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -57,18 +67,49 @@ def _sync(device: torch.device) -> None:
         torch.cuda.synchronize()
 
 
-def latency(policy: EpactPolicy, obs: Observation, reps: int, warmup: int) -> tuple[float, float]:
-    """Median and p95 milliseconds per ``act`` call."""
+def latency(policy: Any, obs: Observation, reps: int, warmup: int) -> tuple[float, float]:
+    """Median and p95 milliseconds per ``act`` call (a torch policy's device synchronised)."""
+    device = getattr(policy, "device", torch.device("cpu"))
     for _ in range(warmup):
         policy.act(obs)
     times = []
     for _ in range(reps):
-        _sync(policy.device)
+        _sync(device)
         t = time.perf_counter()
         policy.act(obs)
-        _sync(policy.device)
+        _sync(device)
         times.append(1000 * (time.perf_counter() - t))
     return float(np.median(times)), float(np.percentile(times, 95))
+
+
+def onnx_providers(device: str) -> list[str] | None:
+    """onnxruntime's execution providers for a bench device, or None where it has none for it."""
+    import onnxruntime as ort
+
+    if device == "cpu":
+        return ["CPUExecutionProvider"]
+    if device == "cuda" and "CUDAExecutionProvider" in ort.get_available_providers():
+        return ["CUDAExecutionProvider", "CPUExecutionProvider"]
+    return None
+
+
+def export_for_bench(model: EpactModel, hw: tuple[int, int], folder: Path, name: str) -> Path:
+    """The model as an ONNX file (the exporter's metadata, frames ``hw`` on every camera)."""
+    from learned.epact.export import export_models
+    from learned.epact.onnx_policy import FORMAT
+
+    c = model.config
+    meta = {"format": FORMAT, "variant": c.variant, "cameras": list(c.cameras),
+            "frame_hw": {cam: list(hw) for cam in c.cameras}, "image_hw": list(c.image_hw),
+            "fovea_cameras": list(c.fovea_cameras), "chunk": c.chunk, "end_pose_frame": c.end_pose_frame,
+            "control_hz": None, "replicates": 1, "checkpoint": "random weights (bench)"}
+    return export_models([model], meta, folder / f"{name}.onnx")
+
+
+def chunk_difference(a: Any, b: Any, obs: Observation) -> float:
+    """Largest absolute difference of two policies' action and end-pose chunks on ``obs``."""
+    pa, pb = a.predict_chunk(obs), b.predict_chunk(obs)
+    return max(float(np.max(np.abs(pa[k] - pb[k]))) for k in ("action", "end_pose"))
 
 
 def train_throughput(model: EpactModel, batch_size: int, device: torch.device, reps: int,
@@ -97,6 +138,51 @@ def train_throughput(model: EpactModel, batch_size: int, device: torch.device, r
     return B / float(np.median(times))
 
 
+def _bench_row(args: argparse.Namespace, pname: str, variant: str, cname: str, dev: str, model: EpactModel,
+               n: int, obs: Observation, hw: tuple[int, int], runtimes: list[str],
+               onnx_file: Path | None) -> dict[str, Any]:
+    """One configuration on one device: torch and/or onnxruntime latencies (printed as a table row)."""
+    from learned.epact.onnx_policy import OnnxPolicy
+
+    cams = CAMERA_SETS[cname]
+    device = torch.device(dev)
+    slow = pname == "paper" and dev == "cpu"
+    reps, warmup = (args.paper_reps_cpu, 1) if slow else (args.reps, 3)
+    row: dict[str, Any] = {"preset": pname, "variant": variant, "cameras": cname, "device": dev, "params": n}
+    policy = EpactPolicy(model, {c: hw for c in cams}, device=device)
+    line = f"| {pname} | {variant} | {cname} | {dev} | {n / 1e6:.2f}M |"
+    if "torch" in runtimes:
+        med, p95 = latency(policy, obs, reps, warmup)
+        row.update(latency_ms_median=med, latency_ms_p95=p95)
+        line += f" {med:.1f} | {p95:.1f} |"
+    else:
+        line += " — | — |"
+    if onnx_file is not None:
+        providers = onnx_providers(dev)
+        if providers is None:
+            line += " — (no onnxruntime provider) | — | — | — |"
+        else:
+            runtime = OnnxPolicy(onnx_file, providers=providers, threads=torch.get_num_threads() if dev == "cpu" else 0)
+            o_med, o_p95 = latency(runtime, obs, reps, warmup)
+            diff = chunk_difference(policy, runtime, obs)
+            row.update(onnx_latency_ms_median=o_med, onnx_latency_ms_p95=o_p95, onnx_provider=runtime.providers[0],
+                       onnx_max_abs_diff=diff)
+            ratio = f"{o_med / row['latency_ms_median']:.2f}" if "latency_ms_median" in row else "—"
+            if ratio != "—":
+                row["onnx_ratio"] = o_med / row["latency_ms_median"]
+            line += f" {o_med:.1f} | {o_p95:.1f} | {ratio} | {diff:.1e} |"
+            del runtime
+    if args.train:
+        bs = preset(pname, variant, cams).train.batch_size
+        # a copy: training changes the weights the exported file (and the next device's rows) were made from
+        sps = train_throughput(copy.deepcopy(model), bs, device, 2 if slow else 5,
+                               resolve_precision(args.precision, device))
+        row["train_samples_per_s"] = sps
+        line += f" {sps:.1f} (batch {bs}) |"
+    print(line, flush=True)
+    return row
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--presets", default="paper,cpu")
@@ -111,8 +197,19 @@ def main(argv: list[str] | None = None) -> int:
                     help="training forward pass precision for --train (bf16: autocast)")
     ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                     help="override a model field of the presets (JSON value), e.g. --set backbone=resnet18-l2")
+    ap.add_argument("--runtimes", default="torch,onnx", help="torch, onnx (onnxruntime) or both (default)")
+    ap.add_argument("--onnx-dir", help="keep the exported ONNX files here (default: a temporary folder)")
     ap.add_argument("--json", help="write the rows here")
     args = ap.parse_args(argv)
+    runtimes = [r.strip() for r in args.runtimes.split(",") if r.strip()]
+    if not runtimes or set(runtimes) - {"torch", "onnx"}:
+        ap.error(f"--runtimes takes torch, onnx or both, got {args.runtimes!r}")
+    if "onnx" in runtimes:
+        try:
+            import onnx  # noqa: F401
+            import onnxruntime
+        except ImportError as exc:
+            ap.error(f"--runtimes onnx needs onnx and onnxruntime ({exc}): pip install -e '.[export]'")
     try:
         overrides = parse_set_items(args.set)
     except ValueError as exc:
@@ -123,38 +220,40 @@ def main(argv: list[str] | None = None) -> int:
         args.devices.split(",")
     rng = np.random.default_rng(0)
     rows = []
+    onnx_cols = "onnx" in runtimes
     header = "| preset | policy | cameras | device | params | latency median (ms) | p95 (ms) |" + \
+        (" onnxruntime median (ms) | p95 (ms) | ort/torch | max abs diff |" if onnx_cols else "") + \
         (" train samples/s |" if args.train else "")
+    ort_version = ""
+    if onnx_cols:
+        import onnxruntime
+
+        ort_version = f", onnxruntime {onnxruntime.__version__}"
     print(f"# machine: {platform.processor() or platform.machine()}, {torch.get_num_threads()} torch threads, "
-          f"torch {torch.__version__}" + (f", GPU {torch.cuda.get_device_name()}" if torch.cuda.is_available() else ""))
+          f"torch {torch.__version__}" + (f", GPU {torch.cuda.get_device_name()}" if torch.cuda.is_available() else "")
+          + ort_version)
     print(header)
     print("|" + "|".join("---" for _ in range(header.count("|") - 1)) + "|")
-    for pname in args.presets.split(","):
-        for variant in args.variants.split(","):
-            for cname in args.cameras.split(","):
-                cams = CAMERA_SETS[cname]
-                model = _model(pname, variant, cams, overrides)
-                n = count_parameters(model)
-                obs = _obs(cams, FRAME_HW[pname], rng)
-                for dev in devices:
-                    device = torch.device(dev)
+    with tempfile.TemporaryDirectory(prefix="policy_speed_") as tmp:
+        onnx_dir = Path(args.onnx_dir) if args.onnx_dir else Path(tmp)
+        onnx_dir.mkdir(parents=True, exist_ok=True)
+        for pname in args.presets.split(","):
+            for variant in args.variants.split(","):
+                for cname in args.cameras.split(","):
+                    cams = CAMERA_SETS[cname]
                     hw = FRAME_HW[pname]
-                    policy = EpactPolicy(model, {c: hw for c in cams}, device=device)
-                    slow = pname == "paper" and dev == "cpu"
-                    med, p95 = latency(policy, obs, args.paper_reps_cpu if slow else args.reps, 1 if slow else 3)
-                    row = {"preset": pname, "variant": variant, "cameras": cname, "device": dev, "params": n,
-                           "latency_ms_median": med, "latency_ms_p95": p95}
-                    line = f"| {pname} | {variant} | {cname} | {dev} | {n / 1e6:.2f}M | {med:.1f} | {p95:.1f} |"
-                    if args.train:
-                        bs = preset(pname, variant, cams).train.batch_size
-                        sps = train_throughput(model, bs, device, 2 if slow else 5,
-                                               resolve_precision(args.precision, device))
-                        row["train_samples_per_s"] = sps
-                        line += f" {sps:.1f} (batch {bs}) |"
-                        model.eval()
-                    rows.append(row)
-                    print(line, flush=True)
-                del model
+                    model = _model(pname, variant, cams, overrides)
+                    n = count_parameters(model)
+                    obs = _obs(cams, hw, rng)
+                    onnx_file = export_for_bench(model, hw, onnx_dir, f"{pname}-{variant}-{cname}") \
+                        if onnx_cols else None
+                    for dev in devices:
+                        rows.append(_bench_row(args, pname, variant, cname, dev, model, n, obs, hw, runtimes,
+                                               onnx_file))
+                    model.cpu()
+                    del model
+                    if onnx_file is not None and not args.onnx_dir:
+                        onnx_file.unlink()
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1))
     return 0

@@ -10,8 +10,8 @@ import pytest
 
 pytest.importorskip("onnxruntime")
 
-from harness.cli import main as compare_main  # noqa: E402
-from harness.compare import CompareConfig, plan_comparison, run_comparison  # noqa: E402
+from harness.cli import main as compare_main
+from harness.compare import CompareConfig, plan_comparison, run_comparison
 
 SIZE = (32, 24)  # the world's and the training frames' (W, H)
 

@@ -15,15 +15,15 @@ import torch
 pytest.importorskip("onnx")
 pytest.importorskip("onnxruntime")
 
-from learned.epact.checkpoint import save_checkpoint  # noqa: E402
-from learned.epact.config import VARIANTS, preset  # noqa: E402
-from learned.epact.export import export_checkpoint, main, random_observation  # noqa: E402
-from learned.epact.onnx_policy import OnnxPolicy, read_onnx_metadata  # noqa: E402
-from learned.epact.policy import EpactPolicy  # noqa: E402
-from learned.epact.synthetic import write_synthetic_dataset  # noqa: E402
-from learned.epact.train import train  # noqa: E402
-from robot.fake import KinematicRobot  # noqa: E402
-from robot.interface import Policy  # noqa: E402
+from learned.epact.checkpoint import save_checkpoint
+from learned.epact.config import VARIANTS, preset
+from learned.epact.export import export_checkpoint, main, random_observation
+from learned.epact.onnx_policy import OnnxPolicy, read_onnx_metadata
+from learned.epact.policy import EpactPolicy
+from learned.epact.synthetic import write_synthetic_dataset
+from learned.epact.train import train
+from robot.fake import KinematicRobot
+from robot.interface import Policy
 
 ROOT = Path(__file__).resolve().parents[1]
 HW = (32, 40)  # the synthetic demonstrations' frames (H, W)

@@ -122,8 +122,8 @@ def test_fit_names_cameras_frame_sizes_depth_and_rate(ckpts):
     problems = fit_problems(hybrid, bad)
     assert problems == ["needs camera(s) ['wrist_down'], the config has ['wrist_up']",
                         "was trained on 40x32 frames, the config has 128x96 from wrist_up",
-                        "needs an RGB-D frame from wrist_up (the classical pipeline perceives in depth), "
-                        "the config has wrist_up without depth",
+                        ("needs an RGB-D frame from wrist_up (the classical pipeline perceives in depth), "
+                         "the config has wrist_up without depth"),
                         "was trained at 30 Hz, the arm runs at 15 Hz"]
     assert fit_problems(make_policy("hold"), bad) == []
 
