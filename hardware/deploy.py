@@ -274,12 +274,15 @@ def load_policy(name: str, checkpoint: str | None = None, spec: ScaraSpec = DEFA
     """The policy ``name`` of :func:`policies.factory.make_policy` for the arm, or, for an existing path
     given as the name, the learned policy it holds. ``ValueError`` names what is wrong."""
     if not is_policy_name(name):
-        if Path(name).exists() and checkpoint is None:
-            from policies.factory import learned_policy
+        if not Path(name).exists():
+            raise ValueError(f"policy {name!r}: no such checkpoint path, and no policy of that name; choose from "
+                             f"{NAMES_HELP}")
+        if checkpoint is not None:
+            raise ValueError(f"--policy {name} is a checkpoint path and --checkpoint gives another: name the policy "
+                             "(e.g. --policy epact-ee --checkpoint PATH)")
+        from policies.factory import learned_policy
 
-            return learned_policy(name)
-        raise ValueError(f"policy {name!r}: no such checkpoint path, and no policy of that name; choose from "
-                         f"{NAMES_HELP}")
+        return learned_policy(name)
     return make_policy(name, spec, control_hz, seed, checkpoint=checkpoint, hybrid=hybrid)
 
 

@@ -211,7 +211,7 @@ def resolve_methods(requested: list[str] | None, checkpoints: list[CheckpointInf
     return specs
 
 
-def onnx_method(path: str, taken: set[str] = frozenset()) -> MethodSpec:  # type: ignore[assignment]
+def onnx_method(path: str, taken: frozenset[str] | set[str] = frozenset()) -> MethodSpec:
     """The method of an ONNX export, named from its metadata (``epact-ee-onnx``, ``act-onnx@wrist_up``).
 
     ``ValueError`` for a file that is missing, unreadable or no export of ``learned.epact.export``,
@@ -231,7 +231,8 @@ def onnx_method(path: str, taken: set[str] = frozenset()) -> MethodSpec:  # type
 
 
 def method_policy(spec: MethodSpec, robot_spec: Any = None, control_hz: float = 30.0, seed: int = 0,
-                  privileged: Any = None, hybrid_config: Any = None, device: str | None = None) -> Any:
+                  privileged: Any = None, hybrid_config: Any = None, device: str | None = None,
+                  onnx_threads: int = 0) -> Any:
     """The policy of ``spec`` through :func:`policies.factory.make_policy`."""
     from policies.factory import make_policy
     from robot.model import DEFAULT_SPEC
@@ -246,11 +247,13 @@ def method_policy(spec: MethodSpec, robot_spec: Any = None, control_hz: float = 
     else:
         raise ValueError(f"unknown method kind {spec.kind!r}")
     return make_policy(name, robot_spec or DEFAULT_SPEC, control_hz, seed, checkpoint=checkpoint,
-                       privileged=privileged, hybrid=hybrid_config, device=device)
+                       privileged=privileged, hybrid=hybrid_config, device=device, onnx_threads=onnx_threads)
 
 
 def build_policy(spec: MethodSpec, world: Any, seed: int, hybrid_config: Any = None) -> Any:
-    """Construct the policy for one episode in ``world`` (privileged access only for scripted)."""
+    """Construct the policy for one episode in ``world`` (privileged access only for scripted).
+
+    An ONNX policy runs on one thread, as the worker's torch does (``harness.runner``)."""
     return method_policy(spec, world.spec, world.control_hz, seed,
                          privileged=world.privileged if spec.kind == "scripted" else None,
-                         hybrid_config=hybrid_config)
+                         hybrid_config=hybrid_config, onnx_threads=1)

@@ -56,12 +56,13 @@ def is_onnx_file(checkpoint: Checkpoint | None) -> bool:
 
 def make_policy(name: str, spec: ScaraSpec = DEFAULT_SPEC, control_hz: float = 30.0, seed: int = 0, *,
                 checkpoint: Checkpoint | None = None, privileged: Any = None, hybrid: Any = None,
-                device: str | None = None) -> Policy:
+                device: str | None = None, onnx_threads: int = 0) -> Policy:
     """The policy called ``name`` (see the module docs) for an arm of ``spec`` at ``control_hz``.
 
     ``privileged``: the simulator's privileged view, for ``scripted`` only; ``hybrid``: a
     :class:`policies.hybrid.HybridConfig` (default: its defaults); ``device``: the torch device of
-    a learned policy (default: CUDA when present).
+    a learned policy (default: CUDA when present); ``onnx_threads``: onnxruntime's threads for an
+    ONNX policy (0: onnxruntime's default, every core).
     """
     if not isinstance(name, str) or not name:
         raise ValueError(f"policy name must be text, got {name!r}; choose from {NAMES_HELP}")
@@ -81,17 +82,17 @@ def make_policy(name: str, spec: ScaraSpec = DEFAULT_SPEC, control_hz: float = 3
 
         return HoldPolicy()
     if name in LEARNED_NAMES:
-        return learned_policy(_need_checkpoint(name, checkpoint), variant=name, device=device)
+        return learned_policy(_need_checkpoint(name, checkpoint), variant=name, device=device, onnx_threads=onnx_threads)
     if name == "hybrid":
         from policies.hybrid import HybridConfig, HybridPolicy
 
-        learned = learned_policy(_need_checkpoint(name, checkpoint), device=device)
+        learned = learned_policy(_need_checkpoint(name, checkpoint), device=device, onnx_threads=onnx_threads)
         return HybridPolicy(classical_policy(spec, control_hz, seed), learned, hybrid or HybridConfig())
     if name.startswith(ONNX_PREFIX):
         path = name[len(ONNX_PREFIX):]
         if not path:
             raise ValueError("policy 'onnx:' needs a file: onnx:policy.onnx")
-        return learned_policy(path, device=device)
+        return learned_policy(path, device=device, onnx_threads=onnx_threads)
     if _is_factory_ref(name):
         return _from_factory(name)
     raise ValueError(f"unknown policy {name!r}; choose from {NAMES_HELP}")
@@ -104,7 +105,8 @@ def classical_policy(spec: ScaraSpec, control_hz: float, seed: int) -> Policy:
     return PerceivePlanPickPolicy(spec=spec, config=PickConfig(control_hz=control_hz, seed=seed))
 
 
-def learned_policy(checkpoint: Checkpoint, variant: str | None = None, device: str | None = None) -> Policy:
+def learned_policy(checkpoint: Checkpoint, variant: str | None = None, device: str | None = None,
+                   onnx_threads: int = 0) -> Policy:
     """A learned policy: an ONNX export (onnxruntime) or a torch checkpoint (EpactPolicy).
 
     ``variant``, when given, must be the checkpoint's.
@@ -112,7 +114,7 @@ def learned_policy(checkpoint: Checkpoint, variant: str | None = None, device: s
     if is_onnx_file(checkpoint):
         from learned.epact.onnx_policy import OnnxPolicy
 
-        policy = OnnxPolicy(checkpoint)
+        policy = OnnxPolicy(checkpoint, threads=onnx_threads)
         if variant is not None and policy.variant != variant:
             raise ValueError(f"{checkpoint} holds a {policy.variant!r} policy, not the requested {variant!r}")
         return policy

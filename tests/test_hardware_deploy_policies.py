@@ -146,6 +146,9 @@ def test_bad_requests_are_refused_before_the_arm_is_enabled(cfg, ckpts, tmp_path
                                               str(ckpts["act"])], capsys, monkeypatch)
     assert "not the requested 'act'" in _refused(["--config", conf, "--policy", "act", "--checkpoint",
                                                   str(ckpts["epact-ee"])], capsys, monkeypatch)
+    assert "is a checkpoint path and --checkpoint gives another" in _refused(
+        ["--config", conf, "--policy", str(ckpts["act"]), "--checkpoint", str(ckpts["epact-ee"])], capsys, monkeypatch)
+    assert "no such checkpoint path" in _refused(["--config", conf, "--policy", "runs/nothing"], capsys, monkeypatch)
     assert "--policy hybrid only" in _refused(["--config", conf, "--policy", "hold", "--hybrid-threshold", "0.3"],
                                               capsys, monkeypatch)
     # The classical pipeline (alone or in the hybrid) perceives in RGB-D on wrist_up.

@@ -131,15 +131,19 @@ def export_checkpoint(checkpoint: str | Path, out: str | Path, raw_weights: bool
     meta = checkpoint_metadata(checkpoint)
     policy = EpactPolicy.from_checkpoint(checkpoint, device="cpu", raw_weights=raw_weights)
     meta["raw_weights"] = bool(raw_weights)
-    path = export_models(policy.models, meta, out, opset)
-    if verify:
-        diff = max_chunk_difference(policy, path, seed=seed)
-        if not diff <= tolerance:
-            path.unlink()
-            raise ValueError(f"the exported graph's chunks differ from torch's by {diff:.3g} (> {tolerance:g}); "
-                             "nothing was written")
-        log.info("exported %s: chunks match torch within %.2g", path, diff)
-    return path
+    out = Path(out)
+    trial = export_models(policy.models, meta, out.with_name(f".{out.name}.unverified"), opset)
+    try:
+        if verify:
+            diff = max_chunk_difference(policy, trial, seed=seed)
+            if not diff <= tolerance:
+                raise ValueError(f"the exported graph's chunks differ from torch's by {diff:.3g} (> {tolerance:g}); "
+                                 f"{out} was not written")
+            log.info("exported %s: chunks match torch within %.2g", out, diff)
+        trial.replace(out)
+    finally:
+        trial.unlink(missing_ok=True)
+    return out
 
 
 def random_observation(cameras: list[str] | tuple[str, ...], frame_hw: dict[str, Any], rng: np.random.Generator):
