@@ -46,3 +46,12 @@ def test_one_episode_loop():
             if any("policy" in r or "expert" in r for r in receivers) and len(receivers) > 1:
                 loops.append(f"{p.relative_to(ROOT)}:{node.lineno}")
     assert loops == [], loops
+
+
+def test_the_harness_and_the_arm_share_the_policy_factory_without_importing_each_other():
+    """harness/ and hardware/ both build policies through policies/, which imports neither."""
+    bad = [f"{p.relative_to(ROOT)} imports {m}" for p in SOURCES if p.relative_to(ROOT).parts[0] in ("harness", "policies")
+           for m in _imports(p) if m.split(".")[0] == "hardware"]
+    assert not bad, bad
+    users = {p.relative_to(ROOT).parts[0] for p in SOURCES for m in _imports(p) if m.startswith("policies.factory")}
+    assert {"harness", "hardware"} <= users

@@ -41,8 +41,11 @@ def read_onnx_metadata(path: Path | str) -> dict[str, Any]:
     if not p.is_file():
         raise ValueError(f"ONNX file {p} does not exist")
     ort = _onnxruntime()
+    options = ort.SessionOptions()
+    options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_DISABLE_ALL  # only the metadata is read
     try:
-        meta = ort.InferenceSession(str(p), providers=["CPUExecutionProvider"]).get_modelmeta().custom_metadata_map
+        session = ort.InferenceSession(str(p), options, providers=["CPUExecutionProvider"])
+        meta = session.get_modelmeta().custom_metadata_map
     except Exception as exc:  # noqa: BLE001 - onnxruntime raises its own types for files that are not ONNX
         raise ValueError(f"{p}: not a readable ONNX file ({str(exc).splitlines()[0][:200]})") from None
     return _parse_metadata(p, meta)
