@@ -11,6 +11,7 @@ import argparse
 import logging
 import sys
 
+from robot.parallel import add_backend_arguments
 from robot.seeds import STRICT_JUDGE_BASE
 from robot.validate import fraction, image_size, nonneg_int, positive_float, positive_int
 
@@ -31,7 +32,8 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
                    help="only learned checkpoints trained on this camera set (default: every checkpoint)")
     p.add_argument("--checkpoints", default=None,
                    help="folder searched for learned checkpoints; it must exist (default: checkpoints/ if it does)")
-    p.add_argument("--workers", type=positive_int, default=2, help="parallel worker processes")
+    p.add_argument("--workers", type=positive_int, default=2, help="parallel workers (processes, or Ray actors)")
+    add_backend_arguments(p)
     p.add_argument("--out", default="results/compare", help="output folder (resumed if it exists)")
     p.add_argument("--image-size", type=image_size, default=None, help="camera resolution WxH (default: the sim's)")
     p.add_argument("--timeout", type=positive_float, default=None, help="episode timeout in sim seconds (default: the sim's 20 s)")
@@ -73,7 +75,8 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> int:
                             out=args.out, image_width=args.image_size[0] if args.image_size else None,
                             image_height=args.image_size[1] if args.image_size else None,
                             timeout_s=args.timeout, hybrid_threshold=args.hybrid_threshold,
-                            pictures=not args.no_pictures, **extra)
+                            pictures=not args.no_pictures, backend=args.backend, ray_address=args.ray_address,
+                            **extra)
         paths = run_comparison(cfg)
     except (ValueError, ImportError) as exc:
         print(f"error: {exc}", file=sys.stderr)

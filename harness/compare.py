@@ -39,6 +39,8 @@ class CompareConfig:
     hybrid_threshold: float | None = None  # None: HybridConfig's default
     pictures: bool = True
     videos: bool = False  # every episode as an H.264 mp4 under out/videos (harness.videos), linked from report.md
+    backend: str = "process"  # where trials run (robot.parallel): process | ray; the records are the same
+    ray_address: str | None = None  # ray: "auto" or HOST:PORT; None starts a local instance for the run
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -50,6 +52,13 @@ class CompareConfig:
             raise ValueError(f"workers must be at least 1, got {self.workers}")
         if self.seed < 0:  # a negative episode seed would fail in every trial, not here
             raise ValueError(f"seed must be non-negative, got {self.seed}")
+        self.backend_config()
+
+    def backend_config(self) -> Any:
+        """The :class:`robot.parallel.BackendConfig` the trials run on."""
+        from robot.parallel import BackendConfig
+
+        return BackendConfig(kind=self.backend, workers=self.workers, address=self.ray_address)
 
 
 def _sim_config(cfg: CompareConfig) -> dict[str, Any]:
@@ -137,14 +146,16 @@ def run_comparison(cfg: CompareConfig, progress: bool = True) -> dict[str, Path]
     Trials that ended in an infrastructure error (an exception, a dead worker) are retried by a
     rerun; those still left are listed in ``summary.json``'s ``errors`` (:func:`remaining_errors`)."""
     from robot.files import writable_dir
+    from robot.parallel import open_session
 
     methods, tasks, identity = plan_comparison(cfg)
-    out = writable_dir(cfg.out, "--out folder")
-    full = {**dataclasses.asdict(cfg), "resolved_methods": [m.to_dict() for m in methods]}
-    method_entries = check_or_write_config(out, identity["fixed"], identity["extendable"], full)
-    store = ResultStore(out)
-    log.info("%d methods x %d states x %d trials -> %s", len(methods), len(cfg.states), cfg.trials, out)
-    run_tasks(tasks, store, workers=cfg.workers, progress=progress)
+    with open_session(cfg.backend_config()) as session:  # Ray is reached (or refused) before any file is written
+        out = writable_dir(cfg.out, "--out folder")
+        full = {**dataclasses.asdict(cfg), "resolved_methods": [m.to_dict() for m in methods]}
+        method_entries = check_or_write_config(out, identity["fixed"], identity["extendable"], full)
+        store = ResultStore(out)
+        log.info("%d methods x %d states x %d trials -> %s", len(methods), len(cfg.states), cfg.trials, out)
+        run_tasks(tasks, store, workers=session.workers, progress=progress, session=session)
     results = report_results(store.load(), tasks)
     summary_cfg = {"states": list(cfg.states), "trials": cfg.trials, "seed": cfg.seed, "cameras": cfg.cameras,
                    "methods": sorted({r.method for r in results}), "run_methods": [m.name for m in methods],

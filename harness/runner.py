@@ -3,11 +3,8 @@
 from __future__ import annotations
 
 import logging
-import multiprocessing as mp
 import time
 import traceback
-from concurrent.futures import ProcessPoolExecutor, as_completed
-from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
@@ -16,6 +13,8 @@ import numpy as np
 
 from harness.methods import MethodSpec, build_policy
 from harness.results import ResultStore, TrialResult
+from harness.trial_worker import TrialWorker
+from robot.parallel import BackendConfig, Session, WorkerSetup, open_session
 from robot.rollout import Hook
 
 log = logging.getLogger(__name__)
@@ -39,11 +38,14 @@ def _policy_info(policy: Any) -> dict[str, Any]:
     return dict(info) if isinstance(info, dict) else {}
 
 
-def run_trial(task: TrialTask) -> TrialResult:
-    """Run one episode; any exception becomes an ``error`` outcome instead of escaping."""
+def run_trial(task: TrialTask, cache: Any = None) -> TrialResult:
+    """Run one episode; any exception becomes an ``error`` outcome instead of escaping.
+
+    ``cache``: a worker's :class:`harness.trial_worker.TrialCache` (its world and loaded learned
+    policies are reused); None builds both for this trial alone."""
     t_wall = time.perf_counter()
     try:
-        return _run_trial(task, t_wall)
+        return _run_trial(task, t_wall) if cache is None else _run_trial(task, t_wall, cache)
     except Exception as exc:  # noqa: BLE001 - a crashing episode is recorded, the run goes on
         log.exception("trial %s state %d seed %d crashed", task.method.name, task.state, task.seed)
         return TrialResult(method=task.method.name, state=task.state, seed=task.seed, trial=task.trial,
@@ -52,7 +54,9 @@ def run_trial(task: TrialTask) -> TrialResult:
                            details={"traceback": traceback.format_exc(limit=6)})
 
 
-def _run_trial(task: TrialTask, t_wall: float) -> TrialResult:
+def _run_trial(task: TrialTask, t_wall: float, cache: Any = None) -> TrialResult:
+    from contextlib import nullcontext
+
     from sim.config import SimConfig
     from sim.episode import run_judged_episode
     from sim.world import StrawberryWorld
@@ -65,9 +69,11 @@ def _run_trial(task: TrialTask, t_wall: float) -> TrialResult:
     sim_fields = dict(task.sim_config)
     if "cameras" in sim_fields:
         sim_fields["cameras"] = tuple(sim_fields["cameras"])
-    with StrawberryWorld(SimConfig(**sim_fields)) as world:
+    opened = StrawberryWorld(SimConfig(**sim_fields)) if cache is None else nullcontext(cache.world(task.sim_config))
+    with opened as world:
         world.reset(seed=task.seed, state=task.state)  # the policy may need the world's spec and rate
-        policy = build_policy(task.method, world, seed=task.seed, hybrid_config=hybrid_config)
+        policy = (build_policy(task.method, world, seed=task.seed, hybrid_config=hybrid_config) if cache is None
+                  else cache.policy(task.method, world, task.seed, hybrid_config))
         recorder = _PictureRecorder(task, policy) if task.picture_dir else None
         video = _video_recorder(task, policy, world.control_hz) if task.video_dir else None
         hooks = [h for h in (recorder, video) if h is not None]
@@ -132,18 +138,18 @@ class _PictureRecorder(Hook):
         return str(path)
 
 
-def _init_worker() -> None:
-    try:
-        import torch
-
-        torch.set_num_threads(1)
-    except ImportError:
-        pass
-
-
 def run_tasks(tasks: list[TrialTask], store: ResultStore, workers: int = 1,
-              progress: bool = True, on_result: Callable[[TrialResult], None] | None = None) -> list[TrialResult]:
-    """Run ``tasks`` (skipping finished ones), append each result to ``store`` as it lands."""
+              progress: bool = True, on_result: Callable[[TrialResult], None] | None = None,
+              backend: BackendConfig | None = None, session: Session | None = None,
+              worker: WorkerSetup | None = None) -> list[TrialResult]:
+    """Run ``tasks`` (skipping finished ones), append each result to ``store`` as it lands.
+
+    Trials run on ``session`` (an open :mod:`robot.parallel` session), else on one opened for
+    ``backend`` (default: ``workers`` local processes) and closed after. Each worker is built by
+    ``worker`` (default :class:`harness.trial_worker.TrialWorker`) once; results come back in
+    completion order and only this process writes files. A trial whose worker died is run again
+    once, then recorded as an ``error`` (retried on resume); none is recorded twice.
+    """
     from tqdm import tqdm
 
     done = {(k.method, k.state, k.seed) for k in store.finished()}
@@ -162,34 +168,21 @@ def run_tasks(tasks: list[TrialTask], store: ResultStore, workers: int = 1,
         if on_result:
             on_result(r)
 
-    if workers <= 1:
-        _init_worker()
-        for t in todo:
-            _record(run_trial(t))
-    else:
-        pending = list(todo)
-        breaks: dict[tuple[str, int, int], int] = {}
-        while pending:
-            ctx = mp.get_context("spawn")
-            with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker) as pool:
-                futures = {pool.submit(run_trial, t): t for t in pending}
-                pending = []
-                for fut in as_completed(futures):
-                    t = futures[fut]
-                    try:
-                        _record(fut.result())
-                    except BrokenProcessPool:
-                        # A worker died (e.g. a segfault); which trial killed it is unknown, so retry
-                        # each unfinished trial once more and record it as an error after two deaths.
-                        key = (t.method.name, t.state, t.seed)
-                        breaks[key] = breaks.get(key, 0) + 1
-                        if breaks[key] >= 2:
-                            _record(TrialResult(method=t.method.name, state=t.state, seed=t.seed, trial=t.trial,
-                                                outcome="error", error="worker process died"))
-                        else:
-                            pending.append(t)
-                    except Exception as exc:  # noqa: BLE001
-                        _record(TrialResult(method=t.method.name, state=t.state, seed=t.seed, trial=t.trial,
-                                            outcome="error", error=f"{type(exc).__name__}: {exc}"))
+    by_key = dict(enumerate(todo))
+    owned = session is None
+    session = session or open_session(backend or BackendConfig(workers=workers))
+    try:
+        with session.backend(worker or WorkerSetup(TrialWorker)) as pool:
+            for done in pool.map_unordered(by_key.items()):
+                t = by_key[done.key]
+                if done.ok:
+                    done.result.write_files()  # the driver alone writes: pictures, videos, then the record
+                    _record(done.result.result)
+                else:  # the worker died (too often) or the job could not run: an infrastructure error
+                    _record(TrialResult(method=t.method.name, state=t.state, seed=t.seed, trial=t.trial,
+                                        outcome="error", error="worker process died" if done.lost else done.error))
+    finally:
+        if owned:
+            session.close()
     bar.close()
     return results

@@ -15,17 +15,16 @@ import argparse
 import dataclasses
 import json
 import logging
-import multiprocessing as mp
 import os
 import shutil
 import sys
 import time
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from robot.files import read_json_object, writable_dir
+from robot.parallel import add_backend_arguments
 from robot.validate import IMAGE_SIDE, check_fields, fraction, image_size, nonneg_float, nonneg_int, positive_int
 
 log = logging.getLogger(__name__)
@@ -54,6 +53,8 @@ class CollectConfig:
     # demonstration goes on past the moment the stem breaks. The judge watches the follow-through:
     # a drop or another detachment in it makes the attempt a failure.
     follow_through_s: float = 0.5
+    backend: str = "process"  # where attempts run (robot.parallel): process | ray; the files are the same
+    ray_address: str | None = None  # ray: "auto" or HOST:PORT; None starts a local instance for the run
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -76,6 +77,13 @@ class CollectConfig:
         from robot.seeds import check_collection_base
 
         check_collection_base(self.seed_base, self.states)
+        self.backend_config()
+
+    def backend_config(self) -> Any:
+        """The :class:`robot.parallel.BackendConfig` the attempts run on."""
+        from robot.parallel import BackendConfig
+
+        return BackendConfig(kind=self.backend, workers=self.workers, address=self.ray_address)
 
     def per_state_targets(self) -> dict[int, int]:
         n, s = divmod(self.episodes, len(self.states))
@@ -100,7 +108,17 @@ def _sim_config(cfg: CollectConfig) -> Any:
 
 
 def run_attempt(cfg: CollectConfig, state: int, j: int) -> dict[str, Any]:
-    """Run the expert once and write the attempt under .pending; return its summary.
+    """Run the expert once in a world of its own and write the attempt under .pending; return its summary
+    (:func:`record_attempt`)."""
+    from sim.world import StrawberryWorld
+
+    with StrawberryWorld(_sim_config(cfg)) as world:
+        return record_attempt(world, cfg, state, j, Path(cfg.out) / PENDING / f"attempt_s{state}_{j}.hdf5")
+
+
+def record_attempt(world: Any, cfg: CollectConfig, state: int, j: int, pending: Path) -> dict[str, Any]:
+    """Run the expert once in ``world`` (a world of ``cfg``'s simulator, reset here to the attempt's
+    seed) and write the attempt to ``pending``; return its summary.
 
     The attempt succeeds only if the judge's verdict is a success and nothing went wrong in the
     follow-through after it (no drop, no other berry detached): ``outcome.clean``.
@@ -111,20 +129,18 @@ def run_attempt(cfg: CollectConfig, state: int, j: int) -> dict[str, Any]:
     from sim.episode import demonstration_outcome, judged_stop_rules
     from sim.expert import ExpertConfig, ScriptedExpert
     from sim.recording import EpisodeRecorder
-    from sim.world import StrawberryWorld
 
     seed = cfg.seed(state, j)
     sim_cfg = _sim_config(cfg)
     t0 = time.perf_counter()
-    with StrawberryWorld(sim_cfg) as world:
-        world.reset(seed=seed, state=state)
-        expert = ScriptedExpert(world.privileged, world.spec, seed=seed, control_hz=world.control_hz,
-                                config=ExpertConfig(miss_probability=cfg.miss_probability))
-        depth_cams = tuple(c for c in sim_cfg.cameras if cfg.record_depth and world.spec.camera(c).has_depth)
-        rec = EpisodeRecorder(ScaraKinematics(world.spec), tuple(sim_cfg.cameras), depth_cams, world=world)
-        rollout(world, expert, judged_stop_rules(world, follow_through_s=cfg.follow_through_s), [rec])
-        outcome = world.outcome()
-        scene = world.scene_description()
+    world.reset(seed=seed, state=state)
+    expert = ScriptedExpert(world.privileged, world.spec, seed=seed, control_hz=world.control_hz,
+                            config=ExpertConfig(miss_probability=cfg.miss_probability))
+    depth_cams = tuple(c for c in sim_cfg.cameras if cfg.record_depth and world.spec.camera(c).has_depth)
+    rec = EpisodeRecorder(ScaraKinematics(world.spec), tuple(sim_cfg.cameras), depth_cams, world=world)
+    rollout(world, expert, judged_stop_rules(world, follow_through_s=cfg.follow_through_s), [rec])
+    outcome = world.outcome()
+    scene = world.scene_description()
     category = demonstration_outcome(outcome)
     attrs = {"sim": True, "state": state, "seed": seed, "outcome": category, "attempt": j,
              "control_hz": sim_cfg.control_hz, "done_step": rec.verdict_step if rec.verdict_step is not None else len(rec),
@@ -134,7 +150,6 @@ def run_attempt(cfg: CollectConfig, state: int, j: int) -> dict[str, Any]:
     sidecar = {"state": state, "seed": seed, "attempt": j, "outcome": outcome.to_dict(),
                "sim_config": dataclasses.asdict(sim_cfg), "scene": scene,
                "expert": getattr(expert, "info", {})}
-    pending = Path(cfg.out) / PENDING / f"attempt_s{state}_{j}.hdf5"
     write_episode(pending, rec.episode(attrs, sidecar))
     return {"state": state, "j": j, "success": category == "success", "outcome": category,
             "after_verdict": list(outcome.after_verdict), "steps": len(rec), "wall_s": time.perf_counter() - t0,
@@ -232,8 +247,21 @@ def _clean(out: Path) -> None:
 
 
 def collect(cfg: CollectConfig, progress: bool = True) -> dict[str, Any]:
-    """Collect until every state has its share of successful episodes; return counts."""
+    """Collect until every state has its share of successful episodes; return counts.
+
+    Attempts run on ``cfg``'s back-end (:mod:`robot.parallel`), reached (or refused) before anything
+    is written; workers send each attempt's files back and this process alone writes them."""
+    from robot.parallel import open_session
+
+    with open_session(cfg.backend_config()) as session:
+        return _collect(cfg, session, progress)
+
+
+def _collect(cfg: CollectConfig, session: Any, progress: bool) -> dict[str, Any]:
     from tqdm import tqdm
+
+    from robot.parallel import WorkerSetup
+    from sim.collect_worker import CollectWorker
 
     out = writable_dir(cfg.out, "collection folder")
     cfg_path = out / "collect_config.json"
@@ -299,26 +327,20 @@ def collect(cfg: CollectConfig, progress: bool = True) -> dict[str, Any]:
             failures[s] += 1
         bar.set_postfix_str("failed " + ",".join(f"s{k}:{v}" for k, v in failures.items()))
 
-    if cfg.workers == 1:
-        while (task := _next_task()) is not None:
-            _finish(run_attempt(cfg, *task))
-    else:
-        with ProcessPoolExecutor(max_workers=cfg.workers, mp_context=mp.get_context("spawn")) as pool:
-            futures: dict[Future, tuple[int, int]] = {}
-            while True:
-                while len(futures) < cfg.workers and (task := _next_task()) is not None:
-                    futures[pool.submit(run_attempt, cfg, *task)] = task
-                if not futures:
-                    break
-                finished, _ = wait(futures, return_when=FIRST_COMPLETED)
-                for fut in finished:
-                    task = futures.pop(fut)
-                    try:
-                        _finish(fut.result())
-                    except Exception as exc:  # noqa: BLE001 - a crashed attempt counts as failed
-                        log.error("attempt state %d #%d crashed: %s", task[0], task[1], exc)
-                        in_flight[task[0]] -= 1
-                        failures[task[0]] += 1
+    with session.backend(WorkerSetup(CollectWorker, (cfg,))) as pool:
+        while True:
+            while pool.free_slots() and (task := _next_task()) is not None:
+                pool.submit(task, task)  # attempts are planned as results land: at most one per worker waits
+            if not pool.pending:
+                break
+            done = pool.next_done()
+            state, j = done.key
+            if done.ok:
+                _finish(done.result.write(out / PENDING / f"attempt_s{state}_{j}.hdf5"))
+            else:  # a crashed attempt (or a worker that died on it twice) counts as failed; a rerun tries it again
+                log.error("attempt state %d #%d crashed: %s", state, j, done.error)
+                in_flight[state] -= 1
+                failures[state] += 1
     bar.close()
     shutil.rmtree(out / PENDING, ignore_errors=True)
     elapsed = time.perf_counter() - t_start
@@ -338,7 +360,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--episodes", type=positive_int, default=511,
                    help="successful episodes in total (default 511, as in the paper)")
     p.add_argument("--out", default="data/demos")
-    p.add_argument("--workers", type=positive_int, default=2)
+    p.add_argument("--workers", type=positive_int, default=2, help="parallel workers (processes, or Ray actors)")
+    add_backend_arguments(p)
     p.add_argument("--seed-base", type=nonneg_int, default=0)
     p.add_argument("--image-size", type=image_size, default=None, help="WxH (default: the sim's)")
     p.add_argument("--depth", action="store_true", help="also record wrist-up depth")
@@ -356,7 +379,8 @@ def main(argv: list[str] | None = None) -> int:
         cfg = CollectConfig(states=tuple(parse_states(args.states)), episodes=args.episodes, out=args.out,
                             workers=args.workers, seed_base=args.seed_base, image_width=w, image_height=h,
                             record_depth=args.depth, miss_probability=args.miss_probability,
-                            follow_through_s=args.follow_through)
+                            follow_through_s=args.follow_through, backend=args.backend,
+                            ray_address=args.ray_address)
         summary = collect(cfg)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)

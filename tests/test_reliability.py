@@ -193,7 +193,7 @@ def test_infrastructure_errors_are_no_failures_are_retried_and_fail_the_command(
     args = ["--states", "0", "--trials", "2", "--methods", "scripted", "--checkpoints", str(tmp_path / "none"),
             "--workers", "1", "--out", str(out)]
 
-    def crash_first(task, t_wall):
+    def crash_first(task, t_wall, cache=None):
         if task.trial == 0:
             raise RuntimeError("the render server went away")
         return TrialResult(method=task.method.name, state=task.state, seed=task.seed, trial=task.trial,
@@ -210,7 +210,7 @@ def test_infrastructure_errors_are_no_failures_are_retried_and_fail_the_command(
     assert "infrastructure error" in (out / "report.md").read_text()
     assert len(ResultStore(out).finished()) == 1  # the crashed trial is not finished ...
 
-    def succeed(task, t_wall):
+    def succeed(task, t_wall, cache=None):
         return TrialResult(method=task.method.name, state=task.state, seed=task.seed, trial=task.trial,
                            outcome="trajectory_error", cycle_time_s=20.0)
 
