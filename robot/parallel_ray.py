@@ -12,8 +12,8 @@ import logging
 import socket
 from typing import Any
 
-from robot.parallel import (Backend, BackendConfig, BackendUnavailable, Done, Session, WorkerSetup, WorkerState,
-                            _Job, parse_address, settle)
+from robot.parallel import (Backend, BackendConfig, BackendUnavailable, Done, Session, WorkerSetup, WorkerSetupError,
+                            WorkerState, _Job, parse_address, settle)
 
 log = logging.getLogger(__name__)
 
@@ -38,6 +38,11 @@ def probe(host: str, port: int, timeout_s: float = PROBE_TIMEOUT_S) -> None:
     except OSError as exc:
         raise BackendUnavailable(f"no Ray cluster at {host}:{port} ({exc.strerror or exc}); start one with "
                                  "'ray start --head' there, or leave --ray-address out for a local one") from None
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
 
 
 class _ActorWorker:
@@ -66,9 +71,8 @@ class RaySession(Session):
             try:
                 self.ray.init(address=config.address, include_dashboard=False, logging_level=logging.WARNING)
             except (ConnectionError, RuntimeError, ValueError, TimeoutError) as exc:
-                first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
                 where = config.address or "a local instance"
-                raise BackendUnavailable(f"cannot start or reach Ray ({where}): {first}") from None
+                raise BackendUnavailable(f"cannot start or reach Ray ({where}): {_first_line(exc)}") from None
             self.owned = True
         self._cpus = int(self.ray.cluster_resources().get("CPU", 0))
         if self._cpus < config.cpus_per_worker:
@@ -150,9 +154,11 @@ class RayBackend(Backend):
                 status, value = self.ray.get(ready[0])
             except errors.RayTaskError as exc:  # the call itself failed (e.g. a job that did not unpickle)
                 self._idle.append(actor)
-                return Done(item.key, error=str(exc).strip().splitlines()[0], attempts=item.attempts)
+                return Done(item.key, error=_first_line(exc), attempts=item.attempts)
             except errors.RayError as exc:  # the actor (or its node) died: only its own job is lost
                 self._retire(actor)
+                if getattr(exc, "actor_init_failed", False):  # it never started (e.g. its code is not installed there)
+                    raise WorkerSetupError(f"a Ray actor could not start: {_first_line(exc)}") from None
                 done = self._lost(item, type(exc).__name__)
                 if done is not None:
                     return done

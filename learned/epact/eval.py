@@ -28,6 +28,7 @@ from tqdm import tqdm
 
 from robot.files import writable_file
 from robot.interface import Policy, Robot
+from robot.parallel import add_backend_arguments, backend_config, open_session
 from robot.seeds import DEV_BASE, episode_seed
 from robot.stats import summarize_by_state
 from robot.validate import finite_float, nonneg_int, positive_float, positive_int
@@ -132,59 +133,41 @@ def summarize_records(records: list[dict[str, Any]], states: list[int]) -> dict[
     return out
 
 
-class _WorkerEpisodes:
-    """One worker process's policy and world, built once by :meth:`start` and reused for every episode."""
-
-    policy: Policy | None = None
-    world: Robot | None = None
-
-    @classmethod
-    def start(cls, policy_kwargs: dict[str, Any], sim_kwargs: dict[str, Any]) -> None:
-        import atexit
-
-        import torch
-
-        from learned.epact.policy import EpactPolicy
-        from sim.config import SimConfig
-        from sim.world import StrawberryWorld
-
-        torch.set_num_threads(1)
-        cls.policy = EpactPolicy.from_checkpoint(**policy_kwargs)
-        cls.world = StrawberryWorld(SimConfig(**sim_kwargs))
-        atexit.register(cls.world.close)
-
-    @classmethod
-    def run(cls, job: tuple[int, int, int]) -> dict[str, Any]:
-        assert cls.policy is not None and cls.world is not None, "worker not started"
-        seed, state, trial = job
-        return _episode_record(cls.world, cls.policy, seed, state, trial)
-
-
 def evaluate_parallel(policy_kwargs: dict[str, Any], sim_kwargs: dict[str, Any], states: list[int], trials: int,
-                      seed: int, workers: int, progress: bool = True,
-                      journal: EpisodeJournal | None = None) -> dict[str, Any]:
-    """:func:`evaluate` over ``workers`` processes (same seeds, same records).
+                      seed: int, workers: int, progress: bool = True, journal: EpisodeJournal | None = None,
+                      session: Any = None) -> dict[str, Any]:
+    """:func:`evaluate` over ``workers`` workers (same seeds, same records).
 
-    Each worker loads the policy and builds its world once, then runs episodes one task at a time
-    (``reset`` gives every episode the same start whatever ran before in that world).
+    Each worker (:class:`learned.epact.eval_worker.EvalWorker`) loads the policy and builds its world
+    once, then runs episodes one at a time (``reset`` gives every episode the same start whatever ran
+    before in that world). ``session``: an open :mod:`robot.parallel` session (e.g. Ray); default: local
+    processes. Records come back as episodes finish and are journaled by this process alone; an episode
+    whose worker died is run once more, then recorded as an ``error``.
     """
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor
+    from learned.epact.eval_worker import EvalWorker
+    from robot.parallel import BackendConfig, WorkerSetup, open_session
 
     if trials <= 0:
         raise ValueError("trials must be positive")
     pairs = [(s, i) for s in states for i in range(trials)]
     done = journal.done if journal is not None else {}
     records = {(s, i): done[(s, episode_seed(seed, s, i))] for s, i in pairs if (s, episode_seed(seed, s, i)) in done}
-    jobs = [(seed, s, i) for s, i in pairs if (s, i) not in records]
+    jobs = {(s, i): (seed, s, i) for s, i in pairs if (s, i) not in records}
     if jobs:
-        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_WorkerEpisodes.start,
-                                 initargs=(policy_kwargs, sim_kwargs)) as pool:
-            for job, r in zip(jobs, tqdm(pool.map(_WorkerEpisodes.run, jobs), total=len(jobs), desc="eval",
-                                         disable=not progress)):
-                records[(job[1], job[2])] = r
-                if journal is not None:
-                    journal.append(r)
+        owned = session is None
+        session = session or open_session(BackendConfig(workers=workers))
+        try:
+            with session.backend(WorkerSetup(EvalWorker, (policy_kwargs, sim_kwargs))) as pool:
+                for d in tqdm(pool.map_unordered(jobs.items()), total=len(jobs), desc="eval", disable=not progress):
+                    state, trial = d.key
+                    r = d.result if d.ok else {"trial": trial, "state": state, "seed": episode_seed(seed, state, trial),
+                                               "category": ERROR, "error": d.error}
+                    records[d.key] = r
+                    if journal is not None:
+                        journal.append(r)
+        finally:
+            if owned:
+                session.close()
     return summarize_records([records[p] for p in pairs], states)
 
 
@@ -236,13 +219,16 @@ def main(argv: list[str] | None = None) -> int:
                     "optimiser's weights (raw_model) instead of the average it serves")
     ap.add_argument("--timeout", type=positive_float, help="episode timeout in sim seconds (default: the sim's)")
     ap.add_argument("--device")
-    ap.add_argument("--workers", type=positive_int, default=1, help="episodes in parallel processes (one torch thread each)")
+    ap.add_argument("--workers", type=positive_int, default=1, help="episodes in parallel workers: processes, or Ray "
+                    "actors (one torch thread each)")
+    add_backend_arguments(ap)
     ap.add_argument("--threads", type=positive_int, help="torch threads of a one-process run (default: torch's); float32 "
                          "results differ in the last digits between thread counts")
     ap.add_argument("--out", help="write the results JSON here")
     ap.add_argument("-q", "--quiet", action="store_true")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    session = None
     try:
         from learned.epact.policy import EpactPolicy
         from sim.config import SimConfig
@@ -254,6 +240,9 @@ def main(argv: list[str] | None = None) -> int:
             writable_file(args.out, "--out file")
         if args.workers < 1:
             raise ValueError(f"--workers must be at least 1, got {args.workers}")
+        backend = backend_config(args, args.workers)
+        if backend.kind == "ray" or args.workers > 1:  # Ray is reached (or refused) before the policy loads
+            session = open_session(backend)
         if args.threads is not None:
             if args.threads < 1:
                 raise ValueError(f"--threads must be at least 1, got {args.threads}")
@@ -270,9 +259,9 @@ def main(argv: list[str] | None = None) -> int:
             identity = {"checkpoints": checkpoint_fingerprint(args.checkpoint), "seed": args.seed, "sim": cfg_kwargs,
                         "policy": {k: v for k, v in policy_kwargs.items() if k not in ("path", "device")}}
             journal = EpisodeJournal(journal_path(args.out), identity)
-        if args.workers > 1:
+        if session is not None:
             result = evaluate_parallel(policy_kwargs, cfg_kwargs, states, args.trials, args.seed, args.workers,
-                                       progress=not args.quiet, journal=journal)
+                                       progress=not args.quiet, journal=journal, session=session)
         else:
             cfg = SimConfig(**cfg_kwargs)
             result = evaluate(policy, lambda: StrawberryWorld(cfg), states, args.trials, args.seed,
@@ -284,6 +273,9 @@ def main(argv: list[str] | None = None) -> int:
         print("interrupted" + (f"; the finished episodes are in {journal_path(args.out)}: rerun the same command to "
                                "resume" if args.out else " (without --out nothing is kept)"), file=sys.stderr)
         return 130
+    finally:
+        if session is not None:
+            session.close()
     result["checkpoint"] = str(args.checkpoint)
     result["variant"] = policy.variant
     result["cameras"] = list(policy.cameras)

@@ -18,6 +18,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 from tqdm import tqdm
 
@@ -91,35 +92,65 @@ def _last_step(run_folder: Path) -> int:
 
 
 def train_replicates(argv: list[str], out: Path | str, replicates: int, base_seed: int,
-                     threads: int | None = None, steps: int | None = None, progress: bool = True) -> int:
+                     threads: int | None = None, steps: int | None = None, progress: bool = True,
+                     backend: str = "process", ray_address: str | None = None) -> int:
     """Train ``replicates`` seeds of the command line ``argv`` side by side; 0 when all succeed.
 
     ``argv`` is the training command's arguments; its ``--out``, ``--seed``, ``--threads``,
-    ``--replicates`` and ``-q`` are replaced per member. Each member gets ``threads // replicates``
-    torch threads (at least one; ``threads`` defaults to the CPU count).
+    ``--replicates``, ``--backend``, ``--ray-address`` and ``-q`` are replaced per member. Each member
+    gets ``threads // replicates`` torch threads (at least one; ``threads`` defaults to the CPU count:
+    this machine's, or the Ray cluster's). ``backend="ray"``: each member is a Ray task asking for its
+    threads and, where the cluster has GPUs, one GPU (:mod:`learned.epact.replicates_ray`).
     """
     if replicates < 2:
         raise ValueError(f"replicates must be at least 2, got {replicates}")
-    seeds = [base_seed + i for i in range(replicates)]
-    write_replicates(out, seeds)
-    each = max(1, (threads or os.cpu_count() or 1) // replicates)
-    common = strip_options(argv, ("--out", "--seed", "--threads", "--replicates"), ("-q", "--quiet"))
-    members = [Path(out) / member_name(i) for i in range(replicates)]
-    procs = []
-    for i, (member, seed) in enumerate(zip(members, seeds)):
-        member.mkdir(parents=True, exist_ok=True)
-        cmd = [sys.executable, "-m", "learned.epact.train", *common, "--out", str(member), "--seed", str(seed),
-               "--threads", str(each), "-q"]
-        log.info("replicate %d (seed %d): %s", i, seed, " ".join(cmd))
-        with open(member / "train.log", "a") as logfile:
-            procs.append(subprocess.Popen(cmd, stdout=logfile, stderr=subprocess.STDOUT))
-    with tqdm(total=(steps or 0) * replicates or None, desc=f"{replicates} replicates", unit="step",
-              disable=not progress) as bar:
-        while any(p.poll() is None for p in procs):
-            time.sleep(5.0)
-            bar.update(sum(_last_step(m) for m in members) - bar.n)
-    codes = [p.wait() for p in procs]
+    if backend not in ("process", "ray"):
+        raise ValueError(f"unknown backend {backend!r}; choose process or ray")
+    cluster = None
+    if backend == "ray":  # reached (or refused, in one line) before anything is written
+        from learned.epact.replicates_ray import RayReplicates
+
+        cluster = RayReplicates(ray_address)
+    try:
+        seeds = [base_seed + i for i in range(replicates)]
+        write_replicates(out, seeds)
+        each, gpus = cluster.resources(threads, replicates) if cluster else (
+            max(1, (threads or os.cpu_count() or 1) // replicates), 0)
+        common = strip_options(argv, ("--out", "--seed", "--threads", "--replicates", "--backend", "--ray-address"),
+                               ("-q", "--quiet"))
+        members = [Path(out) / member_name(i) for i in range(replicates)]
+        commands = []
+        for i, (member, seed) in enumerate(zip(members, seeds)):
+            member.mkdir(parents=True, exist_ok=True)
+            cmd = [sys.executable, "-m", "learned.epact.train", *common, "--out", str(member), "--seed", str(seed),
+                   "--threads", str(each), "-q"]
+            log.info("replicate %d (seed %d): %s", i, seed, " ".join(cmd))
+            commands.append(cmd)
+        with tqdm(total=(steps or 0) * replicates or None, desc=f"{replicates} replicates", unit="step",
+                  disable=not progress) as bar:
+            def poll() -> None:
+                bar.update(sum(_last_step(m) for m in members) - bar.n)
+
+            if cluster is not None:
+                codes = cluster.run(commands, [m / "train.log" for m in members], each, gpus, on_poll=poll)
+            else:
+                codes = _run_local(commands, members, poll)
+    finally:
+        if cluster is not None:
+            cluster.close()
     for i, code in enumerate(codes):
         if code != 0:
             log.error("replicate %d failed (exit %d); see %s", i, code, members[i] / "train.log")
     return 0 if all(c == 0 for c in codes) else 1
+
+
+def _run_local(commands: list[list[str]], members: list[Path], poll: Any) -> list[int]:
+    """Each command as a process of this machine, its output in its member's ``train.log``; exit statuses."""
+    procs = []
+    for cmd, member in zip(commands, members):
+        with open(member / "train.log", "a") as logfile:
+            procs.append(subprocess.Popen(cmd, stdout=logfile, stderr=subprocess.STDOUT))
+    while any(p.poll() is None for p in procs):
+        time.sleep(5.0)
+        poll()
+    return [p.wait() for p in procs]

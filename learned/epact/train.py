@@ -464,6 +464,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--replicates", type=positive_int, default=1,
                     help="train this many seeds (--seed, --seed+1, ...) side by side into OUT/replicate-<i>, "
                          "used as one policy averaging them (learned/epact/replicates.py)")
+    ap.add_argument("--backend", choices=("process", "ray"), default="process",
+                    help="with --replicates: train the members as processes of this machine (default) or as Ray tasks "
+                         "(each asking for its threads and a GPU where the cluster has one; docs/scale-out.md)")
+    ap.add_argument("--ray-address", default=None, metavar="auto|HOST:PORT",
+                    help="with --backend ray: the cluster to join (default: a local Ray instance)")
     ap.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
@@ -487,6 +492,10 @@ def main(argv: list[str] | None = None) -> int:
         run = preset(args.preset, args.variant, args.cameras, **overrides)
         if args.replicates < 1:
             raise ValueError(f"--replicates must be at least 1, got {args.replicates}")
+        if args.backend == "ray" and args.replicates < 2:
+            raise ValueError("--backend ray trains replicates as Ray tasks: add --replicates N (N >= 2)")
+        if args.ray_address is not None and args.backend != "ray":
+            raise ValueError("--ray-address needs --backend ray")
         if args.replicates > 1:
             from learned.epact.replicates import train_replicates
 
@@ -494,7 +503,7 @@ def main(argv: list[str] | None = None) -> int:
             writable_dir(args.out, "--out folder")
             return train_replicates(sys.argv[1:] if argv is None else list(argv), args.out, args.replicates,
                                     run.train.seed, threads=args.threads, steps=run.train.steps,
-                                    progress=not args.quiet)
+                                    progress=not args.quiet, backend=args.backend, ray_address=args.ray_address)
         summary = train(run, args.data, args.out, resume=not args.no_resume, device=args.device,
                         progress=not args.quiet)
     except (ValueError, TrainingDiverged) as exc:
