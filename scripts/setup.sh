@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Set up everything on a fresh Debian/Ubuntu machine: system library for Open3D, a venv,
 # and the project with its dev extras (which include the interop extra: pyarrow, PyAV, and the export
-# extra: onnx, onnxruntime). Safe to run again.
+# extra: onnx, onnxruntime, and the scale extra: ray). Safe to run again.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 SUDO=""
@@ -13,4 +13,4 @@ PYTHON="${PYTHON:-python3}"
 [ -x .venv/bin/python ] || "$PYTHON" -m venv .venv
 .venv/bin/python -m pip install -q --upgrade pip
 .venv/bin/python -m pip install -q -e '.[dev]'
-.venv/bin/python -c "import pybullet, open3d, ompl, pinocchio, torch, torchvision, cv2, gymnasium, pyarrow, av, onnx, onnxruntime; print('set-up OK: torch', torch.__version__, '| CUDA', torch.cuda.is_available())"
+.venv/bin/python -c "import pybullet, open3d, ompl, pinocchio, torch, torchvision, cv2, gymnasium, pyarrow, av, onnx, onnxruntime, ray; print('set-up OK: torch', torch.__version__, '| CUDA', torch.cuda.is_available())"
