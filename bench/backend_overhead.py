@@ -63,15 +63,17 @@ def comparison_args(args: argparse.Namespace, empty: Path) -> list[str]:
 
 
 @contextlib.contextmanager
-def ray_head(cpus: int, timeout_s: float = 120.0) -> Iterator[str]:
+def ray_head(cpus: int, temp_dir: Path, timeout_s: float = 120.0) -> Iterator[str]:
     """A Ray head on 127.0.0.1 with ``cpus`` CPUs for the ``with`` block (``ray start --block``: stopping
-    that one command stops every process it started, and no other Ray instance); its address."""
+    that one command stops every process it started, and no other Ray instance); its address. Its files
+    go to ``temp_dir``, so it leaves no ``/tmp/ray/ray_current_cluster`` behind for later commands to find."""
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     ray_cli = Path(sys.executable).with_name("ray")
     head = subprocess.Popen([str(ray_cli), "start", "--head", "--block", "--port", str(port), "--num-cpus", str(cpus),
-                             "--node-ip-address", "127.0.0.1", "--include-dashboard=false", "--disable-usage-stats"],
+                             "--node-ip-address", "127.0.0.1", "--include-dashboard=false", "--disable-usage-stats",
+                             "--temp-dir", str(temp_dir)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + timeout_s
@@ -156,7 +158,7 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="backend-overhead-") as tmp, contextlib.ExitStack() as stack:
         common = comparison_args(args, Path(tmp) / "no-checkpoints")
         print(f"{episodes} episodes per run; compare.py {' '.join(common)}", flush=True)
-        address = None if args.no_cluster else stack.enter_context(ray_head(top))
+        address = None if args.no_cluster else stack.enter_context(ray_head(top, Path(tmp) / "ray"))
         for rep in range(args.repeats):
             for workers in args.workers:
                 outs = {}

@@ -69,7 +69,10 @@ class RaySession(Session):
             log.info("using the Ray instance this process has already joined")
         else:
             try:
-                self.ray.init(address=config.address, include_dashboard=False, logging_level=logging.WARNING)
+                # "local": a new instance of this machine's CPUs, never one found by RAY_ADDRESS or an earlier
+                # 'ray start' here (those are joined with --ray-address auto)
+                self.ray.init(address=config.address or "local", include_dashboard=False,
+                              logging_level=logging.WARNING)
             except (ConnectionError, RuntimeError, ValueError, TimeoutError) as exc:
                 where = config.address or "a local instance"
                 raise BackendUnavailable(f"cannot start or reach Ray ({where}): {_first_line(exc)}") from None

@@ -37,7 +37,7 @@ def ray_local():
     import logging
 
     ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])  # the toy workers below travel by value
-    ray.init(num_cpus=2, include_dashboard=False, logging_level=logging.WARNING)
+    ray.init(address="local", num_cpus=2, include_dashboard=False, logging_level=logging.WARNING)
     yield ray
     ray.shutdown()
 
