@@ -96,7 +96,8 @@ class KillingTrialWorker(TrialWorker):
 
 def test_backend_config_refuses_bad_input():
     for bad, match in (({"kind": "dask"}, "unknown backend"), ({"workers": 0}, "workers"),
-                       ({"address": "auto"}, "needs --backend ray"), ({"kind": "ray", "address": "nowhere"}, "HOST:PORT"),
+                       ({"address": "auto"}, "needs --backend ray"),
+                       ({"kind": "ray", "address": "nowhere"}, "HOST:PORT"),
                        ({"kind": "ray", "address": "h:99999"}, "HOST:PORT"), ({"retries": -1}, "retries")):
         with pytest.raises(ValueError, match=match):
             BackendConfig(**bad)
@@ -344,3 +345,18 @@ def test_training_replicates_as_ray_tasks_write_ordinary_run_folders(ray_local, 
     for m in members:
         assert (m / "last.pt").is_file() and (m / "config.json").is_file()
         assert "--backend" not in (m / "train.log").read_text()
+
+
+def test_overhead_bench_parses_worker_counts():
+    import argparse
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("bench_backend_overhead", ROOT / "bench" / "backend_overhead.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    assert bench.parse_workers("1,2") == [1, 2]
+    for bad in ("0", "a", ""):
+        with pytest.raises(argparse.ArgumentTypeError):
+            bench.parse_workers(bad)
+    assert "| ray | 2 | 66.0 |" in bench.table([{"backend": "process", "workers": 2, "wall_s": 60.0},
+                                                 {"backend": "ray", "workers": 2, "wall_s": 66.0}], 60)
