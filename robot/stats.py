@@ -96,6 +96,8 @@ def failure_reason(record: dict[str, Any]) -> str:
     outcome = record.get("outcome") or {}
     if not outcome.get("done", True):
         why = record.get("policy_reason")
+        if why == "completed":
+            return "policy completed its pick, target still on its plant"
         return f"policy stopped ({why}) before any verdict" if why else "stopped before any verdict"
     reason = str(outcome.get("reason") or record["category"])
     return reason.split(":")[0] if reason.startswith(("collateral", "timeout")) else reason
