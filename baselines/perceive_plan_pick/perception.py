@@ -426,3 +426,37 @@ def occlusion_metrics(scene: SceneEstimate, frame: CameraFrame, neighbour_radius
     win = scene.green_mask[v0:v1, u0:u1]
     leaf = float(win.mean()) if win.size else 0.0
     return {"visible_fraction": visible, "neighbours": float(neighbours), "leaf_cover": leaf}
+
+
+def fuse_scenes(scenes: list[SceneEstimate], reference_pose: np.ndarray,
+                config: PerceptionConfig = PerceptionConfig(), target_gate: float = math.inf) -> SceneEstimate:
+    """One scene from several views (all in the base frame; each frame's pose came from the joints).
+
+    Points are concatenated and voxel down-sampled again; a berry seen in several views is kept
+    once, from the view that saw most of it (most pixels); the target is chosen again by the
+    world's rule on ``reference_pose`` (the start view's optical axis), and only if its picking
+    point lies within ``target_gate`` of that axis. Image masks and the camera pose are the
+    reference (first) view's, so image-space metrics keep referring to it.
+    """
+    if not scenes:
+        raise ValueError("fuse_scenes needs at least one scene")
+    berries = _merge_duplicates([b for s in scenes for b in s.berries])
+    pts = np.concatenate([s.points for s in scenes], axis=0) if any(len(s.points) for s in scenes) \
+        else np.zeros((0, 3))
+    if len(scenes) > 1 and len(pts):
+        pts = np.asarray(_o3d_cloud(pts).voxel_down_sample(config.voxel_size).points)
+    labels = np.full(len(pts), -1, dtype=int)
+    for i, b in enumerate(berries):
+        near = np.linalg.norm(pts - b.centre, axis=1) <= b.radius * 1.15
+        labels[near & (labels < 0)] = i
+    target = select_target(berries, reference_pose)
+    if target is not None:
+        off = float(distance_to_ray(berries[target].picking_point[None], reference_pose[:3, 3],
+                                    reference_pose[:3, 2])[0])
+        if off > target_gate:
+            target = None
+    first = scenes[0]
+    return SceneEstimate(berries=berries, target=target, points=pts, point_labels=labels,
+                         ripe_mask=first.ripe_mask, unripe_mask=first.unripe_mask, green_mask=first.green_mask,
+                         camera_pose=np.asarray(reference_pose, dtype=float).copy(),
+                         timings={"total_s": float(sum(s.timings.get("total_s", 0.0) for s in scenes))})

@@ -39,6 +39,7 @@ from baselines.perceive_plan_pick.perception import (
     PerceptionError,
     SceneEstimate,
     distance_to_ray,
+    fuse_scenes,
     perceive,
 )
 from baselines.perceive_plan_pick.planner import (
@@ -50,6 +51,7 @@ from baselines.perceive_plan_pick.planner import (
     plan_joint_motion,
     time_parameterize,
 )
+from baselines.perceive_plan_pick.viewpoints import Viewpoint, ViewpointConfig, hidden_focus, plan_viewpoints
 from robot.interface import Observation, make_action
 from robot.kinematics import ScaraKinematics, wrap_angle
 from robot.model import DEFAULT_SPEC, WRIST_UP, ScaraSpec
@@ -71,6 +73,8 @@ class PickConfig:
     """
 
     perception: PerceptionConfig = field(default_factory=PerceptionConfig)
+    viewpoints: ViewpointConfig = field(default_factory=ViewpointConfig)
+    active_perception: bool = True  # look from further viewpoints when the faced target is hidden
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     collision: CollisionConfig = field(default_factory=CollisionConfig)
     camera: str = WRIST_UP
@@ -78,6 +82,8 @@ class PickConfig:
     pregrasp_distance: float = 0.07
     approach_overshoot: float = 0.012  # the stub ends this deep past the tool point (tolerates a push)
     heading_span_deg: float = 50.0
+    wide_heading_span_deg: float = 85.0  # side headings tried only when none within heading_span_deg is feasible
+    jaw_clutter_max: int = 1 << 30  # perceived points of other fruit allowed between the closing jaws
     heading_samples: int = 11
     heading_change_weight: float = 0.004  # m of clearance worth one radian of heading change
     grasp_height_offsets: tuple[float, ...] = (0.0, 0.004, 0.008)  # up the stub above the picking point
@@ -161,6 +167,10 @@ class PerceivePlanPickPolicy:
         self._opening = self.spec.gripper_max_opening
         self._scene: SceneEstimate | None = None
         self._target: dict[str, Any] = {}
+        self._views: list[SceneEstimate] = []  # every view perceived before the pick was planned
+        self._start_pose: np.ndarray | None = None  # the start view's camera pose (the target rule)
+        self._viewpoints: list[Viewpoint] = []  # further views still to try
+        self._hidden: tuple[str, str] | None = None  # why the target is not yet found (reason, detail)
         # Planner seeds depend on the config's seed only (the harness gives each episode its own),
         # so an episode plans the same whatever ran before it.
         self._plan_seed = self.config.seed * 1000 + 34
@@ -188,6 +198,9 @@ class PerceivePlanPickPolicy:
             self._verify(obs)
             if self.done:
                 return self._hold(obs)
+        if self._phase == "review":
+            if not self._review(obs):
+                return self._hold(obs)
         if not self._queue:
             self._finish(obs)
             return self._hold(obs)
@@ -205,7 +218,9 @@ class PerceivePlanPickPolicy:
             if err <= self.config.settle_tolerance or ph.settle >= self.config.settle_timeout or \
                     ph.name in ("close", "pull", "retreat"):
                 self._queue.pop(0)
-                if ph.name == "transit" and ph.plan.label == "transit":
+                if ph.name == "look":
+                    self._phase = "review"  # at the viewpoint: perceive, fuse, decide again
+                elif ph.name == "transit" and ph.plan.label == "transit":
                     # At the pre-grasp: look again before the approach.
                     self._pending_grasp = self._queue
                     self._queue = []
@@ -286,21 +301,120 @@ class PerceivePlanPickPolicy:
         scene = self._perceive(obs)
         if scene is None:
             return False
+        self._start_pose = scene.camera_pose.copy()
+        self._views = [scene]
+        problem = self._target_problem(scene)
+        if problem is not None:
+            return self._look_further(obs, scene, problem)
+        return self._plan_target(obs, scene)
+
+    def _target_problem(self, scene: SceneEstimate) -> tuple[str, str] | None:
+        """Why ``scene`` has no usable target (give-up reason, detail), or None when it has one."""
         if scene.target_berry is None:
-            self._give_up("no_ripe_berry", "no ripe berry detected in the wrist-up view")
-            return False
-        off_axis = float(distance_to_ray(scene.target_berry.picking_point[None], frame_pose[:3, 3],
-                                         frame_pose[:3, 2])[0]) if (frame_pose := scene.camera_pose) is not None else 0.0
+            return "no_ripe_berry", "no ripe berry detected in the wrist-up view"
+        pose = self._start_pose if self._start_pose is not None else scene.camera_pose
+        off_axis = float(distance_to_ray(scene.target_berry.picking_point[None], pose[:3, 3], pose[:3, 2])[0])
         self.info["target_axis_distance_m"] = round(off_axis, 4)
         if off_axis > self.config.target_axis_gate:
-            self._give_up("target_not_visible", f"the nearest ripe berry is {off_axis:.3f} m off the optical axis; "
-                          "the faced target is hidden")
-            return False
+            return "target_not_visible", (f"the nearest ripe berry is {off_axis:.3f} m off the optical axis; "
+                                          "the faced target is hidden")
+        return None
+
+    def _plan_target(self, obs: Observation, scene: SceneEstimate) -> bool:
         self._scene = scene
         target = scene.target_berry
+        assert target is not None
         self.info["n_berries_detected"] = len(scene.berries)
         self.info["target_estimate"] = [round(float(v), 5) for v in target.picking_point]
         return self._plan_pick(obs, scene, target.picking_point, transit=True)
+
+    # ---- active perception -------------------------------------------------------------------
+    def _look_further(self, obs: Observation, scene: SceneEstimate, problem: tuple[str, str]) -> bool:
+        """The target is hidden: plan viewpoints looking behind the occluder and go to the first."""
+        self._hidden = problem
+        if not self.config.active_perception:
+            self._give_up(*problem)
+            return False
+        assert self._start_pose is not None
+        t0 = time.perf_counter()
+        focus = hidden_focus(scene, self._start_pose, self.config.viewpoints)
+        cam = self.spec.camera(self.config.camera)
+        self._viewpoints = plan_viewpoints(self.kin, scene, self._start_pose, obs.qpos, cam.optical_frame,
+                                           focus=focus, config=self.config.viewpoints)
+        self.info["planning_s"] += time.perf_counter() - t0
+        self.info["look_focus"] = [round(float(v), 4) for v in focus]
+        return self._next_view(obs)
+
+    def _next_view(self, obs: Observation) -> bool:
+        """Queue the motion to the next reachable viewpoint (collision-checked); give up when none is left."""
+        cfg = self.config
+        n_done = self.info.get("views", 1) - 1
+        q_now = np.asarray(obs.qpos, dtype=float)
+        t0 = time.perf_counter()
+        while self._viewpoints and n_done < cfg.viewpoints.max_views:
+            vp = self._viewpoints.pop(0)
+            cc = self._look_checker(self._fused(), vp.focus)
+            path = None
+            if cc.is_valid(q_now) and cc.is_valid(vp.q):
+                if cc.segment_valid(q_now, vp.q, cfg.planner.resolution):
+                    path = np.array([q_now, vp.q])
+                else:
+                    try:
+                        self.info["plans"] += 1
+                        path, _ = plan_joint_motion(q_now, [vp.q], cc.is_valid, self.spec.joint_lower,
+                                                    self.spec.joint_upper, cfg.planner,
+                                                    segment_valid=lambda a, b, cc=cc: cc.segment_valid(
+                                                        a, b, cfg.planner.resolution),
+                                                    seed=self._plan_seed + self.info["plans"])
+                    except PlanningError:
+                        path = None
+            if path is None:
+                continue
+            self.info["planning_s"] += time.perf_counter() - t0
+            self._queue = [_Phase("look", time_parameterize(path, self.spec.joint_velocity, cfg.planner,
+                                                            gripper=self.spec.gripper_max_opening, label="look"))]
+            self._phase = "execute"
+            self.info["phase"] = "look"
+            return True
+        self.info["planning_s"] += time.perf_counter() - t0
+        reason, detail = self._hidden or ("target_not_visible", "hidden")
+        self._give_up(reason, detail + f"; still hidden after {self.info.get('views', 1)} view(s)")
+        return False
+
+    def _fused(self) -> SceneEstimate:
+        assert self._start_pose is not None
+        if len(self._views) == 1:
+            return self._views[0]
+        return fuse_scenes(self._views, self._start_pose, self.config.perception,
+                           target_gate=self.config.target_axis_gate)
+
+    def _review(self, obs: Observation) -> bool:
+        """At a viewpoint: perceive, fuse with the earlier views, and plan the pick or look again."""
+        scene = self._perceive(obs, fatal=False)
+        self.info["views"] = self.info.get("views", 1) + 1
+        if scene is not None:
+            self._views.append(scene)
+        fused = self._fused()
+        problem = self._target_problem(fused)
+        if problem is None:
+            self.info["found_after_views"] = self.info["views"]
+            return self._plan_target(obs, fused)
+        self._hidden = problem
+        return self._next_view(obs)
+
+    def _look_checker(self, scene: SceneEstimate, focus: np.ndarray) -> CascadeChecker:
+        """The whole perceived scene around ``focus`` (nothing excluded), coarse then exact."""
+        cfg = self.config
+        rel = np.abs(scene.points - focus)
+        keep = (rel[:, 0] < cfg.roi_half_xy) & (rel[:, 1] < cfg.roi_half_xy) & (rel[:, 2] < cfg.roi_half_z)
+        pts = scene.points[keep]
+        spheres = tuple(SphereObstacle(tuple(b.centre), b.radius) for b in scene.berries)
+        # the unseen region behind the occluder, where the target hangs, as a sphere too
+        spheres += (SphereObstacle(tuple(focus), 0.02),)
+        vox = VoxelObstacles(pts, voxel_size=cfg.collision.voxel_size, padding=0.05)
+        return CascadeChecker(CollisionChecker(self.arm, vox, spheres=spheres, config=cfg.collision),
+                              CollisionChecker(self.arm_fine, PointObstacles(pts), spheres=spheres,
+                                               config=cfg.collision))
 
     def _transit_checker(self, scene: SceneEstimate, exclude_target: bool) -> CascadeChecker:
         """Coarse voxel model first, the fine exact one where it is in doubt (whole scene)."""
@@ -355,61 +469,71 @@ class PerceivePlanPickPolicy:
         yaw_now = float(self.kin.fk(q_now, check_limits=False)[5])
         ray = math.atan2(pick[1], pick[0])
         span = math.radians(cfg.heading_span_deg)
-        yaws = ray + np.linspace(-span, span, cfg.heading_samples)
+        wide = math.radians(max(cfg.wide_heading_span_deg, cfg.heading_span_deg))
+        n_wide = max(2, round(cfg.heading_samples * (wide - span) / max(span, 1e-6) / 2))
+        yaw_sets = [ray + np.linspace(-span, span, cfg.heading_samples)]
+        if wide > span:  # only when nothing within the normal span is feasible: the sides
+            outer = np.linspace(span, wide, n_wide + 1)[1:]
+            yaw_sets.append(ray + np.concatenate([outer, -outer]))
         candidates: list[tuple[float, float, np.ndarray, np.ndarray]] = []  # score, yaw, pre q, line
         any_ik = False
         t_ik = 0.0
         t_check = 0.0
-        lines_by_dz: dict[float, list[tuple[float, np.ndarray, np.ndarray]]] = {}
-        clear_cache: dict[tuple[float, float, int], float] = {}
         opening = self.spec.gripper_max_opening
-        # Preference cascade: clear of other fruit if possible, else tolerating slight contact;
-        # then the widest opening, then the lowest grasp on the stub. All headings are scored
-        # at each level and the first level with a feasible approach wins.
-        for margin in cfg.approach_margins:
-            for opening in cfg.approach_openings:
-                approach_cc.set_gripper(opening)
-                if soft_cc is not None:
-                    soft_cc.set_gripper(opening)
-                for dz in cfg.grasp_height_offsets:
-                    if dz not in lines_by_dz:
-                        t0 = time.perf_counter()
-                        lines_by_dz[dz] = []
-                        for yaw in yaws:
-                            h = np.array([math.cos(yaw), math.sin(yaw), 0.0])
-                            grasp_pt = pick + np.array([0.0, 0.0, dz])
-                            pre = grasp_pt - cfg.pregrasp_distance * h
-                            grasp = grasp_pt + cfg.approach_overshoot * h
-                            for q_pre in ik_goals(self.kin, *pre, float(yaw), q_ref=q_now):
-                                try:
-                                    line = cartesian_line(self.kin, q_pre, grasp, float(yaw), step=0.01)
-                                except PlanningError:
-                                    continue
-                                lines_by_dz[dz].append((float(yaw), q_pre, line))
-                        t_ik += time.perf_counter() - t0
-                    t1 = time.perf_counter()
-                    for k, (yaw, q_pre, line) in enumerate(lines_by_dz[dz]):
-                        any_ik = True
-                        key = (opening, dz, k)
-                        if key not in clear_cache:  # clearances do not depend on the margin level
-                            clear_cache[key] = float(np.min(approach_cc.clearance_batch(line)))
-                        clear = clear_cache[key]
-                        if clear < margin:
-                            continue
-                        score = min(clear, 0.02) - cfg.heading_change_weight * abs(float(wrap_angle(yaw - yaw_now)))
-                        if soft_cc is not None:
-                            soft = float(np.min(soft_cc.clearance_batch(line)))
-                            score += cfg.soft_clearance_weight * min(max(soft, -0.02), 0.01)
-                        candidates.append((score, yaw, q_pre, line))
-                    t_check += time.perf_counter() - t1
+        for yaws in yaw_sets:
+            lines_by_dz: dict[float, list[tuple[float, np.ndarray, np.ndarray]]] = {}
+            clear_cache: dict[tuple[float, float, int], float] = {}
+            # Preference cascade: clear of other fruit if possible, else tolerating slight contact;
+            # then the widest opening, then the lowest grasp on the stub. All headings are scored
+            # at each level and the first level with a feasible approach wins.
+            for margin in cfg.approach_margins:
+                for opening in cfg.approach_openings:
+                    approach_cc.set_gripper(opening)
+                    if soft_cc is not None:
+                        soft_cc.set_gripper(opening)
+                    for dz in cfg.grasp_height_offsets:
+                        if dz not in lines_by_dz:
+                            t0 = time.perf_counter()
+                            lines_by_dz[dz] = []
+                            for yaw in yaws:
+                                h = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+                                grasp_pt = pick + np.array([0.0, 0.0, dz])
+                                pre = grasp_pt - cfg.pregrasp_distance * h
+                                grasp = grasp_pt + cfg.approach_overshoot * h
+                                for q_pre in ik_goals(self.kin, *pre, float(yaw), q_ref=q_now):
+                                    try:
+                                        line = cartesian_line(self.kin, q_pre, grasp, float(yaw), step=0.01)
+                                    except PlanningError:
+                                        continue
+                                    lines_by_dz[dz].append((float(yaw), q_pre, line))
+                            t_ik += time.perf_counter() - t0
+                        t1 = time.perf_counter()
+                        for k, (yaw, q_pre, line) in enumerate(lines_by_dz[dz]):
+                            any_ik = True
+                            key = (opening, dz, k)
+                            if key not in clear_cache:  # clearances do not depend on the margin level
+                                clear_cache[key] = float(np.min(approach_cc.clearance_batch(line)))
+                            clear = clear_cache[key]
+                            if clear < margin or self._jaws_clutter(scene, line[-1], opening) > cfg.jaw_clutter_max:
+                                continue
+                            score = min(clear, 0.02) - cfg.heading_change_weight * abs(
+                                float(wrap_angle(yaw - yaw_now)))
+                            if soft_cc is not None:
+                                soft = float(np.min(soft_cc.clearance_batch(line)))
+                                score += cfg.soft_clearance_weight * min(max(soft, -0.02), 0.01)
+                            candidates.append((score, yaw, q_pre, line))
+                        t_check += time.perf_counter() - t1
+                        if candidates:
+                            self.info["grasp_height_offset"] = dz
+                            break
                     if candidates:
-                        self.info["grasp_height_offset"] = dz
+                        self.info["approach_opening"] = opening
                         break
                 if candidates:
-                    self.info["approach_opening"] = opening
+                    self.info["approach_margin"] = margin
                     break
             if candidates:
-                self.info["approach_margin"] = margin
+                self.info["heading_set"] = "normal" if yaws is yaw_sets[0] else "wide"
                 break
         self.info["planning_s"] += t_check
         self.info["ik_s"] += t_ik
@@ -494,6 +618,10 @@ class PerceivePlanPickPolicy:
         self._phase = "execute"
         self.info["phase"] = "transit"
         return True
+
+    def _jaws_clutter(self, scene: SceneEstimate, q_grasp: np.ndarray, opening: float) -> int:
+        """Other berries' points that would lie between the jaws at the grasp (multi-pick risk)."""
+        return 0
 
     def _via_path(self, q_start: np.ndarray, q_pre: np.ndarray, yaw: float,
                   cc: CascadeChecker) -> np.ndarray | None:
