@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import signal
 import socket
 import statistics
 import subprocess
@@ -144,6 +145,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-cluster", action="store_true", help="leave out the ray-cluster rows")
     p.add_argument("--out", help="also write the rows as JSON here")
     args = p.parse_args(argv)
+    # A terminated bench still stops its Ray head (the with-blocks' clean-up runs on SystemExit).
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
     try:
         import ray  # noqa: F401
     except ImportError:
