@@ -1,0 +1,188 @@
+"""DAgger (learned.epact.dagger): the take-over labelling, and one tiny round end to end."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from learned.epact.dagger import DaggerConfig, Takeover, label_rollout, run_dagger
+
+OPEN = 0.03
+
+
+class _Scripted:
+    """A stand-in learned policy: holds its first pose, jaws open, and closes them from step ``close_at``."""
+
+    def __init__(self, close_at: int | None = None) -> None:
+        self.close_at = close_at
+        self.actions: list[np.ndarray] = []
+
+    def reset(self) -> None:
+        self.q0, self.t = None, 0
+
+    def act(self, obs) -> np.ndarray:
+        if self.q0 is None:
+            self.q0 = obs.qpos.copy()
+        grip = 0.0 if self.close_at is not None and self.t >= self.close_at else OPEN
+        self.t += 1
+        a = np.append(self.q0, grip)
+        self.actions.append(a)
+        return a
+
+
+class _Spy:
+    """The real expert, its every action kept."""
+
+    def __init__(self, expert) -> None:
+        self.expert, self.actions = expert, []
+
+    def __getattr__(self, name):
+        return getattr(self.expert, name)
+
+    def reset(self) -> None:
+        self.expert.reset()
+
+    def act(self, obs) -> np.ndarray:
+        a = self.expert.act(obs)
+        self.actions.append(np.asarray(a, dtype=float).copy())
+        return a
+
+
+class _Const:
+    def __init__(self, grip: float) -> None:
+        self.grip, self.done, self.acted = grip, False, 0
+
+    def reset(self) -> None:
+        pass
+
+    def act(self, obs) -> np.ndarray:
+        self.acted += 1
+        return np.array([0.0, 0.0, 0.0, 0.0, self.grip])
+
+
+def _takeover(grip: float, switch: int, free: bool = True, in_jaws: bool = False):
+    experts: list[_Const] = []
+
+    def make():
+        experts.append(_Const(OPEN))
+        return experts[-1]
+
+    return Takeover(_Const(grip), make, switch, 0.008, lambda: free, lambda: in_jaws), experts
+
+
+def test_takeover_rules_without_a_simulator() -> None:
+    # a closing command off the stub: the expert takes over at that very step (the policy's action is dropped)
+    mixed, experts = _takeover(0.0, switch=100)
+    mixed.reset()
+    assert mixed.act(None)[4] == OPEN and mixed.switch_step == 0 and mixed.switch_reason == "close"
+    # no close: the take-over comes at the drawn switch step
+    mixed, experts = _takeover(OPEN, switch=3)
+    mixed.reset()
+    actions = [mixed.act(None) for _ in range(5)]
+    assert mixed.switch_step == 3 and mixed.switch_reason == "time" and experts[0].acted == 2
+    assert [a[4] for a in actions] == [OPEN] * 5
+    # the policy's own close on the stub is never taken over, not even later
+    mixed, experts = _takeover(0.0, switch=2, in_jaws=True)
+    mixed.reset()
+    for _ in range(5):
+        assert mixed.act(None)[4] == 0.0
+    assert mixed.switch_step is None and mixed.switch_reason == "policy closed on the stub" and not experts
+    # nothing to label once the target is off its stem or held
+    mixed, experts = _takeover(OPEN, switch=0, free=False)
+    mixed.reset()
+    mixed.act(None)
+    assert mixed.switch_step is None and mixed.switch_reason == "target already off or held" and not experts
+
+
+@pytest.fixture(scope="module")
+def world():
+    from sim.config import SimConfig
+    from sim.world import StrawberryWorld
+
+    with StrawberryWorld(SimConfig(image_width=40, image_height=32)) as w:
+        yield w
+
+
+@pytest.mark.parametrize(("close_at", "reason", "step"), [(12, "close", 12), (None, "time", 15)])
+def test_labels_are_the_experts_actions_from_the_taken_over_state(world, tmp_path, close_at, reason, step) -> None:
+    from sim.expert import ScriptedExpert
+
+    cfg = DaggerConfig(checkpoint="unused", out=str(tmp_path), switch_s=(0.5, 0.5))
+    policy, spies = _Scripted(close_at), []
+    state, seed = 0, cfg.seed(1, 0, 0)
+
+    def make_expert():
+        spies.append(_Spy(ScriptedExpert(world.privileged, world.spec, seed=seed, control_hz=world.control_hz)))
+        return spies[-1]
+
+    summary, episode = label_rollout(world, policy, state, seed, cfg, make_expert=make_expert)
+    assert summary["kept"] and summary["switch_reason"] == reason and summary["switch_step"] == step
+    assert episode.attrs["train_start"] == step and episode.attrs["dagger"] and len(spies) == 1
+    # everything a trainer learns from (steps >= train_start) is what the expert commanded from there
+    np.testing.assert_allclose(episode.action[step:], np.stack(spies[0].actions), atol=1e-9)
+    # the roll-in before it is the policy's (recorded for the frames and joints, never a target)
+    np.testing.assert_allclose(episode.action[:step], np.stack(policy.actions[:step]), atol=1e-9)
+    assert not np.allclose(episode.qpos[step], episode.qpos[-1])  # the expert moved the arm on
+    # the expert re-planned from where the arm was at the take-over, not from a recorded demonstration
+    assert spies[0].expert.info.get("heading") is not None
+
+
+def test_one_tiny_round_end_to_end(tmp_path) -> None:
+    """Synthetic demonstrations -> tiny policy -> one DAgger round: more episodes, expert labels, a
+    retrained checkpoint that loads and acts, configs and the development evaluation beside them."""
+    from learned.epact.config import preset
+    from learned.epact.dataset import DatasetIndex
+    from learned.epact.policy import EpactPolicy
+    from learned.epact.synthetic import write_synthetic_dataset
+    from learned.epact.train import train
+    from sim.config import SimConfig
+    from sim.world import StrawberryWorld
+
+    demos = write_synthetic_dataset(tmp_path / "demos", episodes=5, length=20, hw=(32, 40))
+    init = tmp_path / "init"
+    train(preset("tiny", "epact-ee", "both", steps=4, val_every=2, ckpt_every=2), demos, init, progress=False)
+    cfg = DaggerConfig(checkpoint=str(init), out=str(tmp_path / "dagger"), rounds=1, states=(0,), rollouts=2,
+                       switch_s=(0.2, 0.4), steps=4, eval_states=(0,), eval_trials=1, timeout_s=10.0)
+    summary = run_dagger(cfg, device="cpu", progress=False)
+
+    rd = tmp_path / "dagger" / "round-1"
+    added = summary["rounds"][0]["episodes_added"]
+    assert added >= 1
+    n_demos = len(DatasetIndex.scan(demos).records)
+    aggregated = DatasetIndex.scan([demos, rd / "episodes"])
+    assert len(aggregated.records) == n_demos + added
+    for rec in aggregated.records[n_demos:]:
+        assert rec.attrs["dagger"] and rec.attrs["dagger_round"] == 1 and rec.attrs["outcome"] == "success"
+        assert rec.train_start == rec.attrs["train_start"] and rec.length > rec.train_start
+    collected = json.loads((rd / "episodes" / "collected.json").read_text())
+    assert collected["episodes"] == added and collected["labelled_steps"] > 0
+    round_cfg = json.loads((rd / "config.json").read_text())
+    assert round_cfg["round"] == 1 and round_cfg["policy"] == str(init) and round_cfg["data"][-1].endswith("episodes")
+    assert json.loads((tmp_path / "dagger" / "config.json").read_text())["eval_seed"] == 50_000
+    for folder in (tmp_path / "dagger" / "round-0", rd):
+        ev = json.loads((folder / "eval.json").read_text())
+        assert ev["seed_base"] == 50_000 and len(ev["episodes"]) == 1
+    train_cfg = json.loads((rd / "train" / "config.json").read_text())
+    assert str(rd / "episodes") in train_cfg["data"]
+
+    policy = EpactPolicy.from_checkpoint(rd / "train", device="cpu")
+    with StrawberryWorld(SimConfig(image_width=40, image_height=32)) as world:
+        obs = world.reset(seed=50_000, state=0)
+        policy.reset()
+        action = policy.act(obs)
+    assert action.shape == (5,) and np.all(np.isfinite(action))
+    # a rerun resumes (nothing is collected or trained again); another configuration is refused
+    again = run_dagger(cfg, device="cpu", progress=False)
+    assert again["rounds"][0]["train"]["trained_steps"] == 0
+    with pytest.raises(ValueError, match="another"):
+        run_dagger(DaggerConfig(**{**cfg.__dict__, "rollouts": 3}), device="cpu", progress=False)
+
+
+def test_reported_seed_bases_are_refused(tmp_path) -> None:
+    for base in (300_000, 100_000, 1000):
+        with pytest.raises(ValueError, match="reported"):
+            DaggerConfig(checkpoint="c", out=str(tmp_path), eval_seed=base)
+    with pytest.raises(ValueError):
+        DaggerConfig(checkpoint="c", out=str(tmp_path), seed_base=60_000)
