@@ -51,6 +51,7 @@ from baselines.perceive_plan_pick.planner import (
     plan_joint_motion,
     time_parameterize,
 )
+from baselines.perceive_plan_pick.primitives import PrimitiveConfig, joint_path, points_in_jaws, push_down, push_aside
 from baselines.perceive_plan_pick.viewpoints import Viewpoint, ViewpointConfig, hidden_focus, plan_viewpoints
 from robot.interface import Observation, make_action
 from robot.kinematics import ScaraKinematics, wrap_angle
@@ -83,7 +84,11 @@ class PickConfig:
     approach_overshoot: float = 0.012  # the stub ends this deep past the tool point (tolerates a push)
     heading_span_deg: float = 50.0
     wide_heading_span_deg: float = 85.0  # side headings tried only when none within heading_span_deg is feasible
-    jaw_clutter_max: int = 1 << 30  # perceived points of other fruit allowed between the closing jaws
+    jaw_fruit_max: int = 2  # perceived points of another fruit allowed between the closing jaws
+    jaw_stem_max: int = 3  # more stem/leaf points than this between the jaws: push them down first
+    own_stub_radius: float = 0.007  # points this close (horizontally) above the picking point are the target's stub
+    push_aside: bool = True  # sweep a blocking berry aside when every approach heading is blocked
+    primitives: PrimitiveConfig = field(default_factory=PrimitiveConfig)
     heading_samples: int = 11
     heading_change_weight: float = 0.004  # m of clearance worth one radian of heading change
     grasp_height_offsets: tuple[float, ...] = (0.0, 0.004, 0.008)  # up the stub above the picking point
@@ -101,6 +106,8 @@ class PickConfig:
     pull_distance: float = 0.06
     pull_drop: float = 0.03
     pull_time: float = 0.7
+    lift_pull_up: float = 0.05  # after a push-down: pull up this far ...
+    lift_pull_back: float = 0.012  # ... and this far back, over the pressed stems
     retreat_distance: float = 0.06
     retreat_time: float = 0.6
     transit_candidates: int = 3  # best approach candidates tried by the transit planner
@@ -422,7 +429,8 @@ class PerceivePlanPickPolicy:
                               self._checker(scene, exclude_target=exclude_target, hard_only=False, exact=True))
 
     def _checker(self, scene: SceneEstimate, exclude_target: bool, hard_only: bool,
-                 margin: float | None = None, exact: bool = False) -> CollisionChecker:
+                 margin: float | None = None, exact: bool = False,
+                 exclude_berries: tuple[int, ...] = ()) -> CollisionChecker:
         """The scene's collision model: voxel ESDF (transit) or exact k-d tree + fine arm (approach)."""
         cfg = self.config
         t = scene.target_berry
@@ -439,8 +447,10 @@ class PerceivePlanPickPolicy:
             keep &= ~((np.hypot(rel[:, 0], rel[:, 1]) < 0.012) & (rel[:, 2] > 0) & (rel[:, 2] < 0.12))
         if hard_only:
             keep &= scene.point_labels >= 0  # only berry points; foliage is soft
+        for i in exclude_berries:  # a berry a primitive moves on purpose
+            keep &= scene.point_labels != i
         spheres = tuple(SphereObstacle(tuple(b.centre), b.radius) for i, b in enumerate(scene.berries)
-                        if not (exclude_target and i == scene.target))
+                        if not (exclude_target and i == scene.target) and i not in exclude_berries)
         ccfg = cfg.collision if margin is None else CollisionConfig(**{**asdict(cfg.collision), "margin": margin})
         if exact:
             return CollisionChecker(self.arm_fine, PointObstacles(pts[keep]), spheres=spheres, config=ccfg)
@@ -475,7 +485,8 @@ class PerceivePlanPickPolicy:
         if wide > span:  # only when nothing within the normal span is feasible: the sides
             outer = np.linspace(span, wide, n_wide + 1)[1:]
             yaw_sets.append(ray + np.concatenate([outer, -outer]))
-        candidates: list[tuple[float, float, np.ndarray, np.ndarray]] = []  # score, yaw, pre q, line
+        # score, yaw, pre-grasp q, segments [(phase name, joint line, gripper opening)], primitive
+        candidates: list[tuple[float, float, np.ndarray, list[tuple[str, np.ndarray, float]], str]] = []
         any_ik = False
         t_ik = 0.0
         t_check = 0.0
@@ -514,14 +525,24 @@ class PerceivePlanPickPolicy:
                             if key not in clear_cache:  # clearances do not depend on the margin level
                                 clear_cache[key] = float(np.min(approach_cc.clearance_batch(line)))
                             clear = clear_cache[key]
-                            if clear < margin or self._jaws_clutter(scene, line[-1], opening) > cfg.jaw_clutter_max:
+                            if clear < margin:
                                 continue
+                            fruit_in, stems_in = self._jaws_clutter(scene, line[-1], yaw, opening)
+                            if fruit_in > cfg.jaw_fruit_max:
+                                continue  # another fruit's stub would end between the jaws (multi-pick)
+                            prim = "straight"
+                            if stems_in > cfg.jaw_stem_max:
+                                # stems across the jaws: come in above them and press them down
+                                alt = self._push_down_line(q_now, line[-1], yaw, opening, approach_cc)
+                                if alt is None:
+                                    continue
+                                q_pre, line, prim = alt[0], alt, "push_down"
                             score = min(clear, 0.02) - cfg.heading_change_weight * abs(
                                 float(wrap_angle(yaw - yaw_now)))
                             if soft_cc is not None:
                                 soft = float(np.min(soft_cc.clearance_batch(line)))
                                 score += cfg.soft_clearance_weight * min(max(soft, -0.02), 0.01)
-                            candidates.append((score, yaw, q_pre, line))
+                            candidates.append((score, yaw, q_pre, [("approach", line, opening)], prim))
                         t_check += time.perf_counter() - t1
                         if candidates:
                             self.info["grasp_height_offset"] = dz
@@ -540,6 +561,10 @@ class PerceivePlanPickPolicy:
         if not any_ik:
             self._give_up("no_ik", f"no IK solution for a pre-grasp/grasp of {np.round(pick, 4).tolist()}")
             return False
+        if not candidates and cfg.push_aside:
+            t1 = time.perf_counter()
+            candidates = self._push_aside_candidates(scene, pick, q_now, yaw_sets[0], yaw_now)
+            self.info["planning_s"] += time.perf_counter() - t1
         if not candidates:
             self._give_up("approach_blocked", "every approach heading collides with a berry or the gutter")
             return False
@@ -568,7 +593,7 @@ class PerceivePlanPickPolicy:
             # The full model first; if the pre-grasp or the path needs it, one without the target
             # berry itself (the path ends 7 cm in front of it).
             checkers = [transit_cc]
-            for _, yaw, q_pre, line in candidates[:cfg.transit_candidates]:
+            for _, yaw, q_pre, segments, prim in candidates[:cfg.transit_candidates]:
                 for k in range(2):
                     if k == len(checkers):
                         checkers.append(self._transit_checker(scene, exclude_target=True))
@@ -587,9 +612,9 @@ class PerceivePlanPickPolicy:
                         except PlanningError as exc:
                             last_error = exc
                             continue
-                    chosen = (yaw, q_pre, line)
+                    chosen = (yaw, q_pre, segments, prim)
                     queue.append(_Phase("transit", time_parameterize(path, self.spec.joint_velocity, cfg.planner,
-                                                                     gripper=opening, label="transit")))
+                                                                     gripper=segments[0][2], label="transit")))
                     break
                 if chosen is not None:
                     break
@@ -598,8 +623,8 @@ class PerceivePlanPickPolicy:
                 self._give_up("no_plan", str(last_error))
                 return False
         else:
-            _, yaw, q_pre, line = candidates[0]
-            chosen = (yaw, q_pre, line)
+            _, yaw, q_pre, segments, prim = candidates[0]
+            chosen = (yaw, q_pre, segments, prim)
             # From the current pose, a straight line to the new pre-grasp (short correction).
             t0 = time.perf_counter()
             try:
@@ -607,21 +632,106 @@ class PerceivePlanPickPolicy:
             except PlanningError:
                 corr = np.array([q_now, q_pre])
             self.info["planning_s"] += time.perf_counter() - t0
-            queue.append(_Phase("transit", self._line_plan(corr, 0.08, opening, "correct")))
-        yaw, q_pre, line = chosen
+            queue.append(_Phase("transit", self._line_plan(corr, 0.08, segments[0][2], "correct")))
+        yaw, q_pre, segments, prim = chosen
         h = np.array([math.cos(yaw), math.sin(yaw), 0.0])
         self._target = {"pick": pick.copy(), "yaw": yaw, "heading": h}
         self.info["heading"] = round(yaw, 4)
-        self._opening = opening
-        queue += self._grasp_phases(line, yaw, h, opening)
+        self._opening = segments[-1][2]
+        self.info["primitive"] = prim
+        self.info["approach_opening"] = self._opening
+        queue += self._grasp_phases(segments, yaw, h, lift=prim == "push_down")
         self._queue = queue
         self._phase = "execute"
         self.info["phase"] = "transit"
         return True
 
-    def _jaws_clutter(self, scene: SceneEstimate, q_grasp: np.ndarray, opening: float) -> int:
-        """Other berries' points that would lie between the jaws at the grasp (multi-pick risk)."""
-        return 0
+    def _jaws_clutter(self, scene: SceneEstimate, q_grasp: np.ndarray, yaw: float, opening: float) -> tuple[int, int]:
+        """Perceived points between the jaws at the grasp: (other fruit, stems and leaves).
+
+        The target's fruit and its own stub (a vertical column above the picking point) do not count.
+        """
+        t = scene.target_berry
+        tool = self.kin.fk(q_grasp, check_limits=False)[:3]
+        inside = points_in_jaws(scene.points, tool, yaw, opening, self.spec)
+        if not np.any(inside):
+            return 0, 0
+        pts, lab = scene.points[inside], scene.point_labels[inside]
+        rel = pts - t.picking_point
+        own_stub = (np.hypot(rel[:, 0], rel[:, 1]) < self.config.own_stub_radius) & (rel[:, 2] > -0.012)
+        on_target = (lab == scene.target) | (np.linalg.norm(pts - t.centre, axis=1) < 1.1 * t.radius)
+        other = ~own_stub & ~on_target
+        return int(np.count_nonzero(other & (lab >= 0))), int(np.count_nonzero(other & (lab < 0)))
+
+    def _push_down_line(self, q_ref: np.ndarray, q_grasp: np.ndarray, yaw: float, opening: float,
+                        approach_cc: CollisionChecker) -> np.ndarray | None:
+        """Joints of the push-down approach to the grasp (None if unreachable or it hits fruit)."""
+        grasp = self.kin.fk(q_grasp, check_limits=False)[:3]
+        path = push_down(grasp, yaw, self.config.pregrasp_distance, opening, self.config.primitives)
+        sols = ik_goals(self.kin, *path.points[0], yaw, q_ref=q_ref)
+        if not sols:
+            return None
+        try:
+            line, _ = joint_path(self.kin, sols[0], path, step=0.01)
+        except PlanningError:
+            return None
+        if float(np.min(approach_cc.clearance_batch(line))) < self.config.approach_margins[-1]:
+            return None
+        return line
+
+    def _push_aside_candidates(self, scene: SceneEstimate, pick: np.ndarray, q_now: np.ndarray, yaws: np.ndarray,
+                               yaw_now: float) -> list:
+        """Every heading blocked: sweep the berry hanging in the corridor aside with the closed hand."""
+        cfg = self.config
+        t = scene.target_berry
+        out = []
+        grasp_pt = pick + np.array([0.0, 0.0, cfg.grasp_height_offsets[0]])
+        for yaw in sorted(yaws, key=lambda y: abs(float(wrap_angle(y - yaw_now)))):
+            h = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+            lat = np.array([-h[1], h[0], 0.0])
+            blockers = []
+            for i, b in enumerate(scene.berries):
+                if i == scene.target:
+                    continue
+                rel = b.centre - grasp_pt
+                along, side = float(rel @ h), float(rel @ lat)
+                if -cfg.pregrasp_distance < along < 0.0 and abs(side) < b.radius + 0.02 and \
+                        abs(rel[2]) < b.radius + 0.012:
+                    blockers.append((along, side, i, b))
+            if len(blockers) != 1:
+                continue  # nothing, or more than one berry to move: not this heading
+            _, side, i, b = blockers[0]
+            blocker_free = self._checker(scene, exclude_target=True, hard_only=cfg.soft_obstacles,
+                                         margin=cfg.approach_margins[-1], exact=True, exclude_berries=(i,))
+            # push towards the side the berry already leans to first
+            for direction in ((1.0, -1.0) if side >= 0 else (-1.0, 1.0)):
+                for opening in cfg.approach_openings[::-1]:
+                    path = push_aside(grasp_pt + cfg.approach_overshoot * h, float(yaw), cfg.pregrasp_distance,
+                                      opening, b.centre, b.radius, direction, cfg.primitives)
+                    sols = ik_goals(self.kin, *path.points[0], float(yaw), q_ref=q_now)
+                    if not sols:
+                        continue
+                    try:
+                        line, marks = joint_path(self.kin, sols[0], path, step=0.01)
+                    except PlanningError:
+                        continue
+                    push_line, app_line = line[:marks[2] + 1], line[marks[2]:]
+                    blocker_free.set_gripper(0.0)
+                    if float(np.min(blocker_free.clearance_batch(push_line))) < cfg.approach_margins[0]:
+                        continue  # the sweep would hit something else
+                    blocker_free.set_gripper(opening)
+                    clear = float(np.min(blocker_free.clearance_batch(app_line)))
+                    if clear < cfg.approach_margins[-1]:
+                        continue
+                    fruit_in, _ = self._jaws_clutter(scene, app_line[-1], float(yaw), opening)
+                    if fruit_in > cfg.jaw_fruit_max:
+                        continue
+                    score = min(clear, 0.02) - cfg.heading_change_weight * abs(float(wrap_angle(yaw - yaw_now)))
+                    out.append((score, float(yaw), line[0], [("push", push_line, 0.0), ("approach", app_line, opening)],
+                                "push_aside"))
+                    break
+        out.sort(key=lambda c: -c[0])
+        return out
 
     def _via_path(self, q_start: np.ndarray, q_pre: np.ndarray, yaw: float,
                   cc: CascadeChecker) -> np.ndarray | None:
@@ -666,15 +776,22 @@ class PerceivePlanPickPolicy:
         return time_parameterize(line, self.spec.joint_velocity, self.config.planner, gripper=gripper, label=label,
                                  stop_at_waypoints=False, segment_min_time=seg_t)
 
-    def _grasp_phases(self, line: np.ndarray, yaw: float, h: np.ndarray, g_open: float) -> list[_Phase]:
+    def _grasp_phases(self, segments: list[tuple[str, np.ndarray, float]], yaw: float,
+                      h: np.ndarray, lift: bool = False) -> list[_Phase]:
+        """Approach segments, close, pull (back and down; up and back with ``lift``: the stems a
+        push-down pressed below the jaws stay below the held fruit), retreat."""
         cfg = self.config
-        phases = [_Phase("approach", self._line_plan(line, cfg.approach_speed, g_open, "approach"))]
+        phases = [_Phase(name, self._line_plan(seg, cfg.approach_speed, g, name)) for name, seg, g in segments]
+        line = segments[-1][1]
         q_grasp = line[-1]
         hold = Plan(waypoints=np.array([q_grasp, q_grasp]), times=np.array([0.0, cfg.close_time + cfg.close_dwell]),
                     gripper=0.0, seg_rate=np.array([1.0]), seg_accel=np.array([math.inf]), label="close")
         phases.append(_Phase("close", hold))
         p_grasp = self.kin.fk(q_grasp, check_limits=False)[:3]
-        pull_end = p_grasp - cfg.pull_distance * h - np.array([0.0, 0.0, cfg.pull_drop])
+        if lift:
+            pull_end = p_grasp - cfg.lift_pull_back * h + np.array([0.0, 0.0, cfg.lift_pull_up])
+        else:
+            pull_end = p_grasp - cfg.pull_distance * h - np.array([0.0, 0.0, cfg.pull_drop])
         try:
             pull = cartesian_line(self.kin, q_grasp, pull_end, yaw, step=0.005)
             speed = float(np.linalg.norm(pull_end - p_grasp)) / cfg.pull_time
