@@ -86,6 +86,7 @@ class PickConfig:
     wide_heading_span_deg: float = 85.0  # side headings tried only when none within heading_span_deg is feasible
     jaw_fruit_max: int = 2  # perceived points of another fruit allowed between the closing jaws
     jaw_stem_max: int = 3  # more stem/leaf points than this between the jaws: push them down first
+    stub_margin: float = 0.004  # another berry's stub this close outside the jaws still counts as inside
     own_stub_radius: float = 0.007  # points this close (horizontally) above the picking point are the target's stub
     push_aside: bool = True  # sweep a blocking berry aside when every approach heading is blocked
     primitives: PrimitiveConfig = field(default_factory=PrimitiveConfig)
@@ -106,6 +107,7 @@ class PickConfig:
     pull_distance: float = 0.06
     pull_drop: float = 0.03
     pull_time: float = 0.7
+    pull_clearance: float = 0.004  # the held fruit's gap to other berries along the pull, if possible
     lift_pull_up: float = 0.05  # after a push-down: pull up this far ...
     lift_pull_back: float = 0.012  # ... and this far back, over the pressed stems
     retreat_distance: float = 0.06
@@ -646,6 +648,40 @@ class PerceivePlanPickPolicy:
         self.info["phase"] = "transit"
         return True
 
+    def _pull_offset(self, p_grasp: np.ndarray, h: np.ndarray) -> np.ndarray:
+        """The pull's displacement: back and down unless the held fruit would sweep into a neighbour.
+
+        Candidates (back-down, back, back-up, back-left/right-down) are scored by the smallest gap
+        between the held fruit (the target's fitted sphere, carried with the jaws) and the other
+        perceived berries along the pull; the first with ``pull_clearance`` wins, else the best.
+        """
+        cfg = self.config
+        d, drop = cfg.pull_distance, cfg.pull_drop
+        lat = np.array([-h[1], h[0], 0.0])
+        z = np.array([0.0, 0.0, 1.0])
+        options = [-d * h - drop * z, -d * h, -d * h + 0.5 * drop * z,
+                   -d * h + 0.5 * d * lat - 0.5 * drop * z, -d * h - 0.5 * d * lat - 0.5 * drop * z]
+        scene = self._scene
+        t = scene.target_berry if scene is not None else None
+        if t is None or len(scene.berries) < 2:
+            return options[0]
+        others = [b for i, b in enumerate(scene.berries) if i != scene.target]
+        oc = np.array([b.centre for b in others])
+        orad = np.array([b.radius for b in others])
+        fruit0 = p_grasp + (t.centre - t.picking_point)
+        best, best_gap = options[0], -math.inf
+        for off in options:
+            path = fruit0 + np.linspace(0.15, 1.0, 8)[:, None] * off
+            gap = float(np.min(np.linalg.norm(path[:, None, :] - oc[None], axis=2) - orad[None] - t.radius))
+            if gap >= cfg.pull_clearance:
+                best, best_gap = off, gap
+                break
+            if gap > best_gap:
+                best, best_gap = off, gap
+        self.info["pull"] = [round(float(v), 3) for v in best]
+        self.info["pull_gap_m"] = round(best_gap, 4)
+        return best
+
     def _jaws_clutter(self, scene: SceneEstimate, q_grasp: np.ndarray, yaw: float, opening: float) -> tuple[int, int]:
         """Perceived points between the jaws at the grasp: (other fruit, stems and leaves).
 
@@ -654,14 +690,18 @@ class PerceivePlanPickPolicy:
         t = scene.target_berry
         tool = self.kin.fk(q_grasp, check_limits=False)[:3]
         inside = points_in_jaws(scene.points, tool, yaw, opening, self.spec)
-        if not np.any(inside):
-            return 0, 0
         pts, lab = scene.points[inside], scene.point_labels[inside]
         rel = pts - t.picking_point
         own_stub = (np.hypot(rel[:, 0], rel[:, 1]) < self.config.own_stub_radius) & (rel[:, 2] > -0.012)
         on_target = (lab == scene.target) | (np.linalg.norm(pts - t.centre, axis=1) < 1.1 * t.radius)
         other = ~own_stub & ~on_target
-        return int(np.count_nonzero(other & (lab >= 0))), int(np.count_nonzero(other & (lab < 0)))
+        fruit = int(np.count_nonzero(other & (lab >= 0)))
+        # another berry's stub (its estimated picking point) between or just beside the jaws
+        stubs = np.array([b.picking_point for i, b in enumerate(scene.berries) if i != scene.target]).reshape(-1, 3)
+        if len(stubs):
+            fruit += 10 * int(np.count_nonzero(points_in_jaws(stubs, tool, yaw, opening + 2 * self.config.stub_margin,
+                                                              self.spec, inset=0.0, half_height=0.015)))
+        return fruit, int(np.count_nonzero(other & (lab < 0)))
 
     def _push_down_line(self, q_ref: np.ndarray, q_grasp: np.ndarray, yaw: float, opening: float,
                         approach_cc: CollisionChecker) -> np.ndarray | None:
@@ -791,7 +831,7 @@ class PerceivePlanPickPolicy:
         if lift:
             pull_end = p_grasp - cfg.lift_pull_back * h + np.array([0.0, 0.0, cfg.lift_pull_up])
         else:
-            pull_end = p_grasp - cfg.pull_distance * h - np.array([0.0, 0.0, cfg.pull_drop])
+            pull_end = p_grasp + self._pull_offset(p_grasp, h)
         try:
             pull = cartesian_line(self.kin, q_grasp, pull_end, yaw, step=0.005)
             speed = float(np.linalg.norm(pull_end - p_grasp)) / cfg.pull_time
