@@ -51,7 +51,14 @@ from baselines.perceive_plan_pick.planner import (
     plan_joint_motion,
     time_parameterize,
 )
-from baselines.perceive_plan_pick.primitives import PrimitiveConfig, joint_path, points_in_jaws, push_down, push_aside
+from baselines.perceive_plan_pick.primitives import (
+    PrimitiveConfig,
+    drag_target,
+    joint_path,
+    points_in_jaws,
+    push_aside,
+    push_down,
+)
 from baselines.perceive_plan_pick.viewpoints import Viewpoint, ViewpointConfig, hidden_focus, plan_viewpoints
 from robot.interface import Observation, make_action
 from robot.kinematics import ScaraKinematics, wrap_angle
@@ -89,6 +96,7 @@ class PickConfig:
     stub_margin: float = 0.004  # another berry's stub this close outside the jaws still counts as inside
     own_stub_radius: float = 0.007  # points this close (horizontally) above the picking point are the target's stub
     push_aside: bool = True  # sweep a blocking berry aside when every approach heading is blocked
+    drag_target: bool = True  # ... else capture the stub loosely and drag it off its neighbour
     primitives: PrimitiveConfig = field(default_factory=PrimitiveConfig)
     heading_samples: int = 11
     heading_change_weight: float = 0.004  # m of clearance worth one radian of heading change
@@ -347,6 +355,9 @@ class PerceivePlanPickPolicy:
         assert self._start_pose is not None
         t0 = time.perf_counter()
         focus = hidden_focus(scene, self._start_pose, self.config.viewpoints)
+        if focus is None:  # nothing on the start axis could hide the target
+            self._give_up(*problem)
+            return False
         cam = self.spec.camera(self.config.camera)
         self._viewpoints = plan_viewpoints(self.kin, scene, self._start_pose, obs.qpos, cam.optical_frame,
                                            focus=focus, config=self.config.viewpoints)
@@ -566,6 +577,8 @@ class PerceivePlanPickPolicy:
         if not candidates and cfg.push_aside:
             t1 = time.perf_counter()
             candidates = self._push_aside_candidates(scene, pick, q_now, yaw_sets[0], yaw_now)
+            if not candidates and cfg.drag_target:
+                candidates = self._drag_candidates(scene, pick, q_now, yaw_sets[0], yaw_now)
             self.info["planning_s"] += time.perf_counter() - t1
         if not candidates:
             self._give_up("approach_blocked", "every approach heading collides with a berry or the gutter")
@@ -647,6 +660,45 @@ class PerceivePlanPickPolicy:
         self._phase = "execute"
         self.info["phase"] = "transit"
         return True
+
+    def _drag_candidates(self, scene: SceneEstimate, pick: np.ndarray, q_now: np.ndarray, yaws: np.ndarray,
+                         yaw_now: float) -> list:
+        """Every heading blocked for open jaws: capture the stub loosely and drag it off its neighbour."""
+        cfg = self.config
+        t = scene.target_berry
+        others = [(i, b) for i, b in enumerate(scene.berries) if i != scene.target]
+        if not others:
+            return []
+        i, nb = min(others, key=lambda ib: float(np.linalg.norm(ib[1].centre - t.centre)) - ib[1].radius)
+        free = self._checker(scene, exclude_target=True, hard_only=cfg.soft_obstacles,
+                             margin=cfg.approach_margins[-1], exact=True, exclude_berries=(i,))
+        full = self._checker(scene, exclude_target=True, hard_only=cfg.soft_obstacles,
+                             margin=cfg.approach_margins[-1], exact=True)
+        opening = cfg.primitives.drag_opening
+        free.set_gripper(opening)
+        full.set_gripper(opening)
+        out = []
+        grasp_pt = pick + np.array([0.0, 0.0, cfg.grasp_height_offsets[0]])
+        for yaw in yaws:
+            h = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+            path = drag_target(grasp_pt + cfg.approach_overshoot * h, float(yaw), cfg.pregrasp_distance, nb.centre,
+                               cfg.primitives)
+            sols = ik_goals(self.kin, *path.points[0], float(yaw), q_ref=q_now)
+            if not sols:
+                continue
+            try:
+                line, marks = joint_path(self.kin, sols[0], path, step=0.01)
+            except PlanningError:
+                continue
+            app, drag = line[:marks[1] + 1], line[marks[1]:]
+            clear = float(np.min(full.clearance_batch(app)))
+            if clear < cfg.approach_margins[-1] or float(np.min(free.clearance_batch(drag))) < cfg.approach_margins[-1]:
+                continue
+            score = min(clear, 0.02) - cfg.heading_change_weight * abs(float(wrap_angle(yaw - yaw_now)))
+            out.append((score, float(yaw), line[0], [("approach", app, opening), ("drag", drag, opening)],
+                        "drag_target"))
+        out.sort(key=lambda c: -c[0])
+        return out
 
     def _pull_offset(self, p_grasp: np.ndarray, h: np.ndarray) -> np.ndarray:
         """The pull's displacement: back and down unless the held fruit would sweep into a neighbour.

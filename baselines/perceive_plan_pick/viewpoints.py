@@ -42,7 +42,7 @@ class ViewpointConfig:
     lifts: tuple[float, ...] = (0.0, 0.025)
     behind_surface: float = 0.045
     axis_band: float = 0.01  # scene points this close to the start axis count as on it
-    default_depth: float = 0.17  # focus distance when nothing lies on the axis
+    occluder_max_depth: float = 0.25  # a hidden target needs an occluder on the start axis nearer than this
     sight_margin: float = 0.003
     focus_clear_radius: float = 0.02  # berries whose centre lies this close to the focus do not block
     motion_weight: float = 0.004  # m of sight clearance worth one radian of joint motion
@@ -52,8 +52,8 @@ class ViewpointConfig:
         check_fields(self)
         if not self.yaw_offsets or self.max_views < 1:
             raise ValueError("need at least one yaw offset and max_views >= 1")
-        if min(self.behind_surface, self.axis_band, self.default_depth) <= 0:
-            raise ValueError("behind_surface, axis_band and default_depth must be positive")
+        if min(self.behind_surface, self.axis_band, self.occluder_max_depth) <= 0:
+            raise ValueError("behind_surface, axis_band and occluder_max_depth must be positive")
 
 
 @dataclass(frozen=True, eq=False)
@@ -80,17 +80,22 @@ def _rot_z(yaw: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
-def hidden_focus(scene: SceneEstimate, start_pose: np.ndarray, config: ViewpointConfig = ViewpointConfig()) -> np.ndarray:
-    """Where the hidden target is expected: ``behind_surface`` past the first surface on the start axis."""
+def hidden_focus(scene: SceneEstimate, start_pose: np.ndarray,
+                 config: ViewpointConfig = ViewpointConfig()) -> np.ndarray | None:
+    """Where the hidden target is expected: ``behind_surface`` past the first surface on the start axis.
+
+    None when nothing lies on the axis within ``occluder_max_depth`` (nothing hides a target there).
+    """
     origin = np.asarray(start_pose[:3, 3], dtype=float)
     d = np.asarray(start_pose[:3, 2], dtype=float)
     d = d / np.linalg.norm(d)
     rel = np.asarray(scene.points, dtype=float).reshape(-1, 3) - origin
     along = rel @ d
     perp = np.linalg.norm(rel - along[:, None] * d, axis=1)
-    on_axis = (along > 0.03) & (perp < config.axis_band)
-    depth = float(np.min(along[on_axis])) + config.behind_surface if np.any(on_axis) else config.default_depth
-    return origin + depth * d
+    on_axis = (along > 0.03) & (along < config.occluder_max_depth) & (perp < config.axis_band)
+    if not np.any(on_axis):
+        return None
+    return origin + (float(np.min(along[on_axis])) + config.behind_surface) * d
 
 
 def sight_clearance(camera: np.ndarray, focus: np.ndarray, scene: SceneEstimate,
@@ -115,6 +120,8 @@ def plan_viewpoints(kin: ScaraKinematics, scene: SceneEstimate, start_pose: np.n
     """Reachable views of ``focus`` (default :func:`hidden_focus`) with a clear line of sight, best first."""
     q_now = np.asarray(q_now, dtype=float)
     focus = hidden_focus(scene, start_pose, config) if focus is None else np.asarray(focus, dtype=float)
+    if focus is None:
+        return []
     T_tc = camera_in_tool(kin, camera_frame)
     cam0 = np.asarray(start_pose[:3, 3], dtype=float)
     standoff = float(np.linalg.norm(focus - cam0))
