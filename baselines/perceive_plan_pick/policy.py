@@ -2,17 +2,22 @@
 
 A state machine over the common interface (one 5-D action per control step):
 
-``perceive`` (wrist-up RGB-D at the start) -> ``plan`` (approach heading, IK, OMPL transit to
-the pre-grasp, fingers open) -> ``transit`` -> ``verify`` (perceive again from the pre-grasp;
-if the target moved, re-plan the approach) -> ``approach`` (straight line to the picking
-point) -> ``close`` -> ``pull`` (back and down to detach) -> ``retreat`` -> done.
+``perceive`` (wrist-up RGB-D at the start) -> [``look`` (move the wrist to a further viewpoint
+when the faced target is hidden, :mod:`viewpoints`) -> ``review`` (perceive there, fuse with the
+earlier views, apply the target rule on the start axis again)]* -> ``plan`` (approach heading,
+IK, the separation primitive the scene calls for, :mod:`primitives`; OMPL transit to the
+pre-grasp) -> ``transit`` -> ``verify`` (perceive again from the pre-grasp; if the target moved,
+re-plan the approach) -> ``push`` (push_aside only) -> ``approach`` (straight, or push_down from
+above) -> ``drag`` (drag_target only) -> ``close`` -> ``pull`` (back and down; up and back after a
+push-down) -> ``retreat`` -> done.
 
 It gives up cleanly (``done`` with ``info["reason"]``) when the input is unusable or no plan
-exists: ``no_camera``, ``no_depth``, ``no_ripe_berry``, ``target_not_visible``,
-``target_out_of_workspace``, ``no_ik``,
-``approach_blocked``, ``no_plan``, ``start_in_collision``, ``internal_error``. It then holds
-its position; no exception escapes ``act``. ``info`` also holds the timings the harness
-records: ``perception_s``, ``ik_s``, ``planning_s``, ``execution_s`` and ``replans``.
+exists: ``no_camera``, ``no_depth``, ``no_ripe_berry``, ``target_not_visible`` (also after the
+further views), ``target_out_of_workspace``, ``no_ik``, ``approach_blocked`` (no heading and no
+primitive), ``no_plan``, ``start_in_collision``, ``internal_error``. It then holds its position;
+no exception escapes ``act``. ``info`` also holds the timings the harness records:
+``perception_s``, ``ik_s``, ``planning_s``, ``execution_s`` and ``replans``, and ``primitive``,
+``views``, ``found_after_views``.
 """
 
 from __future__ import annotations
@@ -101,7 +106,7 @@ class PickConfig:
     heading_samples: int = 11
     heading_change_weight: float = 0.004  # m of clearance worth one radian of heading change
     grasp_height_offsets: tuple[float, ...] = (0.0, 0.004, 0.008)  # up the stub above the picking point
-    approach_openings: tuple[float, ...] = (0.04, 0.03, 0.022)  # gripper openings tried, widest first
+    approach_openings: tuple[float, ...] = (0.04, 0.03, 0.022, 0.014)  # gripper openings tried, widest first
     target_axis_gate: float = 0.03  # the arm starts facing the target: a ripe berry farther off the
     # wrist-up optical axis than this is not the target (it is hidden), so the attempt ends
     target_region_radius: float = 0.022  # points this close to the picking point are the target's own
@@ -436,10 +441,11 @@ class PerceivePlanPickPolicy:
                               CollisionChecker(self.arm_fine, PointObstacles(pts), spheres=spheres,
                                                config=cfg.collision))
 
-    def _transit_checker(self, scene: SceneEstimate, exclude_target: bool) -> CascadeChecker:
-        """Coarse voxel model first, the fine exact one where it is in doubt (whole scene)."""
-        return CascadeChecker(self._checker(scene, exclude_target=exclude_target, hard_only=False),
-                              self._checker(scene, exclude_target=exclude_target, hard_only=False, exact=True))
+    def _transit_checker(self, scene: SceneEstimate, exclude_target: bool, hard_only: bool = False) -> CascadeChecker:
+        """Coarse voxel model first, the fine exact one where it is in doubt (whole scene, or the
+        fruit and gutter only with ``hard_only``)."""
+        return CascadeChecker(self._checker(scene, exclude_target=exclude_target, hard_only=hard_only),
+                              self._checker(scene, exclude_target=exclude_target, hard_only=hard_only, exact=True))
 
     def _checker(self, scene: SceneEstimate, exclude_target: bool, hard_only: bool,
                  margin: float | None = None, exact: bool = False,
@@ -609,9 +615,10 @@ class PerceivePlanPickPolicy:
             # berry itself (the path ends 7 cm in front of it).
             checkers = [transit_cc]
             for _, yaw, q_pre, segments, prim in candidates[:cfg.transit_candidates]:
-                for k in range(2):
+                # last resort (a side pre-grasp among leaves): brush foliage in transit as on the approach
+                for k in range(3 if cfg.soft_obstacles else 2):
                     if k == len(checkers):
-                        checkers.append(self._transit_checker(scene, exclude_target=True))
+                        checkers.append(self._transit_checker(scene, exclude_target=True, hard_only=k == 2))
                     cc = checkers[k]
                     if not cc.is_valid(q_start):
                         continue
@@ -670,6 +677,8 @@ class PerceivePlanPickPolicy:
         if not others:
             return []
         i, nb = min(others, key=lambda ib: float(np.linalg.norm(ib[1].centre - t.centre)) - ib[1].radius)
+        near = np.array([b.centre for _, b in others if np.linalg.norm(b.centre - t.centre) - b.radius < 0.05]
+                        or [nb.centre])
         free = self._checker(scene, exclude_target=True, hard_only=cfg.soft_obstacles,
                              margin=cfg.approach_margins[-1], exact=True, exclude_berries=(i,))
         full = self._checker(scene, exclude_target=True, hard_only=cfg.soft_obstacles,
@@ -681,7 +690,7 @@ class PerceivePlanPickPolicy:
         grasp_pt = pick + np.array([0.0, 0.0, cfg.grasp_height_offsets[0]])
         for yaw in yaws:
             h = np.array([math.cos(yaw), math.sin(yaw), 0.0])
-            path = drag_target(grasp_pt + cfg.approach_overshoot * h, float(yaw), cfg.pregrasp_distance, nb.centre,
+            path = drag_target(grasp_pt + cfg.approach_overshoot * h, float(yaw), cfg.pregrasp_distance, near,
                                cfg.primitives)
             sols = ik_goals(self.kin, *path.points[0], float(yaw), q_ref=q_now)
             if not sols:

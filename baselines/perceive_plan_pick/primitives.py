@@ -121,11 +121,15 @@ def push_aside(grasp: np.ndarray, yaw: float, pregrasp_distance: float, opening:
 
 def drag_target(grasp: np.ndarray, yaw: float, pregrasp_distance: float, neighbour_centre: np.ndarray,
                 config: PrimitiveConfig = PrimitiveConfig()) -> ToolPath:
-    """Jaws loosely round the stub -> drag it across the heading away from the neighbour."""
+    """Jaws loosely round the stub -> drag it across the heading away from the neighbour(s).
+
+    ``neighbour_centre``: one centre (3,) or several (K, 3); the drag goes to the side with the
+    smaller sum of pulls towards them (the jaws can only drag the stub across the heading)."""
     g = np.asarray(grasp, dtype=float)
     h = np.array([math.cos(yaw), math.sin(yaw), 0.0])
     lat = _lateral(yaw)
-    side = float((np.asarray(neighbour_centre, dtype=float) - g) @ lat)
+    rel = np.asarray(neighbour_centre, dtype=float).reshape(-1, 3) - g
+    side = float(np.sum(np.sign(rel @ lat) / np.maximum(np.linalg.norm(rel[:, :2], axis=1), 1e-3)))
     away = -lat if side >= 0 else lat
     end = g + config.drag_distance * away - config.drag_backoff * h
     pts = np.array([g - pregrasp_distance * h, g, end])
