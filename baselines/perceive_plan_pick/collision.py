@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -42,6 +43,9 @@ _GROUP_OF_JOINT = {"universe": "base", "j1": "link1", "j2": "link2", "j3": "quil
                    "finger_left_joint": "hand", "finger_right_joint": "hand"}
 _NEAR_COLUMN = ("hand", "quill")  # link 2 rides above the column's top (checked in a test)
 _NEAR_LINK1 = ("hand", "quill")
+
+
+EXACT_BELOW = 0.05  # m: batched gaps are exact below this; larger ones may read as a bound above it
 
 
 @dataclass(frozen=True)
@@ -155,6 +159,7 @@ class ArmSpheres:
         self._joint_list = [int(j) for j in self._joint_ids]
         self._joint_pos = np.searchsorted(self._joint_ids, self.joint_of_sphere)
         self._local_h = np.column_stack([self.local, np.ones(len(self.local))])
+        self._local_xy = self.local[:, 0] + 1j * self.local[:, 1]
         self._pick_rows = 3 * self._joint_pos[:, None] + np.arange(3)[None, :]
         self._pick_cols = np.repeat(np.arange(len(self.local))[:, None], 3, axis=1)
         self.j1_id = int(self.model.getJointId("j1"))
@@ -162,6 +167,7 @@ class ArmSpheres:
         self._chain = self._build_chain()
         self._H = np.zeros((3 * len(self._joint_list), 4))
         self._finger_travel = float(spec.finger_travel)
+        self.motion_bound = self._motion_bound()
         log.debug("arm covered by %d spheres (radius %.4f..%.4f m)", len(self.radii),
                   self.radii.min(), self.radii.max())
 
@@ -202,6 +208,39 @@ class ArmSpheres:
             t = tuple(float(v) for v in P.translation)
             chain.append((i, int(self.model.parents[i]), t, typ, axis, int(self.model.idx_qs[i])))
         return chain
+
+    def _motion_bound(self) -> np.ndarray | None:
+        """(N, 4): how far (m) each sphere centre can move per unit of each arm joint, anywhere.
+
+        Along a straight joint-space motion ``dq`` a sphere's centre travels at most
+        ``motion_bound @ |dq|``: a revolute joint moves it by its horizontal distance from that
+        joint's axis per radian (bounded over all configurations by the triangle inequality
+        along the chain, finger travel included), a prismatic joint by one metre per metre.
+        ``None`` when the fast chain does not apply (then segments are checked densely).
+        """
+        if self._chain is None:
+            return None
+        links = {i: (parent, t, typ, axis, qi) for i, parent, t, typ, axis, qi in self._chain}
+        arm_col = {qi: k for k, qi in enumerate(self._arm_idx)}
+        out = np.zeros((len(self.local), JOINT_DIM))
+        for s, (joint, loc) in enumerate(zip(self.joint_of_sphere, self.local)):
+            rho = math.hypot(loc[0], loc[1])  # horizontal distance to the axis of the current frame
+            k = int(joint)
+            while k != 0:
+                parent, t, typ, axis, qi = links[k]
+                if typ == "R":
+                    if qi in arm_col:
+                        out[s, arm_col[qi]] = rho
+                    rho += math.hypot(t[0], t[1])
+                else:
+                    if qi in arm_col:
+                        out[s, arm_col[qi]] = math.sqrt(sum(a * a for a in axis))
+                    travel = self._finger_travel if qi not in arm_col else 0.0
+                    if qi in arm_col and math.hypot(axis[0], axis[1]) > 0:
+                        return None  # a horizontal prismatic arm joint: not this SCARA
+                    rho += math.hypot(t[0], t[1]) + travel * math.hypot(axis[0], axis[1])
+                k = parent
+        return out
 
     def _frames_fast(self, qq: np.ndarray) -> np.ndarray:
         """(3J, 4) stacked top rows of the homogeneous poses of the sphere-carrying joints."""
@@ -265,7 +304,6 @@ class ArmSpheres:
         a rotation about z. Falls back to a loop over :meth:`centres` if the fast chain does not apply.
         """
         Q = np.asarray(Q, dtype=np.float64).reshape(-1, JOINT_DIM)
-        B = len(Q)
         if self._chain is None:
             out = np.stack([self.centres(q, gripper) for q in Q])
             frames = {}
@@ -277,38 +315,93 @@ class ArmSpheres:
                 R = np.stack(rows)
                 frames[j] = (np.arctan2(R[:, 1, 0], R[:, 0, 0]), R[:, :, 3])
             return out, frames
-        finger = min(max(0.5 * float(gripper), 0.0), self._finger_travel)
-        qq = np.zeros((B, self.model.nq))
-        qq[:, self._arm_idx] = Q
-        qq[:, self._finger_idx] = finger
-        phi = {0: np.zeros(B)}
-        pos = {0: np.zeros((B, 3))}
-        for i, parent, t, typ, axis, qi in self._chain:
-            fp = phi[parent]
-            c, s = np.cos(fp), np.sin(fp)
-            p = pos[parent].copy()
-            p[:, 0] += c * t[0] - s * t[1]
-            p[:, 1] += s * t[0] + c * t[1]
-            p[:, 2] += t[2]
-            v = qq[:, qi]
-            if typ == "R":
-                phi[i] = fp + v
-            else:
-                phi[i] = fp
-                p[:, 0] += v * (c * axis[0] - s * axis[1])
-                p[:, 1] += v * (s * axis[0] + c * axis[1])
-                p[:, 2] += v * axis[2]
-            pos[i] = p
-        ang = np.stack([phi[j] for j in self._joint_list], axis=1)[:, self._joint_pos]  # (B, N)
-        org = np.stack([pos[j] for j in self._joint_list], axis=1)[:, self._joint_pos]  # (B, N, 3)
-        C, S = np.cos(ang), np.sin(ang)
-        lx, ly, lz = self.local[:, 0], self.local[:, 1], self.local[:, 2]
-        out = np.empty((B, len(self.local), 3))
-        out[..., 0] = C * lx - S * ly + org[..., 0]
-        out[..., 1] = S * lx + C * ly + org[..., 1]
-        out[..., 2] = lz + org[..., 2]
-        frames = {j: (phi[j], pos[j]) for j in (self.j1_id, self.j4_id)}
+        xy, z, fr = self.centres_split(Q, gripper)
+        out = np.stack([xy.real, xy.imag, z], axis=2)
+        frames = {j: (np.angle(e), np.stack([o.real, o.imag, oz], axis=1)) for j, (e, o, oz) in fr.items()}
         return out, frames
+
+    def centres_split(self, Q: np.ndarray, gripper: float) -> tuple[np.ndarray, np.ndarray, dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]]:
+        """:meth:`centres_batch` in the planner's inner-loop form (fast chain only).
+
+        Horizontal positions as complex numbers ``x + iy`` (B, N) and heights (B, N); per joint
+        id of J1 and J4 its heading ``exp(i yaw)`` (B,), origin ``x + iy`` (B,) and height (B,).
+        Every rotation of the chain is about z, so a sphere's position is a sum over the chain's
+        few distinct headings ``exp(i (sum of joint angles))`` of constant complex offsets
+        (:meth:`_linear_form`), and its height is linear in the joints.
+        """
+        Q = np.asarray(Q, dtype=np.float64).reshape(-1, JOINT_DIM)
+        angles, W, zc, zq, j1_col, j4_col = self._linear_form(float(gripper))
+        H = []
+        for a in angles:
+            ang = None
+            for k in a:  # explicit sums in a fixed order: the same bits whatever the batch
+                ang = Q[:, k] if ang is None else ang + Q[:, k]
+            H.append(np.ones(len(Q), dtype=np.complex128) if ang is None else np.exp(1j * ang))
+        xy = H[0][:, None] * W[0]
+        for h, w in zip(H[1:], W[1:]):
+            xy = xy + h[:, None] * w
+        z = np.broadcast_to(zc, xy.shape)
+        for k, coef in zq:  # heights: linear in the prismatic joint(s)
+            z = z + Q[:, k:k + 1] * coef
+        n = len(self.local)
+        frames = {}
+        for jid, (col, hk) in ((self.j1_id, j1_col), (self.j4_id, j4_col)):
+            frames[jid] = (H[hk], xy[:, n + col], z[:, n + col])
+        return xy[:, :n], z[:, :n], frames
+
+    def _linear_form(self, gripper: float) -> tuple:
+        """The chain as constants: headings (arm columns summed), offsets per heading, heights.
+
+        Columns: the N spheres, then the origins of J1 and J4. Cached per gripper opening.
+        """
+        key = round(min(max(0.5 * gripper, 0.0), self._finger_travel), 12)
+        cache = self.__dict__.setdefault("_linear_cache", {})
+        if key in cache:
+            return cache[key]
+        finger = key
+        col = {qi: k for k, qi in enumerate(self._arm_idx)}
+        # per joint: heading (tuple of arm columns summed), origin {heading: complex}, z (const, coef (4,))
+        head = {0: ()}
+        org: dict[int, dict[tuple[int, ...], complex]] = {0: {}}
+        zc = {0: 0.0}
+        zq = {0: np.zeros(JOINT_DIM)}
+        for i, parent, t, typ, axis, qi in self._chain:
+            h = head[parent]
+            o = dict(org[parent])
+            o[h] = o.get(h, 0j) + complex(t[0], t[1])
+            c, cq = zc[parent] + t[2], zq[parent].copy()
+            if typ == "R":
+                if qi not in col:
+                    raise ValueError("a revolute joint outside the arm")
+                head[i] = tuple(sorted(h + (col[qi],)))
+            else:
+                head[i] = h
+                if qi in col:
+                    if abs(axis[0]) + abs(axis[1]) > 0:
+                        raise ValueError("a horizontal prismatic arm joint")
+                    cq[col[qi]] += axis[2]
+                else:
+                    o[h] = o[h] + finger * complex(axis[0], axis[1])
+                    c += finger * axis[2]
+            org[i], zc[i], zq[i] = o, c, cq
+        joints = [int(j) for j in self.joint_of_sphere] + [self.j1_id, self.j4_id]
+        local = list(self._local_xy) + [0j, 0j]
+        lz = list(self.local[:, 2]) + [0.0, 0.0]
+        angles = sorted({head[j] for j in joints} | {h for j in joints for h in org[j]})
+        pos = {a: k for k, a in enumerate(angles)}
+        W = np.zeros((len(angles), len(joints)), dtype=np.complex128)
+        Zc = np.zeros(len(joints))
+        Zq = np.zeros((JOINT_DIM, len(joints)))
+        for s, (j, l, z) in enumerate(zip(joints, local, lz)):
+            for h, v in org[j].items():
+                W[pos[h], s] += v
+            W[pos[head[j]], s] += l
+            Zc[s] = zc[j] + z
+            Zq[:, s] = zq[j]
+        zterms = [(k, Zq[k]) for k in range(JOINT_DIM) if Zq[k].any()]
+        out = (angles, list(W), Zc, zterms, (0, pos[head[self.j1_id]]), (1, pos[head[self.j4_id]]))
+        cache[key] = out
+        return out
 
 
 class VoxelObstacles:
@@ -320,10 +413,17 @@ class VoxelObstacles:
     under-stated by at most half a diagonal more; the checker's margin absorbs that). Points
     outside the grid are clipped onto it, which keeps the bound (the grid box is convex and
     holds every voxel centre).
+
+    The transform is evaluated lazily: a voxel's value is computed the first time it is
+    looked up, from its nearest occupied voxel (a k-d tree over the occupied voxels), exactly
+    as the full transform would give it; once 1/32 of the grid has been asked for (where the
+    tree has cost what the transform does), the rest is filled by one full transform
+    (``scipy.ndimage.distance_transform_edt``). A pick
+    whose transit is a straight move looks up a few thousand voxels, not the whole grid.
     """
 
     def __init__(self, points: np.ndarray, voxel_size: float = 0.005, padding: float = 0.08) -> None:
-        from scipy import ndimage
+        from scipy.spatial import cKDTree
 
         pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         pts = pts[np.all(np.isfinite(pts), axis=1)]
@@ -331,21 +431,59 @@ class VoxelObstacles:
             raise ValueError(f"voxel_size must be positive, got {voxel_size}")
         self.voxel_size = float(voxel_size)
         self.n_points = len(pts)
+        self._half_diag = 0.5 * math.sqrt(3.0) * self.voxel_size
         if len(pts) == 0:
             self.origin = np.zeros(3)
             self.shape = (0, 0, 0)
-            self.dist = np.zeros((0, 0, 0), dtype=np.float32)
+            self._flat = np.zeros(0, dtype=np.float32)
             return
         lo = pts.min(axis=0) - padding
         hi = pts.max(axis=0) + padding
         self.origin = lo
         shape = np.ceil((hi - lo) / voxel_size).astype(int) + 1
         self.shape = tuple(int(s) for s in shape)
+        idx = np.floor((pts - lo) / voxel_size).astype(np.int64)
+        self._occupied = np.unique(idx, axis=0)
+        self._tree = cKDTree(self._occupied)
+        self._flat = np.full(int(np.prod(shape)), np.nan, dtype=np.float32)
+        self._n_lazy = 0
+        self._complete = False
+
+    @property
+    def dist(self) -> np.ndarray:
+        """The whole transform less half a voxel diagonal (float32, ``shape``)."""
+        self._fill_all()
+        return self._flat.reshape(self.shape)
+
+    def _fill_all(self) -> None:
+        if self._complete or self.n_points == 0:
+            return
+        from scipy import ndimage
+
         occ = np.zeros(self.shape, dtype=bool)
-        idx = np.floor((pts - lo) / voxel_size).astype(int)
-        occ[idx[:, 0], idx[:, 1], idx[:, 2]] = True
-        edt = ndimage.distance_transform_edt(~occ, sampling=voxel_size)
-        self.dist = (edt - 0.5 * math.sqrt(3.0) * voxel_size).astype(np.float32)
+        occ[self._occupied[:, 0], self._occupied[:, 1], self._occupied[:, 2]] = True
+        edt = ndimage.distance_transform_edt(~occ, sampling=self.voxel_size)
+        self._flat = (edt - self._half_diag).astype(np.float32).ravel()
+        self._complete = True
+
+    def lookup_flat(self, flat: np.ndarray) -> np.ndarray:
+        """Values (float32) at flat voxel indices, computing those not known yet."""
+        vals = self._flat[flat]
+        if self._complete:
+            return vals
+        miss = np.isnan(vals)
+        if not miss.any():
+            return vals
+        new = np.unique(flat[miss])
+        if self._n_lazy + len(new) > len(self._flat) // 32:  # past this, one full transform is cheaper
+            self._fill_all()
+            return self._flat[flat]
+        ijk = np.stack(np.unravel_index(new, self.shape), axis=1)
+        _, nearest = self._tree.query(ijk)
+        delta = (ijk - self._occupied[nearest]) * self.voxel_size  # as the EDT: sampled index offsets
+        self._flat[new] = (np.sqrt((delta * delta).sum(axis=1)) - self._half_diag).astype(np.float32)
+        self._n_lazy += len(new)
+        return self._flat[flat]
 
     def distance(self, p: np.ndarray) -> np.ndarray:
         p = np.asarray(p, dtype=np.float64).reshape(-1, 3)
@@ -354,7 +492,7 @@ class VoxelObstacles:
             return out
         idx = np.floor((p - self.origin) / self.voxel_size).astype(int)
         i = np.minimum(np.maximum(idx, 0), np.asarray(self.shape) - 1)
-        out[:] = self.dist[i[:, 0], i[:, 1], i[:, 2]]
+        out[:] = self.lookup_flat(np.ravel_multi_index((i[:, 0], i[:, 1], i[:, 2]), self.shape))
         return out
 
 
@@ -362,10 +500,14 @@ class PointObstacles:
     """Exact distances to a point cloud through a k-d tree (for short, close-range checks).
 
     Slower to query than :class:`VoxelObstacles` for long planning runs but without its
-    voxel bound: used for the final approach, where millimetres matter.
+    voxel bound: used for the final approach, where millimetres matter. Queries are first
+    screened by a grid of ``max_distance`` cells marking the cells next to a point: a query
+    in an unmarked cell is farther than ``max_distance`` from every point (+inf, as the tree
+    would say) and skips the tree.
     """
 
     def __init__(self, points: np.ndarray, max_distance: float = 0.03) -> None:
+        from scipy import ndimage
         from scipy.spatial import cKDTree
 
         self.max_distance = float(max_distance)  # farther distances are reported as +inf
@@ -373,13 +515,30 @@ class PointObstacles:
         pts = pts[np.all(np.isfinite(pts), axis=1)]
         self.n_points = len(pts)
         self._tree = cKDTree(pts) if len(pts) else None
+        if len(pts):
+            cell = self.max_distance
+            self._origin = pts.min(axis=0) - cell  # one empty cell of padding on every side
+            idx = np.floor((pts - self._origin) / cell).astype(np.int64)
+            shape = idx.max(axis=0) + 2
+            occ = np.zeros(tuple(int(v) for v in shape), dtype=bool)
+            occ[idx[:, 0], idx[:, 1], idx[:, 2]] = True
+            self._near = ndimage.binary_dilation(occ, structure=np.ones((3, 3, 3), dtype=bool)).ravel()
+            self._shape = shape
+            self._strides = np.array([shape[1] * shape[2], shape[2], 1])
 
     def distance(self, p: np.ndarray) -> np.ndarray:
         p = np.asarray(p, dtype=np.float64).reshape(-1, 3)
+        out = np.full(len(p), np.inf)
         if self._tree is None:
-            return np.full(len(p), np.inf)
-        d, _ = self._tree.query(p, k=1, distance_upper_bound=self.max_distance)
-        return np.asarray(d, dtype=np.float64)
+            return out
+        idx = np.floor((p - self._origin) * (1.0 / self.max_distance)).astype(np.int64)
+        inside = np.all((idx >= 0) & (idx < self._shape), axis=1)
+        near = np.flatnonzero(inside)
+        near = near[self._near[idx[near] @ self._strides]]
+        if len(near):
+            d, _ = self._tree.query(p[near], k=1, distance_upper_bound=self.max_distance)
+            out[near] = d
+        return out
 
 
 @dataclass(frozen=True)
@@ -410,6 +569,7 @@ class CollisionChecker:
         self.gripper = arm.spec.gripper_max_opening if gripper is None else float(gripper)
         self._sph_c = np.array([s.centre for s in spheres], dtype=float).reshape(-1, 3)
         self._sph_r = np.array([s.radius for s in spheres], dtype=float)
+        self._sph_xy = self._sph_c[:, 0] + 1j * self._sph_c[:, 1]
         self.lower = arm.spec.joint_lower - 1e-9
         self.upper = arm.spec.joint_upper + 1e-9
         g = arm.groups
@@ -419,7 +579,7 @@ class CollisionChecker:
         self._fast_voxels = isinstance(self.voxels, VoxelObstacles)
         if self._fast_voxels:
             v = self.voxels
-            self._flat = v.dist.ravel()
+            self._lookup = v.lookup_flat
             self._strides = np.array([v.shape[1] * v.shape[2], v.shape[2], 1])
             self._vmax = np.asarray(v.shape) - 1
         self.n_checks = 0
@@ -429,10 +589,11 @@ class CollisionChecker:
         arm = self.arm
         reach = 0.0
         for q4 in (0.0, 1.0, 2.0):
-            c = arm.centres(np.array([0.0, 0.0, 0.1, q4]), arm.spec.gripper_max_opening)
-            w = arm.joint_frame_rows(arm.j4_id)[:, 3]
-            m = np.isin(arm.groups, ("hand", "quill"))
-            reach = max(reach, float(np.max(np.hypot(c[m, 0] - w[0], c[m, 1] - w[1]) + arm.radii[m])))
+            for opening in (0.0, arm.spec.gripper_max_opening):  # |affine in the finger|: max at an end
+                c = arm.centres(np.array([0.0, 0.0, 0.1, q4]), opening)
+                w = arm.joint_frame_rows(arm.j4_id)[:, 3]
+                m = np.isin(arm.groups, ("hand", "quill"))
+                reach = max(reach, float(np.max(np.hypot(c[m, 0] - w[0], c[m, 1] - w[1]) + arm.radii[m])))
         return reach
 
     def set_gripper(self, opening: float) -> None:
@@ -446,7 +607,7 @@ class CollisionChecker:
             return v.distance(c)
         idx = np.floor((c - v.origin) * (1.0 / v.voxel_size)).astype(np.int64)
         idx = np.minimum(np.maximum(idx, 0), self._vmax)
-        return self._flat[idx @ self._strides]
+        return self._lookup(idx @ self._strides)
 
     def _self_gap(self, c: np.ndarray) -> float:
         """Exact gap from the hand, quill and link 2 spheres to the column and link 1 shapes."""
@@ -499,45 +660,128 @@ class CollisionChecker:
             gap = min(gap, self._self_gap(c))
         return gap
 
+    def sphere_gaps_batch(self, Q: np.ndarray, certify: bool = False) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
+        """Per-sphere gaps (B, N) of configurations ``Q`` (B, 4) to everything (no margin).
+
+        Exact where a gap is below :data:`EXACT_BELOW` (as :meth:`clearance`); a larger gap may
+        be reported as a lower bound of itself that is still above it. ``certify``: also return
+        gaps that are safe to extrapolate along a motion (see :func:`segment_valid`): a k-d
+        tree's "farther than ``max_distance``" (+inf) becomes ``max_distance``, the distance
+        it is known to exceed.
+        """
+        Q = np.asarray(Q, dtype=np.float64).reshape(-1, JOINT_DIM)
+        xy, z, frames = self._centres_split(Q)
+        r = self.arm.radii
+        gaps = z - (r + self.config.floor_z)
+        cert = None
+        if self.voxels is not None:
+            if self._fast_voxels:
+                d = self._voxel_lookup(xy, z)
+            else:
+                c = np.stack([xy.real, xy.imag, z], axis=-1).reshape(-1, 3)
+                d = self.voxels.distance(c).reshape(gaps.shape)
+                if certify:
+                    cert = np.minimum(gaps, np.minimum(d, self.voxels.max_distance) - r)
+            gaps = np.minimum(gaps, d - r)
+        if len(self._sph_r):
+            dxy = xy[..., None] - self._sph_xy
+            dz = z[..., None] - self._sph_c[:, 2]
+            other = (np.sqrt(dxy.real ** 2 + dxy.imag ** 2 + dz ** 2) - self._sph_r).min(axis=2) - r
+            gaps = np.minimum(gaps, other)
+            if cert is not None:
+                cert = np.minimum(cert, other)
+        if self.config.self_collision:
+            own = self._self_gaps_batch(xy, z, frames)
+            gaps = np.minimum(gaps, own)
+            if cert is not None:
+                cert = np.minimum(cert, own)
+        if not certify:
+            return gaps
+        return gaps, (gaps if cert is None else cert)
+
+    def _centres_split(self, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]]:
+        arm = self.arm
+        if arm._chain is not None:
+            return arm.centres_split(Q, self.gripper)
+        c, frames = arm.centres_batch(Q, self.gripper)
+        split = {j: (np.exp(1j * yaw), o[:, 0] + 1j * o[:, 1], o[:, 2]) for j, (yaw, o) in frames.items()}
+        return c[..., 0] + 1j * c[..., 1], c[..., 2], split
+
+    def _voxel_lookup(self, xy: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """:meth:`_voxel_distance` on split coordinates (clipping into the grid, then truncation: the same voxel)."""
+        v = self.voxels
+        inv = 1.0 / v.voxel_size
+        hi = self._vmax
+        mx, mn = np.maximum, np.minimum
+        ix = mn(mx((xy.real - v.origin[0]) * inv, 0.0), hi[0]).astype(np.int64)
+        iy = mn(mx((xy.imag - v.origin[1]) * inv, 0.0), hi[1]).astype(np.int64)
+        iz = mn(mx((z - v.origin[2]) * inv, 0.0), hi[2]).astype(np.int64)
+        return self._lookup(ix * self._strides[0] + iy * self._strides[1] + iz)
+
+    def _self_gaps_batch(self, xy: np.ndarray, z: np.ndarray,
+                         frames: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]) -> np.ndarray:
+        """Per-sphere gaps (B, N) to the column and link 1 shapes (+inf for spheres not checked).
+
+        Exact where the hand is near a shape; elsewhere every hand and quill sphere gets the
+        lower bound "wrist's distance to the shape less the hand's reach" (above
+        :data:`EXACT_BELOW`), which spares the per-sphere distances.
+        """
+        arm = self.arm
+        r = arm.radii
+        out = np.full(xy.shape, np.inf)
+        _, w4, _ = frames[arm.j4_id]
+        m = self._near_column
+        g = None
+        for cxy, rad, z_lo, z_hi in arm.static_cylinders:
+            lb = np.abs(w4 - complex(cxy[0], cxy[1])) - rad - self._hand_reach  # (B,)
+            if lb.min() > EXACT_BELOW:
+                gc = np.broadcast_to(lb[:, None], (len(lb), len(m)))
+            else:
+                radial = np.abs(xy[:, m] - complex(cxy[0], cxy[1])) - rad
+                zm = z[:, m]
+                out_z = np.maximum(np.maximum(z_lo - zm, zm - z_hi), 0.0)
+                gc = (np.sqrt(np.maximum(radial, 0.0) ** 2 + out_z ** 2)
+                      + np.minimum(np.maximum(radial, -out_z), 0.0)) - r[m]
+            g = gc if g is None else np.minimum(g, gc)
+        if g is not None:
+            out[:, m] = g
+        if arm.link1_boxes:
+            e1, o1, z1 = frames[arm.j1_id]
+            m = self._near_link1
+            w_local = (w4 - o1) * np.conj(e1)  # (B,) wrist in J1's frame
+            g = out[:, m]
+            local = None
+            for centre, half in arm.link1_boxes:
+                dx = np.maximum(np.abs(w_local.real - centre[0]) - half[0], 0.0)
+                dy = np.maximum(np.abs(w_local.imag - centre[1]) - half[1], 0.0)
+                lb = np.hypot(dx, dy) - self._hand_reach
+                if lb.min() > EXACT_BELOW:
+                    g = np.minimum(g, lb[:, None])
+                    continue
+                if local is None:
+                    loc = (xy[:, m] - o1[:, None]) * np.conj(e1)[:, None]
+                    local = (loc.real, loc.imag, z[:, m] - z1[:, None])
+                d = [np.abs(local[k] - centre[k]) - half[k] for k in range(3)]
+                outside = np.sqrt(sum(np.maximum(dk, 0.0) ** 2 for dk in d))
+                inside = np.minimum(np.maximum(np.maximum(d[0], d[1]), d[2]), 0.0)
+                g = np.minimum(g, outside + inside - r[m])
+            out[:, m] = g
+        return out
+
     def clearance_batch(self, Q: np.ndarray) -> np.ndarray:
         """Vectorised :meth:`clearance` for configurations ``Q`` (B, 4) -> (B,)."""
         Q = np.asarray(Q, dtype=np.float64).reshape(-1, JOINT_DIM)
         self.n_checks += len(Q)
-        c, frames = self.arm.centres_batch(Q, self.gripper)
-        r = self.arm.radii
-        gaps = c[..., 2] - (r + self.config.floor_z)
-        if self.voxels is not None:
-            gaps = np.minimum(gaps, self._voxel_distance(c.reshape(-1, 3)).reshape(gaps.shape) - r)
-        gap = gaps.min(axis=1)
-        if len(self._sph_r):
-            d = np.sqrt(((c[:, :, None, :] - self._sph_c[None, None, :, :]) ** 2).sum(axis=3))
-            gap = np.minimum(gap, (d - r[None, :, None] - self._sph_r[None, None, :]).min(axis=(1, 2)))
-        if self.config.self_collision:
-            m = self._near_column
-            cm, rm = c[:, m], r[m]
-            for xy, rad, z_lo, z_hi in self.arm.static_cylinders:
-                radial = np.sqrt(((cm[..., :2] - xy) ** 2).sum(axis=2)) - rad
-                out_z = np.maximum(np.maximum(z_lo - cm[..., 2], cm[..., 2] - z_hi), 0.0)
-                dist = (np.sqrt(np.maximum(radial, 0.0) ** 2 + out_z ** 2)
-                        + np.minimum(np.maximum(radial, -out_z), 0.0))
-                gap = np.minimum(gap, (dist - rm).min(axis=1))
-            if self.arm.link1_boxes:
-                yaw1, p1 = frames[self.arm.j1_id]
-                m = self._near_link1
-                rel = c[:, m] - p1[:, None, :]
-                cs, sn = np.cos(yaw1)[:, None], np.sin(yaw1)[:, None]
-                local = np.stack([cs * rel[..., 0] + sn * rel[..., 1], -sn * rel[..., 0] + cs * rel[..., 1],
-                                  rel[..., 2]], axis=2)
-                for centre, half in self.arm.link1_boxes:
-                    d = np.abs(local - centre) - half
-                    dist = np.sqrt((np.maximum(d, 0.0) ** 2).sum(axis=2)) + np.minimum(d.max(axis=2), 0.0)
-                    gap = np.minimum(gap, (dist - r[m]).min(axis=1))
-        return gap
+        return self.sphere_gaps_batch(Q).min(axis=1)
+
+    def within_limits(self, Q: np.ndarray) -> np.ndarray:
+        Q = np.asarray(Q, dtype=np.float64).reshape(-1, JOINT_DIM)
+        return np.all((Q >= self.lower) & (Q <= self.upper), axis=1)
 
     def valid_batch(self, Q: np.ndarray) -> np.ndarray:
         """Validity (bool (B,)) of configurations ``Q`` (B, 4): within limits and clear by the margin."""
         Q = np.asarray(Q, dtype=np.float64).reshape(-1, JOINT_DIM)
-        ok = np.all((Q >= self.lower) & (Q <= self.upper), axis=1)
+        ok = self.within_limits(Q)
         if not ok.any():
             return ok
         out = np.zeros(len(Q), dtype=bool)
@@ -550,20 +794,142 @@ class CollisionChecker:
             return False
         return self.clearance(q) >= self.config.margin
 
+    @property
+    def certify_slack(self) -> float:
+        """How much lower than its value at a nearby point the model's gap can read (m), per point.
+
+        The voxel look-up is piecewise constant: a sample's voxel centre lies within half a
+        voxel diagonal of the sample, so two samples' look-ups differ by at most their
+        distance plus a voxel diagonal. The exact models (k-d tree, analytic shapes) are
+        1-Lipschitz and need none.
+        """
+        return math.sqrt(3.0) * self.voxels.voxel_size if self._fast_voxels else 0.0
+
     def segment_valid(self, q0: np.ndarray, q1: np.ndarray, step: float = 0.01) -> bool:
-        """Check a straight joint-space segment at joint steps of at most ``step`` (rad or m)."""
-        q0 = np.asarray(q0, dtype=np.float64)
-        q1 = np.asarray(q1, dtype=np.float64)
-        n = max(1, math.ceil(float(np.max(np.abs(q1 - q0))) / step))
-        Q = q0 + (q1 - q0) * (np.arange(n + 1) / n)[:, None]
-        for k in range(0, n + 1, 64):  # chunks bound memory and stop early on a hit
-            if not self.valid_batch(Q[k:k + 64]).all():
-                return False
-        return True
+        """Is every state of a straight joint-space segment at joint steps of ``step`` valid?
+
+        The same answer as checking all ``ceil(max|q1 - q0| / step) + 1`` evenly spaced states
+        (:meth:`segment_valid_dense`), from far fewer: see :func:`segments_valid`.
+        """
+        return segment_valid((self,), q0, q1, step)
+
+    def segments_valid(self, segments: Sequence[tuple[np.ndarray, np.ndarray]], step: float = 0.01) -> np.ndarray:
+        """:meth:`segment_valid` for many segments at once (bool array), in shared batched calls."""
+        return segments_valid((self,), segments, step)
+
+    def segment_valid_dense(self, q0: np.ndarray, q1: np.ndarray, step: float = 0.01) -> bool:
+        """Reference for :meth:`segment_valid`: every evenly spaced state, in chunks of 64."""
+        return _dense_segment_valid(self.valid_batch, q0, q1, step)
 
     def path_valid(self, path: np.ndarray, step: float = 0.01) -> bool:
         path = np.asarray(path, dtype=np.float64)
         return all(self.segment_valid(path[i], path[i + 1], step) for i in range(len(path) - 1))
+
+
+def _dense_segment_valid(valid_batch: Callable[[np.ndarray], np.ndarray], q0: np.ndarray, q1: np.ndarray,
+                         step: float) -> bool:
+    q0 = np.asarray(q0, dtype=np.float64)
+    q1 = np.asarray(q1, dtype=np.float64)
+    n = max(1, math.ceil(float(np.max(np.abs(q1 - q0))) / step))
+    Q = q0 + (q1 - q0) * (np.arange(n + 1) / n)[:, None]
+    for k in range(0, n + 1, 64):  # chunks bound memory and stop early on a hit
+        if not valid_batch(Q[k:k + 64]).all():
+            return False
+    return True
+
+
+def segment_valid(checkers: Sequence[CollisionChecker], q0: np.ndarray, q1: np.ndarray, step: float = 0.01,
+                  coarse: int = 8) -> bool:
+    """Is every evenly spaced state of a straight segment valid for at least one of ``checkers``?
+
+    One segment of :func:`segments_valid`.
+    """
+    return bool(segments_valid(checkers, [(q0, q1)], step, coarse)[0])
+
+
+def segments_valid(checkers: Sequence[CollisionChecker], segments: Sequence[tuple[np.ndarray, np.ndarray]],
+                   step: float = 0.01, coarse: int = 8) -> np.ndarray:
+    """For each straight segment ``(q0, q1)``: is every evenly spaced state valid for some checker?
+
+    The states are those of the dense check, ``q0 + (q1 - q0) k / n`` for ``k = 0..n`` with
+    ``n = ceil(max|q1 - q0| / step)``, and so is the answer; but only some are evaluated, all
+    segments together in a few batched calls. First ``coarse + 1`` of them spread over each
+    segment (a collision is usually found here), then intervals between evaluated states are
+    either certified free or halved. An interval of ``j - i`` steps is certified by a checker
+    when, for every sphere, its gaps ``g_i`` and ``g_j`` at the two ends satisfy
+    ``g_i + g_j >= (j - i) b + 2 (margin + slack)``, where ``b`` bounds how far the sphere
+    moves per step (:attr:`ArmSpheres.motion_bound`) and ``slack`` is the model's
+    :attr:`CollisionChecker.certify_slack`: then no state in between can come closer than
+    the margin to anything, so every state the dense check would evaluate there is valid.
+
+    Checkers are asked in order, each only for the states the earlier ones reject (the
+    cascade of :class:`CascadeChecker`); all share the gripper opening they were set to.
+    """
+    if not len(segments):
+        return np.zeros(0, dtype=bool)
+    A = np.array([np.asarray(a, dtype=np.float64) for a, _ in segments]).reshape(-1, JOINT_DIM)
+    D = np.array([np.asarray(b, dtype=np.float64) for _, b in segments]).reshape(-1, JOINT_DIM) - A
+    if any(c.arm.motion_bound is None for c in checkers):
+        return np.array([_dense_segment_valid(lambda Q: _cascade_valid(checkers, Q), a, a + d, step)
+                         for a, d in zip(A, D)])
+    S = len(A)
+    n = np.maximum(1, np.ceil(np.max(np.abs(D), axis=1) / step)).astype(np.int64)
+    off = np.concatenate([[0], np.cumsum(n + 1)])  # segment k's states: off[k] .. off[k] + n[k]
+    seg_of = np.repeat(np.arange(S), n + 1)
+    gaps = [np.full((int(off[-1]), len(c.arm)), np.nan) for c in checkers]
+    per_step = [(np.abs(D) / n[:, None]) @ c.arm.motion_bound.T for c in checkers]  # (S, N) m per step
+    need = [2.0 * (c.config.margin + c.certify_slack) for c in checkers]
+    alive = np.ones(S, dtype=bool)
+
+    def evaluate(idx: np.ndarray) -> None:
+        """Evaluate global states ``idx``; a segment with an invalid one dies."""
+        k = seg_of[idx]
+        Q = A[k] + D[k] * ((idx - off[k]) / n[k])[:, None]
+        bad = ~checkers[0].within_limits(Q)
+        todo = np.flatnonzero(~bad)
+        for c, g in zip(checkers, gaps):
+            if not len(todo):
+                break
+            c.n_checks += len(todo)
+            valid_gaps, cert_gaps = c.sphere_gaps_batch(Q[todo], certify=True)
+            g[idx[todo]] = cert_gaps
+            todo = todo[valid_gaps.min(axis=1) < c.config.margin]
+        bad[todo] = True
+        alive[k[bad]] = False
+
+    first = [off[k] + np.unique(np.round(np.linspace(0, n[k], min(n[k], coarse) + 1)).astype(np.int64))
+             for k in range(S)]
+    evaluate(np.concatenate(first))
+    lo = np.concatenate([f[:-1] for f in first])
+    hi = np.concatenate([f[1:] for f in first])
+    while True:
+        keep = (hi - lo > 1) & alive[seg_of[lo]]
+        lo, hi = lo[keep], hi[keep]
+        if not len(lo):
+            return alive
+        open_ = np.ones(len(lo), dtype=bool)
+        k = seg_of[lo]
+        for g, b, need_k in zip(gaps, per_step, need):
+            # NaN (a state this checker did not evaluate) compares False: not certified by it.
+            ok = np.all(g[lo] + g[hi] >= (hi - lo)[:, None] * b[k] + need_k, axis=1)
+            open_ &= ~ok
+        lo, hi = lo[open_], hi[open_]
+        if not len(lo):
+            return alive
+        mid = (lo + hi) // 2
+        evaluate(mid)
+        lo, hi = np.concatenate([lo, mid]), np.concatenate([mid, hi])
+
+
+def _cascade_valid(checkers: Sequence[CollisionChecker], Q: np.ndarray) -> np.ndarray:
+    Q = np.asarray(Q, dtype=np.float64).reshape(-1, JOINT_DIM)
+    ok = checkers[0].valid_batch(Q)
+    for c in checkers[1:]:
+        if ok.all():
+            break
+        todo = np.flatnonzero(~ok)
+        ok[todo] = c.valid_batch(Q[todo])
+    return ok
 
 
 class CascadeChecker:
@@ -584,27 +950,20 @@ class CascadeChecker:
             c.set_gripper(opening)
 
     def valid_batch(self, Q: np.ndarray) -> np.ndarray:
-        Q = np.asarray(Q, dtype=np.float64).reshape(-1, JOINT_DIM)
-        ok = self.checkers[0].valid_batch(Q)
-        for c in self.checkers[1:]:
-            if ok.all():
-                break
-            todo = np.flatnonzero(~ok)
-            ok[todo] = c.valid_batch(Q[todo])
-        return ok
+        return _cascade_valid(self.checkers, Q)
 
     def is_valid(self, q: np.ndarray) -> bool:
         return any(c.is_valid(q) for c in self.checkers)
 
     def segment_valid(self, q0: np.ndarray, q1: np.ndarray, step: float = 0.01) -> bool:
-        q0 = np.asarray(q0, dtype=np.float64)
-        q1 = np.asarray(q1, dtype=np.float64)
-        n = max(1, math.ceil(float(np.max(np.abs(q1 - q0))) / step))
-        Q = q0 + (q1 - q0) * (np.arange(n + 1) / n)[:, None]
-        for k in range(0, n + 1, 64):
-            if not self.valid_batch(Q[k:k + 64]).all():
-                return False
-        return True
+        """Every evenly spaced state valid for some checker (see :func:`segments_valid`)."""
+        return segment_valid(self.checkers, q0, q1, step)
+
+    def segments_valid(self, segments: Sequence[tuple[np.ndarray, np.ndarray]], step: float = 0.01) -> np.ndarray:
+        return segments_valid(self.checkers, segments, step)
+
+    def segment_valid_dense(self, q0: np.ndarray, q1: np.ndarray, step: float = 0.01) -> bool:
+        return _dense_segment_valid(self.valid_batch, q0, q1, step)
 
     def path_valid(self, path: np.ndarray, step: float = 0.01) -> bool:
         path = np.asarray(path, dtype=np.float64)

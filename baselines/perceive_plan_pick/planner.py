@@ -34,6 +34,9 @@ PLANNER_NAMES: tuple[str, ...] = ("RRTConnect", "RRT", "RRTstar", "KPIECE1", "BK
 _BATCH_MOTION_PLANNERS = frozenset({"RRTConnect", "RRT", "RRTstar", "InformedRRTstar"})
 
 
+SIMPLIFIERS: tuple[str, ...] = ("shortcut", "ompl")
+
+
 class PlanningError(RuntimeError):
     """Planning failed; ``reason`` is a short machine-readable name (e.g. ``no_plan``)."""
 
@@ -54,6 +57,8 @@ class PlannerConfig:
     planner: str = "RRTConnect"
     time_limit_s: float = 1.0
     simplify: bool = True
+    simplifier: str = "shortcut"  # "shortcut" (batched, bounded) or "ompl" (OMPL's simplifyMax)
+    shortcut_attempts: int = 24  # random shortcut tries of the "shortcut" simplifier
     resolution: float = 0.01
     range: float = 0.6  # planner step size in joint space (rad or m); 0 = OMPL's default
     velocity_scale: float = 0.7
@@ -71,6 +76,10 @@ class PlannerConfig:
             raise ValueError("velocity_scale must be at most 1 (the joint limits)")
         if self.range < 0:
             raise ValueError("range must be >= 0")
+        if self.simplifier not in SIMPLIFIERS:
+            raise ValueError(f"unknown simplifier {self.simplifier!r}; known: {SIMPLIFIERS}")
+        if self.shortcut_attempts < 0:
+            raise ValueError("shortcut_attempts must be >= 0")
 
 
 @dataclass(frozen=True, eq=False)
@@ -203,7 +212,9 @@ def _make_planner(name: str, si: object) -> object:
 def plan_joint_motion(start: np.ndarray, goals: Sequence[np.ndarray], is_valid: Validity,
                       lower: np.ndarray, upper: np.ndarray, config: PlannerConfig = PlannerConfig(),
                       segment_valid: Callable[[np.ndarray, np.ndarray], bool] | None = None,
-                      seed: int | None = None) -> tuple[np.ndarray, float]:
+                      seed: int | None = None,
+                      segments_valid: Callable[[list[tuple[np.ndarray, np.ndarray]]], np.ndarray] | None = None,
+                      ) -> tuple[np.ndarray, float]:
     """Plan a collision-free joint path from ``start`` to any of ``goals`` with OMPL.
 
     Returns ``(waypoints (N, 4), planning_time_s)``. Tries the direct segment first (most
@@ -275,7 +286,7 @@ def plan_joint_motion(start: np.ndarray, goals: Sequence[np.ndarray], is_valid: 
         raise PlanningError("no_plan", f"{config.planner} found no path in {config.time_limit_s:g} s")
     raw = _path_array(ss.getSolutionPath())
     path = raw
-    if config.simplify:
+    if config.simplify and config.simplifier == "ompl":
         # simplifyMax runs until no improvement, driven by OMPL's seeded RNG: unlike the
         # time-bounded simplifySolution it gives the same path for the same seed on a loaded machine.
         solution = ss.getSolutionPath()
@@ -285,8 +296,63 @@ def plan_joint_motion(start: np.ndarray, goals: Sequence[np.ndarray], is_valid: 
             path = simplified
         else:
             log.debug("simplified path failed the dense re-check; keeping the raw path")
+    elif config.simplify:
+        rng = np.random.default_rng(int(config.seed if seed is None else seed))
+        path = shortcut_path(raw, segment_valid, config.shortcut_attempts, rng, segments_valid)
     path[0] = start  # exact endpoints
     return path, time.perf_counter() - t0
+
+
+def _reduce_vertices(path: np.ndarray, segments_valid: Callable[[list[tuple[np.ndarray, np.ndarray]]], np.ndarray]) -> np.ndarray:
+    """Greedy string pulling: from each kept vertex, jump to the farthest vertex in straight sight.
+
+    All candidate jumps from a vertex are checked in one batched call.
+    """
+    keep = [0]
+    i, last = 0, len(path) - 1
+    while i < last:
+        cand = list(range(i + 2, last + 1))
+        ok = segments_valid([(path[i], path[j]) for j in cand]) if cand else np.zeros(0, dtype=bool)
+        hits = [j for j, v in zip(cand, ok) if v]
+        i = max(hits) if hits else i + 1
+        keep.append(i)
+    return path[keep]
+
+
+def _length(path: np.ndarray) -> float:
+    return float(np.sum(np.linalg.norm(np.diff(path, axis=0), axis=1)))
+
+
+def shortcut_path(path: np.ndarray, segment_valid: Callable[[np.ndarray, np.ndarray], bool], attempts: int,
+                  rng: np.random.Generator,
+                  segments_valid: Callable[[list[tuple[np.ndarray, np.ndarray]]], np.ndarray] | None = None) -> np.ndarray:
+    """Shorten a valid joint path with few, batched segment checks (deterministic for a seed).
+
+    Vertex reduction (each vertex joined to the farthest one in straight sight), then
+    ``attempts`` random shortcuts between two points on different segments (kept when the
+    straight connection is valid and the path gets shorter), then vertex reduction again.
+    Every new segment of the result (a shortcut and the two pieces of segments it keeps) is
+    checked; the others are the planner's own, already checked. ``segments_valid`` checks
+    a list of segments at once (default: ``segment_valid`` on each).
+    """
+    if segments_valid is None:
+        def segments_valid(segs: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+            return np.array([bool(segment_valid(a, b)) for a, b in segs], dtype=bool)
+    path = _reduce_vertices(np.asarray(path, dtype=np.float64), segments_valid)
+    for _ in range(attempts):
+        if len(path) < 3:
+            break
+        i, j = sorted(int(k) for k in rng.choice(len(path) - 1, size=2, replace=False))
+        ta, tb = rng.uniform(0.0, 1.0, size=2)
+        a = path[i] + ta * (path[i + 1] - path[i])
+        b = path[j] + tb * (path[j + 1] - path[j])
+        old = _length(np.vstack([a, path[i + 1:j + 1], b]))
+        # the shortcut and the kept pieces of its two segments, at their own samples
+        if float(np.linalg.norm(b - a)) < old - 1e-9 and segments_valid([(a, b), (path[i], a), (b, path[j + 1])]).all():
+            path = np.vstack([path[:i + 1], a[None], b[None], path[j + 1:]])
+    path = _reduce_vertices(path, segments_valid)
+    keep = [0] + [k for k in range(1, len(path)) if np.max(np.abs(path[k] - path[k - 1])) > 1e-12]
+    return path[keep]
 
 
 def _make_motion_validator(si: object, segment_valid: Callable[[np.ndarray, np.ndarray], bool]) -> object:
