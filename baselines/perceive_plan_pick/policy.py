@@ -98,7 +98,7 @@ class PickConfig:
     wide_heading_span_deg: float = 85.0  # side headings tried only when none within heading_span_deg is feasible
     jaw_fruit_max: int = 2  # perceived points of another fruit allowed between the closing jaws
     jaw_stem_max: int = 3  # more stem/leaf points than this between the jaws: push them down first
-    stub_margin: float = 0.004  # another berry's stub this close outside the jaws still counts as inside
+    stub_margin: float = 0.01  # another berry's stub this close outside the jaws (beside, past the tips) counts
     own_stub_radius: float = 0.007  # points this close (horizontally) above the picking point are the target's stub
     push_aside: bool = True  # sweep a blocking berry aside when every approach heading is blocked
     drag_target: bool = True  # ... else capture the stub loosely and drag it off its neighbour
@@ -760,8 +760,9 @@ class PerceivePlanPickPolicy:
         # another berry's stub (its estimated picking point) between or just beside the jaws
         stubs = np.array([b.picking_point for i, b in enumerate(scene.berries) if i != scene.target]).reshape(-1, 3)
         if len(stubs):
-            fruit += 10 * int(np.count_nonzero(points_in_jaws(stubs, tool, yaw, opening + 2 * self.config.stub_margin,
-                                                              self.spec, inset=0.0, half_height=0.015)))
+            m = self.config.stub_margin
+            fruit += 10 * int(np.count_nonzero(points_in_jaws(stubs, tool, yaw, opening + 2 * m, self.spec, inset=0.0,
+                                                              half_height=0.015, tip_margin=m)))
         return fruit, int(np.count_nonzero(other & (lab < 0)))
 
     def _push_down_line(self, q_ref: np.ndarray, q_grasp: np.ndarray, yaw: float, opening: float,

@@ -150,17 +150,18 @@ def joint_path(kin: ScaraKinematics, q_start: np.ndarray, path: ToolPath,
 
 
 def points_in_jaws(points: np.ndarray, tool: np.ndarray, yaw: float, opening: float,
-                   spec: ScaraSpec = DEFAULT_SPEC, inset: float = 0.0015, half_height: float = 0.01) -> np.ndarray:
+                   spec: ScaraSpec = DEFAULT_SPEC, inset: float = 0.0015, half_height: float = 0.01,
+                   tip_margin: float = 0.0) -> np.ndarray:
     """Mask of ``points`` inside the space between the open fingers at tool point ``tool``.
 
     The fingers run from ``finger_length`` behind the tool point's fingertip end to the tips
     (tool x in [tcp - palm - finger, tip]); ``inset`` shrinks the gap so that points on a
-    finger's inner face do not count.
+    finger's inner face do not count; ``tip_margin`` extends the space past the fingertips.
     """
     rel = np.asarray(points, dtype=float).reshape(-1, 3) - np.asarray(tool, dtype=float)
     c, s = math.cos(yaw), math.sin(yaw)
     x = rel[:, 0] * c + rel[:, 1] * s
     y = -rel[:, 0] * s + rel[:, 1] * c
     x_lo = spec.palm_length - spec.tcp_offset
-    x_hi = spec.palm_length + spec.finger_length - spec.tcp_offset
+    x_hi = spec.palm_length + spec.finger_length - spec.tcp_offset + tip_margin
     return ((x >= x_lo) & (x <= x_hi) & (np.abs(y) <= opening / 2 - inset) & (np.abs(rel[:, 2]) <= half_height))
