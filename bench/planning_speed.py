@@ -1,49 +1,83 @@
-"""Planning time per pick of the classical baseline (target: median <= 0.5 s on the 2-core dev machine).
+"""Planning time per pick of the classical baseline (issue 25 targets: median <= 0.2 s, p95 <= 1 s).
 
-    python bench/planning_speed.py [--states all] [--seeds 10] [--seed-base 100]
+    python bench/planning_speed.py [--states all] [--seeds 10] [--seed-base 50000]
+    python bench/planning_speed.py --code /tmp/plan-before ...   # an older checkout, same episodes
 
 Part 1 — per pick in the simulated world: the policy's first step perceives and plans
 (collision model, approach search over headings/openings/heights, OMPL transit); the table
-gives median and p95 of ``planning_s`` (everything but IK), ``ik_s`` and ``perception_s``.
-Part 2 — OMPL alone on a hard synthetic case (a wall between start and goal) per planner.
+gives median and p95 of ``planning_s`` (everything but IK), ``ik_s`` and ``perception_s``, and
+the transit plan's duration (what the planning buys: shorter is better). Episodes are
+``robot.seeds.episode_seed(seed_base, state, k)``; the default base is the development base.
+Part 2 — OMPL alone on a hard synthetic case (a wall between start and goal) per planner:
+time of the whole ``plan_joint_motion`` call (search and simplification) and the duration
+of the timed path. The machine, the load and the date are printed with the tables.
 """
 
 from __future__ import annotations
 
 import argparse
+import datetime
+import inspect
+import json
 import os
+import platform
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from robot.validate import nonneg_int, positive_int  # noqa: E402
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
 def _stats(v: list[float]) -> str:
-    a = np.asarray(v, dtype=float)
+    a = np.asarray([x for x in v if x is not None], dtype=float)
     if a.size == 0:
         return "-"
     return f"{np.median(a):.3f} / {np.percentile(a, 95):.3f}"
 
 
-def bench_world(states: list[int], seeds: int, seed_base: int) -> None:
+def machine() -> str:
+    """CPU model, cores, load average and the UTC date, for the table's caption."""
+    model = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    load = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
+    now = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    return (f"{model}, {os.cpu_count()} cores, load average {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} "
+            f"(1/5/15 min), {now}, Python {platform.python_version()}")
+
+
+def _configs(planner_kw: dict, collision_kw: dict):
+    from dataclasses import replace
+
+    from baselines.perceive_plan_pick.collision import CollisionConfig
+    from baselines.perceive_plan_pick.planner import PlannerConfig
+
+    return replace(PlannerConfig(), **planner_kw), replace(CollisionConfig(), **collision_kw)
+
+
+def bench_world(states: list[int], seeds: int, seed_base: int, planner_kw: dict, collision_kw: dict) -> list[float]:
     from baselines.perceive_plan_pick.policy import PerceivePlanPickPolicy, PickConfig
+    from robot.seeds import episode_seed
     from sim.config import SimConfig
     from sim.world import StrawberryWorld
 
+    planner, collision = _configs(planner_kw, collision_kw)
     world = StrawberryWorld(SimConfig())
-    policy = PerceivePlanPickPolicy(world.spec, PickConfig(control_hz=world.control_hz))
+    policy = PerceivePlanPickPolicy(world.spec, PickConfig(control_hz=world.control_hz, planner=planner,
+                                                           collision=collision))
     rows = []
     allp: list[float] = []
     for s in states:
-        plan, ik, perc, reasons = [], [], [], {}
+        plan, ik, perc, transit, reasons = [], [], [], [], {}
         for k in range(seeds):
-            obs = world.reset(seed=seed_base + k, state=s)
+            obs = world.reset(seed=episode_seed(seed_base, s, k), state=s)
             policy.reset()
             policy.act(obs)
             info = policy.info
@@ -52,21 +86,29 @@ def bench_world(states: list[int], seeds: int, seed_base: int) -> None:
             plan.append(info["planning_s"])
             ik.append(info["ik_s"])
             perc.append(info["perception_s"])
+            phases = [ph for ph in getattr(policy, "_queue", []) if ph.name == "transit"]
+            transit.append(phases[0].plan.duration if phases else None)
         allp += plan
-        rows.append((s, _stats(plan), _stats(ik), _stats(perc), ", ".join(f"{r} {n}" for r, n in reasons.items()) or "-"))
+        rows.append((s, _stats(plan), _stats(ik), _stats(perc), _stats(transit),
+                     ", ".join(f"{r} {n}" for r, n in reasons.items()) or "-"))
     world.close()
-    print("| state | planning s (median / p95) | IK s | perception s | gave up at planning |")
-    print("|---|---|---|---|---|")
+    print(f"\nseed base {seed_base} (episode_seed(base, state, k), k < {seeds}); {machine()}")
+    print("| state | planning s (median / p95) | IK s | perception s | transit plan s | gave up at planning |")
+    print("|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r[0]} | {r[1]} | {r[2]} | {r[3]} | {r[4]} |")
-    print(f"| all | {_stats(allp)} | | | |")
+        print(f"| {r[0]} | {r[1]} | {r[2]} | {r[3]} | {r[4]} | {r[5]} |")
+    print(f"| all | {_stats(allp)} | | | | |", flush=True)
+    return allp
 
 
-def bench_wall(planners: list[str], runs: int) -> None:
+def bench_wall(planners: list[str], runs: int, planner_kw: dict, collision_kw: dict) -> None:
+    from dataclasses import replace
+
     from baselines.perceive_plan_pick.collision import ArmSpheres, CollisionChecker, VoxelObstacles
-    from baselines.perceive_plan_pick.planner import PlannerConfig, PlanningError, ik_goals, plan_joint_motion
+    from baselines.perceive_plan_pick.planner import PlanningError, ik_goals, plan_joint_motion, time_parameterize
     from robot.kinematics import ScaraKinematics
 
+    planner, collision = _configs(planner_kw, collision_kw)
     kin = ScaraKinematics()
     arm = ArmSpheres()
     rng = np.random.default_rng(0)
@@ -74,41 +116,71 @@ def bench_wall(planners: list[str], runs: int) -> None:
     u = rng.uniform(-1, 1, (12000, 3))
     face = rng.integers(0, 3, 12000)
     u[np.arange(12000), face] = np.sign(u[np.arange(12000), face])
-    cc = CollisionChecker(arm, VoxelObstacles(c + u * h))
+    cc = CollisionChecker(arm, VoxelObstacles(c + u * h), config=collision)
     start = ik_goals(kin, 0.45, -0.16, 0.25, 0.0)[0]
     goals = ik_goals(kin, 0.45, 0.16, 0.25, 0.0)
-    print("\n| planner (wall case) | solve s (median / p95) | solved |")
-    print("|---|---|---|")
+    batch = {}
+    if "segments_valid" in inspect.signature(plan_joint_motion).parameters and hasattr(cc, "segments_valid"):
+        batch = {"segments_valid": lambda segs: cc.segments_valid(segs, planner.resolution)}
+    print(f"\nwall case, {runs} seeds per planner; {machine()}")
+    print("| planner (wall case) | solve s (median / p95) | solved | path duration s (median) |")
+    print("|---|---|---|---|")
     for name in planners:
-        times, ok = [], 0
+        times, durations, ok = [], [], 0
         for seed in range(runs):
+            cfg = replace(planner, planner=name, seed=seed, time_limit_s=5.0)
             t0 = time.perf_counter()
             try:
-                plan_joint_motion(start, goals, cc.is_valid, arm.spec.joint_lower, arm.spec.joint_upper,
-                                  PlannerConfig(planner=name, seed=seed, time_limit_s=5.0),
-                                  segment_valid=lambda a, b: cc.segment_valid(a, b))
+                path, _ = plan_joint_motion(start, goals, cc.is_valid, arm.spec.joint_lower, arm.spec.joint_upper, cfg,
+                                            segment_valid=lambda a, b: cc.segment_valid(a, b, cfg.resolution),
+                                            **batch)
                 ok += 1
+                durations.append(time_parameterize(path, arm.spec.joint_velocity, cfg).duration)
             except PlanningError:
                 pass
             times.append(time.perf_counter() - t0)
-        print(f"| {name} | {_stats(times)} | {ok}/{runs} |", flush=True)
+        dur = f"{np.median(durations):.2f}" if durations else "-"
+        print(f"| {name} | {_stats(times)} | {ok}/{runs} | {dur} |", flush=True)
 
 
 def main() -> int:
-    from sim.states import parse_states
-
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--states", default="all")
-    ap.add_argument("--seeds", type=positive_int, default=10)
-    ap.add_argument("--seed-base", type=nonneg_int, default=100)
-    ap.add_argument("--wall-runs", type=positive_int, default=5)
+    ap.add_argument("--seeds", type=int, default=10, help="episodes per state")
+    ap.add_argument("--seed-base", type=int, default=None,
+                    help="episode seed base (default: robot.seeds.DEV_BASE, the development base)")
+    ap.add_argument("--wall-runs", type=int, default=5)
     ap.add_argument("--planners", default="RRTConnect,RRT,BKPIECE1")
+    ap.add_argument("--planner-config", default="{}",
+                    help='PlannerConfig fields as JSON, e.g. \'{"simplifier": "ompl", "range": 1.0}\'')
+    ap.add_argument("--collision-config", default="{}",
+                    help='CollisionConfig fields as JSON, e.g. \'{"certified_segments": false}\'')
+    ap.add_argument("--code", default=None,
+                    help="import the pipeline from this checkout (e.g. a git worktree of an older commit)")
+    ap.add_argument("--skip-world", action="store_true")
+    ap.add_argument("--skip-wall", action="store_true")
     args = ap.parse_args()
+    if args.seeds < 1 or args.wall_runs < 1:
+        ap.error("--seeds and --wall-runs must be positive")
+    root = Path(args.code).resolve() if args.code else Path(__file__).resolve().parents[1]
+    sys.path.insert(0, str(root))
     import logging
 
+    from robot.seeds import DEV_BASE, STRICT_JUDGE_BASE, USED_REPORT_BASES
+    from sim.states import parse_states
+
+    base = DEV_BASE if args.seed_base is None else args.seed_base
+    if base < 0:
+        ap.error("--seed-base must be >= 0")
+    if base in USED_REPORT_BASES or base == STRICT_JUDGE_BASE:
+        print(f"note: seed base {base} is a reported base; develop on DEV_BASE ({DEV_BASE})", file=sys.stderr)
     logging.basicConfig(level=logging.ERROR)
-    bench_world(parse_states(args.states), args.seeds, args.seed_base)
-    bench_wall(args.planners.split(","), args.wall_runs)
+    print(f"code: {root}; planner config {args.planner_config}; collision config {args.collision_config}")
+    pk, ck = json.loads(args.planner_config), json.loads(args.collision_config)
+    if not args.skip_world:
+        bench_world(parse_states(args.states), args.seeds, base, pk, ck)
+    if not args.skip_wall:
+        bench_wall(args.planners.split(","), args.wall_runs, pk, ck)
     return 0
 
 

@@ -57,6 +57,8 @@ class CollisionConfig:
     the occupancy voxels (m). ``cell``: target half-size (m) of the cells that the sphere
     covering cuts boxes into (clamped per shape; smaller means tighter and more spheres).
     ``floor_z``: height of the table plane (m) below which nothing may go.
+    ``certified_segments``: segment checks evaluate a few states and certify the intervals
+    between them (:func:`segments_valid`) rather than every state; the answer is the same.
     """
 
     margin: float = 0.004
@@ -67,6 +69,7 @@ class CollisionConfig:
     hand_cell_max: float = 0.012  # approach check uses a finer one still, e.g. 0.003 / 0.008)
     floor_z: float = 0.0
     self_collision: bool = True
+    certified_segments: bool = True  # False: check every state of a segment (the old, slower way; same answer)
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -412,7 +415,8 @@ class VoxelObstacles:
     from ``p`` to every occupied voxel centre (so the distance to the points themselves is
     under-stated by at most half a diagonal more; the checker's margin absorbs that). Points
     outside the grid are clipped onto it, which keeps the bound (the grid box is convex and
-    holds every voxel centre).
+    holds every voxel centre), and read at least their distance to the box of the occupied
+    voxel centres (:meth:`raise_outside`).
 
     The transform is evaluated lazily: a voxel's value is computed the first time it is
     looked up, from its nearest occupied voxel (a k-d tree over the occupied voxels), exactly
@@ -444,6 +448,9 @@ class VoxelObstacles:
         self.shape = tuple(int(s) for s in shape)
         idx = np.floor((pts - lo) / voxel_size).astype(np.int64)
         self._occupied = np.unique(idx, axis=0)
+        self._occ_lo = lo + (self._occupied.min(axis=0) + 0.5) * voxel_size  # box of the occupied centres
+        self._occ_hi = lo + (self._occupied.max(axis=0) + 0.5) * voxel_size
+        self._grid_hi = lo + shape * voxel_size  # the grid's far faces
         self._tree = cKDTree(self._occupied)
         self._flat = np.full(int(np.prod(shape)), np.nan, dtype=np.float32)
         self._n_lazy = 0
@@ -485,6 +492,30 @@ class VoxelObstacles:
         self._n_lazy += len(new)
         return self._flat[flat]
 
+    def raise_outside(self, x: np.ndarray, y: np.ndarray, z: np.ndarray, vals: np.ndarray) -> np.ndarray:
+        """Look-ups ``vals`` of points outside the grid, raised to their distance from the occupied box.
+
+        A point off the grid reads the value of the boundary voxel it is clipped to (about
+        the padding, whatever its true distance): a link sphere larger than the padding then
+        looks in collision however far away it is. Every occupied voxel centre lies in the
+        box ``occupied_lo..occupied_hi``, so the distance to that box is a lower bound too,
+        and the larger of the two is kept (inside the grid nothing changes).
+        """
+        lo, hi = self.origin, self._grid_hi
+        out = np.flatnonzero(((x < lo[0]) | (x > hi[0]) | (y < lo[1]) | (y > hi[1]) | (z < lo[2]) | (z > hi[2])).ravel())
+        if not len(out):
+            return vals
+        vals = np.array(vals, dtype=np.float64)
+        flat = vals.reshape(-1)
+        a, b = self._occ_lo, self._occ_hi
+        d2 = 0.0
+        for coord, k in ((x, 0), (y, 1), (z, 2)):
+            c = coord.reshape(-1)[out]
+            e = np.maximum(np.maximum(a[k] - c, c - b[k]), 0.0)
+            d2 = d2 + e * e
+        flat[out] = np.maximum(flat[out], np.sqrt(d2))
+        return vals
+
     def distance(self, p: np.ndarray) -> np.ndarray:
         p = np.asarray(p, dtype=np.float64).reshape(-1, 3)
         out = np.full(len(p), np.inf)
@@ -492,7 +523,8 @@ class VoxelObstacles:
             return out
         idx = np.floor((p - self.origin) / self.voxel_size).astype(int)
         i = np.minimum(np.maximum(idx, 0), np.asarray(self.shape) - 1)
-        out[:] = self.lookup_flat(np.ravel_multi_index((i[:, 0], i[:, 1], i[:, 2]), self.shape))
+        vals = self.lookup_flat(np.ravel_multi_index((i[:, 0], i[:, 1], i[:, 2]), self.shape))
+        out[:] = self.raise_outside(p[:, 0], p[:, 1], p[:, 2], vals)
         return out
 
 
@@ -576,6 +608,9 @@ class CollisionChecker:
         self._near_column = np.flatnonzero(np.isin(g, _NEAR_COLUMN))
         self._near_link1 = np.flatnonzero(np.isin(g, _NEAR_LINK1))
         self._hand_reach = self._reach()
+        if set(_NEAR_COLUMN) != set(_NEAR_LINK1):
+            raise ValueError("the batched self check assumes one set of parts near the column and link 1")
+        self._self_parts = [self._part_bounds(part) for part in _NEAR_COLUMN]
         self._fast_voxels = isinstance(self.voxels, VoxelObstacles)
         if self._fast_voxels:
             v = self.voxels
@@ -596,6 +631,23 @@ class CollisionChecker:
                 reach = max(reach, float(np.max(np.hypot(c[m, 0] - w[0], c[m, 1] - w[1]) + arm.radii[m])))
         return reach
 
+    def _part_bounds(self, group: str) -> tuple[np.ndarray, float, float, float]:
+        """A part's spheres, its reach from the wrist axis and its height span about the wrist (m).
+
+        Horizontal distances to the wrist axis do not depend on J4 and are affine in the
+        finger travel, heights are constant relative to the wrist: the two finger extremes bound both.
+        """
+        arm = self.arm
+        m = np.flatnonzero(arm.groups == group)
+        reach, lo, hi = 0.0, math.inf, -math.inf
+        for opening in (0.0, arm.spec.gripper_max_opening):
+            c = arm.centres(np.array([0.0, 0.0, 0.1, 0.0]), opening)
+            w = arm.joint_frame_rows(arm.j4_id)[:, 3]
+            reach = max(reach, float(np.max(np.hypot(c[m, 0] - w[0], c[m, 1] - w[1]) + arm.radii[m])))
+            lo = min(lo, float(np.min(c[m, 2] - arm.radii[m])) - float(w[2]))
+            hi = max(hi, float(np.max(c[m, 2] + arm.radii[m])) - float(w[2]))
+        return m, reach, lo, hi
+
     def set_gripper(self, opening: float) -> None:
         self.gripper = float(opening)
 
@@ -607,7 +659,7 @@ class CollisionChecker:
             return v.distance(c)
         idx = np.floor((c - v.origin) * (1.0 / v.voxel_size)).astype(np.int64)
         idx = np.minimum(np.maximum(idx, 0), self._vmax)
-        return self._lookup(idx @ self._strides)
+        return v.raise_outside(c[:, 0], c[:, 1], c[:, 2], self._lookup(idx @ self._strides))
 
     def _self_gap(self, c: np.ndarray) -> float:
         """Exact gap from the hand, quill and link 2 spheres to the column and link 1 shapes."""
@@ -716,45 +768,47 @@ class CollisionChecker:
         ix = mn(mx((xy.real - v.origin[0]) * inv, 0.0), hi[0]).astype(np.int64)
         iy = mn(mx((xy.imag - v.origin[1]) * inv, 0.0), hi[1]).astype(np.int64)
         iz = mn(mx((z - v.origin[2]) * inv, 0.0), hi[2]).astype(np.int64)
-        return self._lookup(ix * self._strides[0] + iy * self._strides[1] + iz)
+        return v.raise_outside(xy.real, xy.imag, z, self._lookup(ix * self._strides[0] + iy * self._strides[1] + iz))
 
     def _self_gaps_batch(self, xy: np.ndarray, z: np.ndarray,
                          frames: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]) -> np.ndarray:
         """Per-sphere gaps (B, N) to the column and link 1 shapes (+inf for spheres not checked).
 
-        Exact where the hand is near a shape; elsewhere every hand and quill sphere gets the
-        lower bound "wrist's distance to the shape less the hand's reach" (above
-        :data:`EXACT_BELOW`), which spares the per-sphere distances.
+        Per part of the arm near them (the quill, the hand) and shape: exact where the part
+        is near the shape; elsewhere the part's spheres get a lower bound above
+        :data:`EXACT_BELOW` (the wrist's horizontal distance to the shape less the part's
+        reach, or the height gap between the shape and the part's span), which spares the
+        per-sphere distances.
         """
         arm = self.arm
         r = arm.radii
         out = np.full(xy.shape, np.inf)
-        _, w4, _ = frames[arm.j4_id]
-        m = self._near_column
-        g = None
-        for cxy, rad, z_lo, z_hi in arm.static_cylinders:
-            lb = np.abs(w4 - complex(cxy[0], cxy[1])) - rad - self._hand_reach  # (B,)
-            if lb.min() > EXACT_BELOW:
-                gc = np.broadcast_to(lb[:, None], (len(lb), len(m)))
-            else:
-                radial = np.abs(xy[:, m] - complex(cxy[0], cxy[1])) - rad
-                zm = z[:, m]
-                out_z = np.maximum(np.maximum(z_lo - zm, zm - z_hi), 0.0)
-                gc = (np.sqrt(np.maximum(radial, 0.0) ** 2 + out_z ** 2)
-                      + np.minimum(np.maximum(radial, -out_z), 0.0)) - r[m]
-            g = gc if g is None else np.minimum(g, gc)
-        if g is not None:
-            out[:, m] = g
+        _, w4, wz = frames[arm.j4_id]
+        boxes = []
         if arm.link1_boxes:
             e1, o1, z1 = frames[arm.j1_id]
-            m = self._near_link1
             w_local = (w4 - o1) * np.conj(e1)  # (B,) wrist in J1's frame
-            g = out[:, m]
-            local = None
             for centre, half in arm.link1_boxes:
                 dx = np.maximum(np.abs(w_local.real - centre[0]) - half[0], 0.0)
                 dy = np.maximum(np.abs(w_local.imag - centre[1]) - half[1], 0.0)
-                lb = np.hypot(dx, dy) - self._hand_reach
+                boxes.append((centre, half, np.hypot(dx, dy), z1 + centre[2] - half[2], z1 + centre[2] + half[2]))
+        for m, reach, z_rel_lo, z_rel_hi in self._self_parts:
+            h_lo, h_hi = wz + z_rel_lo, wz + z_rel_hi  # (B,) the part's height span
+            g = np.full((len(xy), len(m)), np.inf)
+            for cxy, rad, z_lo, z_hi in arm.static_cylinders:
+                c = complex(cxy[0], cxy[1])
+                lb = np.maximum(np.abs(w4 - c) - rad - reach, np.maximum(z_lo - h_hi, h_lo - z_hi))
+                if lb.min() > EXACT_BELOW:
+                    g = np.minimum(g, lb[:, None])
+                    continue
+                radial = np.abs(xy[:, m] - c) - rad
+                zm = z[:, m]
+                out_z = np.maximum(np.maximum(z_lo - zm, zm - z_hi), 0.0)
+                g = np.minimum(g, np.sqrt(np.maximum(radial, 0.0) ** 2 + out_z ** 2)
+                               + np.minimum(np.maximum(radial, -out_z), 0.0) - r[m])
+            local = None
+            for centre, half, w_dist, b_lo, b_hi in boxes:
+                lb = np.maximum(w_dist - reach, np.maximum(b_lo - h_hi, h_lo - b_hi))
                 if lb.min() > EXACT_BELOW:
                     g = np.minimum(g, lb[:, None])
                     continue
@@ -867,6 +921,9 @@ def segments_valid(checkers: Sequence[CollisionChecker], segments: Sequence[tupl
     """
     if not len(segments):
         return np.zeros(0, dtype=bool)
+    if not checkers[0].config.certified_segments:
+        return np.array([_dense_segment_valid(lambda Q: _cascade_valid(checkers, Q), a, b, step)
+                         for a, b in segments], dtype=bool)
     A = np.array([np.asarray(a, dtype=np.float64) for a, _ in segments]).reshape(-1, JOINT_DIM)
     D = np.array([np.asarray(b, dtype=np.float64) for _, b in segments]).reshape(-1, JOINT_DIM) - A
     if any(c.arm.motion_bound is None for c in checkers):
