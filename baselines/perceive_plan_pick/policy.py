@@ -99,6 +99,7 @@ class PickConfig:
     jaw_fruit_max: int = 2  # perceived points of another fruit allowed between the closing jaws
     jaw_stem_max: int = 3  # more stem/leaf points than this between the jaws: push them down first
     stub_margin: float = 0.01  # another berry's stub this close outside the jaws (beside, past the tips) counts
+    stem_check_opening: float = 0.03  # jaw width over which stems between the jaws are counted
     own_stub_radius: float = 0.007  # points this close (horizontally) above the picking point are the target's stub
     push_aside: bool = True  # sweep a blocking berry aside when every approach heading is blocked
     drag_target: bool = True  # ... else capture the stub loosely and drag it off its neighbour
@@ -129,6 +130,9 @@ class PickConfig:
     via_backoffs: tuple[float, ...] = (0.03, 0.06)  # via points behind the pre-grasp tried before OMPL
     replan_distance: float = 0.006  # re-plan the approach if the target moved more than this
     max_replans: int = 2
+    empty_grip: float = 0.0008  # finger gap (m) below which the closed jaws hold nothing (a stub keeps >= 0.4 mm)
+    max_regrasps: int = 2  # fresh attempts after the jaws closed on nothing
+    regrasp_backoff: float = 0.06
     settle_tolerance: float = 0.01  # rad / m: joints this close to a plan's end count as there
     settle_timeout: float = 1.0
     soft_obstacles: bool = True
@@ -247,7 +251,30 @@ class PerceivePlanPickPolicy:
                     self._pending_grasp = self._queue
                     self._queue = []
                     self._phase = "verify"
+                elif ph.name == "close" and float(obs.gripper) < self.config.empty_grip:
+                    self._missed_grasp(obs)  # the jaws met nothing: back off and try again
+                elif ph.name == "backoff":
+                    self._phase = "perceive"  # a fresh attempt from here (same start view rule)
         return make_action(q, grip)
+
+    def _missed_grasp(self, obs: Observation) -> None:
+        """The jaws closed on nothing: open, back off along the heading and perceive again."""
+        cfg = self.config
+        self.info["missed_grasps"] = self.info.get("missed_grasps", 0) + 1
+        if self.info["missed_grasps"] > cfg.max_regrasps:
+            return  # carry on (pull, retreat) and end as planned
+        q = np.asarray(obs.qpos, dtype=float)
+        pose = self.kin.fk(q, check_limits=False)
+        back = -np.array([math.cos(pose[5]), math.sin(pose[5]), 0.0])
+        try:
+            line = cartesian_line(self.kin, q, pose[:3] + cfg.regrasp_backoff * back, float(pose[5]), step=0.005)
+        except PlanningError:
+            return
+        self._queue = [_Phase("backoff", self._line_plan(line, cfg.approach_speed, self.spec.gripper_max_opening,
+                                                         "backoff"))]
+        self._grip = self.spec.gripper_max_opening
+        self.info["phase"] = "backoff"
+
 
     def _grip_at(self, ph: _Phase) -> float:
         if ph.name != "close":
@@ -323,8 +350,10 @@ class PerceivePlanPickPolicy:
         scene = self._perceive(obs)
         if scene is None:
             return False
-        self._start_pose = scene.camera_pose.copy()
+        if self._start_pose is None:  # the target rule always refers to the first view's axis
+            self._start_pose = scene.camera_pose.copy()
         self._views = [scene]
+        self._viewpoints = []
         problem = self._target_problem(scene)
         if problem is not None:
             return self._look_further(obs, scene, problem)
@@ -544,18 +573,20 @@ class PerceivePlanPickPolicy:
                             if key not in clear_cache:  # clearances do not depend on the margin level
                                 clear_cache[key] = float(np.min(approach_cc.clearance_batch(line)))
                             clear = clear_cache[key]
-                            if clear < margin:
-                                continue
                             fruit_in, stems_in = self._jaws_clutter(scene, line[-1], yaw, opening)
                             if fruit_in > cfg.jaw_fruit_max:
                                 continue  # another fruit's stub would end between the jaws (multi-pick)
                             prim = "straight"
                             if stems_in > cfg.jaw_stem_max:
-                                # stems across the jaws: come in above them and press them down
-                                alt = self._push_down_line(q_now, line[-1], yaw, opening, approach_cc)
+                                # stems across the jaws: come in above them and press them down (the
+                                # straight line's clearance does not matter then, the descent's does)
+                                alt = self._push_down_line(q_now, line[-1], yaw, opening, approach_cc, margin)
                                 if alt is None:
                                     continue
+                                clear = float(np.min(approach_cc.clearance_batch(alt)))
                                 q_pre, line, prim = alt[0], alt, "push_down"
+                            elif clear < margin:
+                                continue
                             score = min(clear, 0.02) - cfg.heading_change_weight * abs(
                                 float(wrap_angle(yaw - yaw_now)))
                             if soft_cc is not None:
@@ -763,10 +794,17 @@ class PerceivePlanPickPolicy:
             m = self.config.stub_margin
             fruit += 10 * int(np.count_nonzero(points_in_jaws(stubs, tool, yaw, opening + 2 * m, self.spec, inset=0.0,
                                                               half_height=0.015, tip_margin=m)))
-        return fruit, int(np.count_nonzero(other & (lab < 0)))
+        # stems: the width of a 30 mm jaw at least and a little past the tips (the hand sweeps them in)
+        wide = points_in_jaws(scene.points, tool, yaw, max(opening, self.config.stem_check_opening), self.spec,
+                              tip_margin=0.005)
+        pw, lw = scene.points[wide], scene.point_labels[wide]
+        relw = pw - t.picking_point
+        stub_w = (np.hypot(relw[:, 0], relw[:, 1]) < self.config.own_stub_radius) & (relw[:, 2] > -0.012)
+        fruit_w = (lw == scene.target) | (np.linalg.norm(pw - t.centre, axis=1) < 1.1 * t.radius)
+        return fruit, int(np.count_nonzero(~stub_w & ~fruit_w & (lw < 0)))
 
     def _push_down_line(self, q_ref: np.ndarray, q_grasp: np.ndarray, yaw: float, opening: float,
-                        approach_cc: CollisionChecker) -> np.ndarray | None:
+                        approach_cc: CollisionChecker, margin: float) -> np.ndarray | None:
         """Joints of the push-down approach to the grasp (None if unreachable or it hits fruit)."""
         grasp = self.kin.fk(q_grasp, check_limits=False)[:3]
         path = push_down(grasp, yaw, self.config.pregrasp_distance, opening, self.config.primitives)
@@ -777,7 +815,7 @@ class PerceivePlanPickPolicy:
             line, _ = joint_path(self.kin, sols[0], path, step=0.01)
         except PlanningError:
             return None
-        if float(np.min(approach_cc.clearance_batch(line))) < self.config.approach_margins[-1]:
+        if float(np.min(approach_cc.clearance_batch(line))) < margin:
             return None
         return line
 
