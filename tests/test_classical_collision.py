@@ -186,3 +186,14 @@ def test_segments_valid_of_nothing_and_of_many_checkers(checkers):
     cas = checkers["cascade"]
     segs = _random_segments(checkers["voxel"].arm, 50, seed=7)
     np.testing.assert_array_equal(segments_valid(cas.checkers, segs), cas.segments_valid(segs))
+
+
+def test_clearance_of_many_lines_at_once(checkers):
+    cc = checkers["exact"]
+    rng = np.random.default_rng(8)
+    lines = [q + np.linspace(0, 1, int(rng.integers(1, 12)))[:, None] * rng.normal(0, 0.05, 4)
+             for q in _random_states(cc.arm, 60, seed=9)]
+    one_by_one = np.array([float(np.min(cc.clearance_batch(line))) for line in lines])
+    np.testing.assert_array_equal(np.minimum(cc.clearance_lines(lines, chunk=50), EXACT_BELOW),
+                                  np.minimum(one_by_one, EXACT_BELOW))
+    assert cc.clearance_lines([]).shape == (0,)

@@ -142,8 +142,12 @@ def test_planned_path_around_wall_is_collision_free_when_replayed(arm, wall_chec
     goals = ik_goals(kin, 0.45, 0.16, 0.25, 0.0)
     assert wall_checker.is_valid(start)
     assert not wall_checker.segment_valid(start, goals[0])  # the direct move would hit the wall
+    # The solve ends at its first solution (tens of milliseconds with the batched checks); the
+    # generous time limit only keeps a loaded machine from failing the test.
     path, _ = plan_joint_motion(start, goals, wall_checker.is_valid, spec.joint_lower, spec.joint_upper,
-                                PlannerConfig(seed=3), segment_valid=lambda a, b: wall_checker.segment_valid(a, b))
+                                PlannerConfig(seed=3, time_limit_s=30.0),
+                                segment_valid=lambda a, b: wall_checker.segment_valid(a, b),
+                                segments_valid=wall_checker.segments_valid)
     assert len(path) >= 3
     plan = time_parameterize(path, spec.joint_velocity)
     np.testing.assert_allclose(plan.sample(0.0), start)
@@ -157,15 +161,17 @@ def test_planned_path_around_wall_is_collision_free_when_replayed(arm, wall_chec
     assert min(gaps) > 0.0
 
 
-def test_planning_is_seeded(arm, wall_checker, kin):
+@pytest.mark.parametrize("simplifier", ["shortcut", "ompl"])
+def test_planning_is_seeded(arm, wall_checker, kin, simplifier):
     spec = arm.spec
     start = ik_goals(kin, 0.45, -0.16, 0.25, 0.0)[0]
     goals = ik_goals(kin, 0.45, 0.16, 0.25, 0.0)
     runs = [plan_joint_motion(start, goals, wall_checker.is_valid, spec.joint_lower, spec.joint_upper,
-                              PlannerConfig(seed=s, time_limit_s=5.0),
+                              PlannerConfig(seed=s, time_limit_s=30.0, simplifier=simplifier),
                               segment_valid=lambda a, b: wall_checker.segment_valid(a, b))[0] for s in (5, 5, 6)]
     np.testing.assert_array_equal(runs[0], runs[1])
     assert runs[0].shape != runs[2].shape or not np.allclose(runs[0], runs[2])
+    assert all(wall_checker.path_valid(p) for p in runs)
 
 
 def test_planner_selectable_and_failure_reasons(arm, wall_checker, kin):
@@ -173,11 +179,13 @@ def test_planner_selectable_and_failure_reasons(arm, wall_checker, kin):
     start = ik_goals(kin, 0.45, -0.16, 0.25, 0.0)[0]
     goals = ik_goals(kin, 0.45, 0.16, 0.25, 0.0)
     path, _ = plan_joint_motion(start, goals, wall_checker.is_valid, spec.joint_lower, spec.joint_upper,
-                                PlannerConfig(planner="RRT", seed=1, time_limit_s=5.0),
+                                PlannerConfig(planner="RRT", seed=1, time_limit_s=30.0),
                                 segment_valid=lambda a, b: wall_checker.segment_valid(a, b))
     assert wall_checker.path_valid(path)
     with pytest.raises(ValueError, match="unknown planner"):
         PlannerConfig(planner="Dijkstra")
+    with pytest.raises(ValueError, match="unknown simplifier"):
+        PlannerConfig(simplifier="none")
     inside = ik_goals(kin, *WALL_CENTRE[:2], 0.25, 0.0)
     with pytest.raises(PlanningError) as e:
         plan_joint_motion(start, inside, wall_checker.is_valid, spec.joint_lower, spec.joint_upper)

@@ -45,6 +45,7 @@ _NEAR_COLUMN = ("hand", "quill")  # link 2 rides above the column's top (checked
 _NEAR_LINK1 = ("hand", "quill")
 
 
+_SCREEN_CELLS = 3  # PointObstacles' screening grid: cells per max_distance
 EXACT_BELOW = 0.05  # m: batched gaps are exact below this; larger ones may read as a bound above it
 
 
@@ -533,9 +534,10 @@ class PointObstacles:
 
     Slower to query than :class:`VoxelObstacles` for long planning runs but without its
     voxel bound: used for the final approach, where millimetres matter. Queries are first
-    screened by a grid of ``max_distance`` cells marking the cells next to a point: a query
-    in an unmarked cell is farther than ``max_distance`` from every point (+inf, as the tree
-    would say) and skips the tree.
+    screened by a grid of cells (a third of ``max_distance``) marking every cell that comes
+    closer than ``max_distance`` to a cell holding a point: a query in an unmarked cell is
+    farther than ``max_distance`` from every point (+inf, as the tree would say) and skips
+    the tree.
     """
 
     def __init__(self, points: np.ndarray, max_distance: float = 0.03) -> None:
@@ -548,13 +550,19 @@ class PointObstacles:
         self.n_points = len(pts)
         self._tree = cKDTree(pts) if len(pts) else None
         if len(pts):
-            cell = self.max_distance
-            self._origin = pts.min(axis=0) - cell  # one empty cell of padding on every side
+            k = _SCREEN_CELLS  # cells per max_distance
+            cell = self.max_distance / k
+            self._cell = cell
+            self._origin = pts.min(axis=0) - (k + 1) * cell  # empty padding beyond the reach of a point
             idx = np.floor((pts - self._origin) / cell).astype(np.int64)
-            shape = idx.max(axis=0) + 2
+            shape = idx.max(axis=0) + k + 2
             occ = np.zeros(tuple(int(v) for v in shape), dtype=bool)
             occ[idx[:, 0], idx[:, 1], idx[:, 2]] = True
-            self._near = ndimage.binary_dilation(occ, structure=np.ones((3, 3, 3), dtype=bool)).ravel()
+            # cell offsets whose two cells come closer than max_distance somewhere
+            o = np.arange(-k - 1, k + 2)
+            gx, gy, gz = np.meshgrid(o, o, o, indexing="ij")
+            gap = np.sqrt(sum(np.maximum(np.abs(g) - 1, 0) ** 2 for g in (gx, gy, gz))) * cell
+            self._near = ndimage.binary_dilation(occ, structure=gap < self.max_distance).ravel()
             self._shape = shape
             self._strides = np.array([shape[1] * shape[2], shape[2], 1])
 
@@ -563,7 +571,7 @@ class PointObstacles:
         out = np.full(len(p), np.inf)
         if self._tree is None:
             return out
-        idx = np.floor((p - self._origin) * (1.0 / self.max_distance)).astype(np.int64)
+        idx = np.floor((p - self._origin) * (1.0 / self._cell)).astype(np.int64)
         inside = np.all((idx >= 0) & (idx < self._shape), axis=1)
         near = np.flatnonzero(inside)
         near = near[self._near[idx[near] @ self._strides]]
@@ -827,6 +835,15 @@ class CollisionChecker:
         Q = np.asarray(Q, dtype=np.float64).reshape(-1, JOINT_DIM)
         self.n_checks += len(Q)
         return self.sphere_gaps_batch(Q).min(axis=1)
+
+    def clearance_lines(self, lines: Sequence[np.ndarray], chunk: int = 256) -> np.ndarray:
+        """Smallest :meth:`clearance_batch` of each joint path in ``lines`` (a list of (n_i, 4)), in few calls."""
+        if not len(lines):
+            return np.zeros(0)
+        Q = np.concatenate([np.asarray(q, dtype=np.float64).reshape(-1, JOINT_DIM) for q in lines])
+        per_state = np.concatenate([self.clearance_batch(Q[k:k + chunk]) for k in range(0, len(Q), chunk)])
+        ends = np.cumsum([len(np.asarray(q).reshape(-1, JOINT_DIM)) for q in lines])
+        return np.minimum.reduceat(per_state, np.concatenate([[0], ends[:-1]]))
 
     def within_limits(self, Q: np.ndarray) -> np.ndarray:
         Q = np.asarray(Q, dtype=np.float64).reshape(-1, JOINT_DIM)

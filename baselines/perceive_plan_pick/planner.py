@@ -58,7 +58,7 @@ class PlannerConfig:
     time_limit_s: float = 1.0
     simplify: bool = True
     simplifier: str = "shortcut"  # "shortcut" (batched, bounded) or "ompl" (OMPL's simplifyMax)
-    shortcut_attempts: int = 24  # random shortcut tries of the "shortcut" simplifier
+    shortcut_attempts: int = 12  # random shortcut tries of the "shortcut" simplifier (12: measured, 24 no shorter)
     resolution: float = 0.01
     range: float = 0.6  # planner step size in joint space (rad or m); 0 = OMPL's default
     velocity_scale: float = 0.7
@@ -303,18 +303,25 @@ def plan_joint_motion(start: np.ndarray, goals: Sequence[np.ndarray], is_valid: 
     return path, time.perf_counter() - t0
 
 
-def _reduce_vertices(path: np.ndarray, segments_valid: Callable[[list[tuple[np.ndarray, np.ndarray]]], np.ndarray]) -> np.ndarray:
+def _reduce_vertices(path: np.ndarray, segment_valid: Callable[[np.ndarray, np.ndarray], bool],
+                     segments_valid: Callable[[list[tuple[np.ndarray, np.ndarray]]], np.ndarray] | None) -> np.ndarray:
     """Greedy string pulling: from each kept vertex, jump to the farthest vertex in straight sight.
 
-    All candidate jumps from a vertex are checked in one batched call.
+    With ``segments_valid``, all candidate jumps from a vertex are checked in one batched
+    call; otherwise one by one from the farthest, stopping at the first free one.
     """
     keep = [0]
     i, last = 0, len(path) - 1
     while i < last:
-        cand = list(range(i + 2, last + 1))
-        ok = segments_valid([(path[i], path[j]) for j in cand]) if cand else np.zeros(0, dtype=bool)
-        hits = [j for j, v in zip(cand, ok) if v]
-        i = max(hits) if hits else i + 1
+        if segments_valid is not None:
+            cand = list(range(i + 2, last + 1))
+            ok = segments_valid([(path[i], path[j]) for j in cand]) if cand else np.zeros(0, dtype=bool)
+            i = max([j for j, v in zip(cand, ok) if v], default=i + 1)
+        else:
+            j = last
+            while j > i + 1 and not segment_valid(path[i], path[j]):
+                j -= 1
+            i = j
         keep.append(i)
     return path[keep]
 
@@ -335,10 +342,12 @@ def shortcut_path(path: np.ndarray, segment_valid: Callable[[np.ndarray, np.ndar
     checked; the others are the planner's own, already checked. ``segments_valid`` checks
     a list of segments at once (default: ``segment_valid`` on each).
     """
-    if segments_valid is None:
-        def segments_valid(segs: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
-            return np.array([bool(segment_valid(a, b)) for a, b in segs], dtype=bool)
-    path = _reduce_vertices(np.asarray(path, dtype=np.float64), segments_valid)
+    def check_all(segs: list[tuple[np.ndarray, np.ndarray]]) -> bool:
+        if segments_valid is not None:
+            return bool(np.all(segments_valid(segs)))
+        return all(segment_valid(a, b) for a, b in segs)
+
+    path = _reduce_vertices(np.asarray(path, dtype=np.float64), segment_valid, segments_valid)
     for _ in range(attempts):
         if len(path) < 3:
             break
@@ -348,9 +357,9 @@ def shortcut_path(path: np.ndarray, segment_valid: Callable[[np.ndarray, np.ndar
         b = path[j] + tb * (path[j + 1] - path[j])
         old = _length(np.vstack([a, path[i + 1:j + 1], b]))
         # the shortcut and the kept pieces of its two segments, at their own samples
-        if float(np.linalg.norm(b - a)) < old - 1e-9 and segments_valid([(a, b), (path[i], a), (b, path[j + 1])]).all():
+        if float(np.linalg.norm(b - a)) < old - 1e-9 and check_all([(a, b), (path[i], a), (b, path[j + 1])]):
             path = np.vstack([path[:i + 1], a[None], b[None], path[j + 1:]])
-    path = _reduce_vertices(path, segments_valid)
+    path = _reduce_vertices(path, segment_valid, segments_valid)
     keep = [0] + [k for k in range(1, len(path)) if np.max(np.abs(path[k] - path[k - 1])) > 1e-12]
     return path[keep]
 
