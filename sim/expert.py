@@ -71,6 +71,10 @@ class ExpertConfig:
     miss_probability: float = 0.0  # chance that the first attempt is a deliberate near-miss (recovery demos)
     miss_offset: tuple[float, float] = (0.012, 0.022)  # horizontal aim error of a deliberate miss (m)
     miss_dwell: tuple[float, float] = (0.2, 0.6)  # still, jaws shut on air, before the recovery starts
+    # Taking over from another policy (learned.epact.dagger): turning the tool costs this much per
+    # radian in the heading choice, and the jaws start at their measured opening, not fully open.
+    turn_cost: float = 0.8
+    grip_from_obs: bool = False
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -87,7 +91,7 @@ class ExpertConfig:
             if getattr(self, name) <= 0:
                 raise ValueError(f"ExpertConfig.{name} must be positive, got {getattr(self, name)}")
         for name in ("approach_overshoot", "heading_span_deg", "max_reaims", "max_regrasps", "leaf_weight",
-                     "leaf_push_weight", "pull_distance", "pull_drop", "waypoint_noise", "push_penalty"):
+                     "leaf_push_weight", "pull_distance", "pull_drop", "waypoint_noise", "push_penalty", "turn_cost"):
             if getattr(self, name) < 0:
                 raise ValueError(f"ExpertConfig.{name} must be >= 0, got {getattr(self, name)}")
         if not self.approach_openings or min(self.approach_openings) <= 0:
@@ -170,6 +174,8 @@ class ScriptedExpert:
     def act(self, obs: Observation) -> np.ndarray:
         if self._q_cmd is None:
             self._q_cmd = obs.qpos.copy()
+            if self.config.grip_from_obs:
+                self._grip = float(obs.gripper)
         self._qpos_seen = obs.qpos.copy()
         self._steps += 1
         if self.phase == "plan":
@@ -342,7 +348,7 @@ class ScriptedExpert:
         # Prefer clear approaches, then wide jaws (forgiving), then little rotation, as people do.
         dzs = np.array([c[3] for c in candidates])
         score = (clear / cfg.choice_temperature + 60.0 * (openings - max(cfg.approach_openings))
-                 - 0.8 * np.abs(wrap_angle(yaws - yaw0)) - 200.0 * np.abs(dzs - cfg.grasp_heights[0]))
+                 - cfg.turn_cost * np.abs(wrap_angle(yaws - yaw0)) - 200.0 * np.abs(dzs - cfg.grasp_heights[0]))
         prob = np.exp(score - score.max())
         prob /= prob.sum()
         k = int(self.rng.choice(len(yaws), p=prob))

@@ -73,6 +73,7 @@ class DaggerConfig:
     switch_s: tuple[float, float] = (1.0, 6.0)  # latest take-over, drawn per roll-in (sim seconds)
     close_below_m: float = 0.008  # a gripper target below this is a closing command
     follow_through_s: float = 0.5  # as sim.collect: the expert's retreat is recorded and judged
+    turn_cost: float = 20.0  # the taking-over expert's cost per radian of tool turn (sim.expert: 0.8 from home)
     steps: int = 0  # training steps per round (0: the checkpoint's); with warm_start: steps added
     warm_start: bool = False  # continue from the previous round's weights instead of training afresh
     overrides: tuple[str, ...] = ()  # FIELD=VALUE changes of the retraining config (as train --set)
@@ -97,8 +98,8 @@ class DaggerConfig:
             raise ValueError(f"switch_s must be a range 0 <= lo <= hi, got {self.switch_s}")
         if not 0.0 < self.close_below_m < 0.05:
             raise ValueError(f"close_below_m must lie in (0, 0.05) m, got {self.close_below_m}")
-        if self.follow_through_s < 0 or self.steps < 0 or self.eval_trials < 0:
-            raise ValueError("follow_through_s, steps and eval_trials must be non-negative")
+        if self.follow_through_s < 0 or self.steps < 0 or self.eval_trials < 0 or self.turn_cost < 0:
+            raise ValueError("follow_through_s, steps, eval_trials and turn_cost must be non-negative")
         if is_reported_base(self.eval_seed) or self.eval_seed in USED_REPORT_BASES or self.eval_seed < 0:
             raise ValueError(f"eval_seed {self.eval_seed} is a reported seed base; DAgger develops on "
                              "development seeds (robot.seeds.DEV_BASE = 50000)")
@@ -192,6 +193,15 @@ class Takeover:
         return "close" if closing else "time"
 
 
+def takeover_expert_config(cfg: DaggerConfig) -> Any:
+    """The expert as it takes over: it keeps the tool's heading unless turning buys clearance
+    (``cfg.turn_cost``), and opens the jaws from where they are, so it does not swing the gripper
+    round, or fling its fingers open, inside the cluster the policy led it into."""
+    from sim.expert import ExpertConfig
+
+    return ExpertConfig(turn_cost=cfg.turn_cost, grip_from_obs=True)
+
+
 def stub_between_jaws(world: Any) -> bool:
     """Whether the target's picking point lies between the fingers now (the privileged view)."""
     return bool(world.point_in_jaws(np.asarray(world.privileged.target().picking_point, dtype=float)))
@@ -219,7 +229,8 @@ def label_rollout(world: Any, policy: Any, state: int, seed: int, cfg: DaggerCon
     world.reset(seed=seed, state=state)
     if make_expert is None:
         def make_expert() -> ScriptedExpert:
-            return ScriptedExpert(world.privileged, world.spec, seed=seed, control_hz=world.control_hz)
+            return ScriptedExpert(world.privileged, world.spec, seed=seed, control_hz=world.control_hz,
+                                  config=takeover_expert_config(cfg))
     rng = np.random.default_rng(seed)
     switch = round(float(rng.uniform(*cfg.switch_s)) * world.control_hz)
     mixed = Takeover(policy, make_expert, switch, cfg.close_below_m, lambda: target_free(world),
@@ -439,6 +450,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--switch-s", type=_range, default=(1.0, 6.0), metavar="LO,HI",
                     help="latest take-over time, drawn per roll-in (sim seconds)")
     ap.add_argument("--close-below", type=float, default=0.008, help="gripper target (m) that counts as closing")
+    ap.add_argument("--turn-cost", type=float, default=20.0,
+                    help="the taking-over expert's heading-choice cost per radian of tool turn (from home: 0.8)")
     ap.add_argument("--steps", type=nonneg_int, default=0, help="training steps per round (0: the checkpoint's)")
     ap.add_argument("--warm-start", action="store_true", help="continue from the previous round's weights")
     ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="retraining config override")
@@ -458,7 +471,7 @@ def main(argv: list[str] | None = None) -> int:
             torch.set_num_threads(args.threads)
         cfg = DaggerConfig(checkpoint=args.checkpoint, out=args.out, data=args.data, rounds=args.rounds,
                            states=tuple(parse_states(args.states)), rollouts=args.rollouts, seed_base=args.seed_base,
-                           switch_s=args.switch_s, close_below_m=args.close_below, steps=args.steps,
+                           switch_s=args.switch_s, close_below_m=args.close_below, turn_cost=args.turn_cost, steps=args.steps,
                            warm_start=args.warm_start, overrides=tuple(args.set),
                            eval_states=tuple(parse_states(args.eval_states)), eval_trials=args.eval_trials,
                            eval_seed=args.eval_seed, timeout_s=args.timeout)
