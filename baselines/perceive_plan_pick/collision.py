@@ -17,6 +17,13 @@ URDF's joint chain (all rotations about z), checked against Pinocchio in the tes
 
 The sphere covering is derived from the URDF itself (Pinocchio's collision geometry model):
 every box and cylinder is cut into cells and each cell is covered by its circumscribed sphere.
+
+Planning asks Python per batch, not per state: :meth:`CollisionChecker.sphere_gaps_batch`
+evaluates every sphere's gap for many configurations in one vectorised pass, and
+:func:`segments_valid` decides straight joint-space motions (many at once) with the answer of
+the dense per-state check while evaluating only a few of their states: the intervals between
+evaluated states are certified free from the gaps at their ends and a bound on how far each
+sphere can move (:attr:`ArmSpheres.motion_bound`).
 """
 
 from __future__ import annotations
