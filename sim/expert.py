@@ -178,6 +178,11 @@ class ScriptedExpert:
                 self._grip = float(obs.gripper)
         self._qpos_seen = obs.qpos.copy()
         self._steps += 1
+        if self.phase == "close here":
+            self.info.update({"heading": float(self.kin.fk(obs.qpos, check_limits=False)[5]), "closed_here": True})
+            self._segments = self._close_pull_retreat(self.info["heading"], max(self.config.approach_openings))
+            self.phase = "execute"
+            self._start_segment()
         if self.phase == "plan":
             self._plan(obs)
         if self.phase == "hold" or not self._segments:
@@ -413,14 +418,25 @@ class ScriptedExpert:
         if miss is not None:
             segs.append(Segment("miss", duration=self.dt, yaw=yaw, grip=opening))
         segs.append(Segment("check", duration=self.dt, yaw=yaw))  # is the stub between the jaws? else re-aim
-        segs.append(Segment("grip", grip=0.0, duration=float(self.rng.uniform(*cfg.close_time)), dwell=0.15))
-        segs.append(Segment("move", offset=-cfg.pull_distance * h - np.array([0.0, 0.0, cfg.pull_drop]), yaw=yaw,
-                            duration=float(self.rng.uniform(*cfg.pull_time))))
-        segs.append(Segment("move", offset=-cfg.retreat_distance * h, yaw=yaw, duration=0.6))
-        segs.append(Segment("verify", duration=self.dt, yaw=yaw, grip=opening))  # still on the plant? again
-        self._segments = segs
+        self._segments = segs + self._close_pull_retreat(yaw, opening)
         self.phase = "execute"
         self._start_segment()
+
+    def _close_pull_retreat(self, yaw: float, opening: float) -> list[Segment]:
+        """Close the jaws where they are, pull back along ``yaw`` and down, retreat, verify."""
+        cfg = self.config
+        h = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+        return [Segment("grip", grip=0.0, duration=float(self.rng.uniform(*cfg.close_time)), dwell=0.15),
+                Segment("move", offset=-cfg.pull_distance * h - np.array([0.0, 0.0, cfg.pull_drop]), yaw=yaw,
+                        duration=float(self.rng.uniform(*cfg.pull_time))),
+                Segment("move", offset=-cfg.retreat_distance * h, yaw=yaw, duration=0.6),
+                Segment("verify", duration=self.dt, yaw=yaw, grip=opening)]  # still on the plant? again
+
+    def close_here(self) -> None:
+        """Begin, at the next ``act``, by closing the jaws where they are, then pull and retreat along
+        the tool's heading (taking over from a policy whose jaws are around the stub:
+        ``learned.epact.dagger``); a miss is then regrasped as usual."""
+        self.phase = "close here"
 
     def _current_tcp(self) -> np.ndarray:
         return self.kin.fk(self._q_cmd, check_limits=False)[:3]

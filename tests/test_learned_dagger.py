@@ -62,14 +62,15 @@ class _Const:
         return np.array([0.0, 0.0, 0.0, 0.0, self.grip])
 
 
-def _takeover(grip: float, switch: int, free: bool = True, in_jaws: bool = False):
+def _takeover(grip: float, switch: int, free: bool = True, in_jaws: bool = False, label_closes: bool = True):
     experts: list[_Const] = []
 
-    def make():
+    def make(close_here: bool):
         experts.append(_Const(OPEN))
+        experts[-1].close_here = close_here
         return experts[-1]
 
-    return Takeover(_Const(grip), make, switch, 0.008, lambda: free, lambda: in_jaws), experts
+    return Takeover(_Const(grip), make, switch, 0.008, lambda: free, lambda: in_jaws, label_closes), experts
 
 
 def test_takeover_rules_without_a_simulator() -> None:
@@ -77,14 +78,20 @@ def test_takeover_rules_without_a_simulator() -> None:
     mixed, experts = _takeover(0.0, switch=100)
     mixed.reset()
     assert mixed.act(None)[4] == OPEN and mixed.switch_step == 0 and mixed.switch_reason == "close"
+    assert not experts[0].close_here
     # no close: the take-over comes at the drawn switch step
     mixed, experts = _takeover(OPEN, switch=3)
     mixed.reset()
     actions = [mixed.act(None) for _ in range(5)]
     assert mixed.switch_step == 3 and mixed.switch_reason == "time" and experts[0].acted == 2
     assert [a[4] for a in actions] == [OPEN] * 5
-    # the policy's own close on the stub is never taken over, not even later
-    mixed, experts = _takeover(0.0, switch=2, in_jaws=True)
+    # a close on the stub: the expert takes over by closing there
+    mixed, experts = _takeover(0.0, switch=100, in_jaws=True)
+    mixed.reset()
+    mixed.act(None)
+    assert mixed.switch_reason == "close on stub" and experts[0].close_here
+    # ... or, without label_closes, the policy's own close on the stub is never taken over, not even later
+    mixed, experts = _takeover(0.0, switch=2, in_jaws=True, label_closes=False)
     mixed.reset()
     for _ in range(5):
         assert mixed.act(None)[4] == 0.0
@@ -113,7 +120,8 @@ def test_labels_are_the_experts_actions_from_the_taken_over_state(world, tmp_pat
     policy, spies = _Scripted(close_at), []
     state, seed = 0, cfg.seed(1, 0, 0)
 
-    def make_expert():
+    def make_expert(close_here: bool):
+        assert not close_here
         spies.append(_Spy(ScriptedExpert(world.privileged, world.spec, seed=seed, control_hz=world.control_hz)))
         return spies[-1]
 
@@ -127,6 +135,34 @@ def test_labels_are_the_experts_actions_from_the_taken_over_state(world, tmp_pat
     assert not np.allclose(episode.qpos[step], episode.qpos[-1])  # the expert moved the arm on
     # the expert re-planned from where the arm was at the take-over, not from a recorded demonstration
     assert spies[0].expert.info.get("heading") is not None
+
+
+def test_a_close_on_the_stub_is_taken_over_by_the_experts_own_close(world, tmp_path) -> None:
+    """The expert itself rolls in: its close is on the stub, so a second expert takes over there by
+    closing where the jaws are, pulling and retreating; the pick succeeds and is labelled."""
+    from learned.epact.dagger import takeover_expert_config
+    from sim.expert import ScriptedExpert
+
+    cfg = DaggerConfig(checkpoint="unused", out=str(tmp_path), switch_s=(30.0, 30.0))
+    state, seed = 1, cfg.seed(1, 1, 0)
+    roll_in = ScriptedExpert(world.privileged, world.spec, seed=seed, control_hz=world.control_hz)
+    spies = []
+
+    def make_expert(close_here: bool):
+        expert = ScriptedExpert(world.privileged, world.spec, seed=seed + 1, control_hz=world.control_hz,
+                                config=takeover_expert_config(cfg))
+        if close_here:
+            expert.close_here()
+        spies.append(_Spy(expert))
+        return spies[-1]
+
+    summary, episode = label_rollout(world, roll_in, state, seed, cfg, make_expert=make_expert)
+    assert summary["switch_reason"] == "close on stub" and summary["kept"], summary
+    step = summary["switch_step"]
+    assert spies[0].expert.info["closed_here"] and step > 30
+    np.testing.assert_allclose(episode.action[step:], np.stack(spies[0].actions), atol=1e-9)
+    assert episode.action[step:, 4].min() == 0.0  # the jaws closed under the expert's command
+    assert not np.allclose(episode.qpos[-1], episode.qpos[step], atol=1e-3)  # pulled and retreated
 
 
 def test_one_tiny_round_end_to_end(tmp_path) -> None:

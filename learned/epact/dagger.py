@@ -7,9 +7,10 @@ Each round runs the current policy in the simulator and lets the scripted expert
 (:class:`sim.expert.ScriptedExpert`) label the states it reaches, by *taking over*: the learned
 policy drives the arm from the start (the roll-in) until the first of
 
-* its first closing command (gripper target below ``close_below_m``) while the target's stub is
-  not between the jaws — the "closes 2 cm off the picking point" failure; a close with the stub
-  between the jaws is the policy's own right decision and is never taken over;
+* its first closing command (gripper target below ``close_below_m``): with the target's stub not
+  between the jaws (the "closes 2 cm off the picking point" failure) the expert re-plans from
+  there; with the stub between them (``label_closes``) the expert closes where the jaws are, then
+  pulls and retreats as it does (the stem breaking during the close is the other failure);
 * a switch time drawn per rollout from ``switch_s`` (a stalled or wandering policy);
 
 then a fresh expert re-plans from where the arm is and finishes the episode under the judge
@@ -73,6 +74,7 @@ class DaggerConfig:
     switch_s: tuple[float, float] = (1.0, 6.0)  # latest take-over, drawn per roll-in (sim seconds)
     close_below_m: float = 0.008  # a gripper target below this is a closing command
     follow_through_s: float = 0.5  # as sim.collect: the expert's retreat is recorded and judged
+    label_closes: bool = True  # a close on the stub: the expert closes, pulls and retreats from there
     turn_cost: float = 20.0  # the taking-over expert's cost per radian of tool turn (sim.expert: 0.8 from home)
     steps: int = 0  # training steps per round (0: the checkpoint's); with warm_start: steps added
     warm_start: bool = False  # continue from the previous round's weights instead of training afresh
@@ -134,19 +136,21 @@ class RoundConfig:
 class Takeover:
     """A :class:`robot.interface.Policy`: ``policy`` acts until the take-over, then the expert.
 
-    ``make_expert()`` builds the expert at the take-over step, so it plans from the arm's pose then.
-    ``may_take_over()``: whether a take-over would still be a label (the target is on its stem and
-    not held); ``stub_in_jaws()``: whether a closing command now would close on the target's stub.
-    After the episode, ``switch_step`` is the index of the expert's first action (None: no
-    take-over) and ``switch_reason`` says why (``close``, ``time``) or why not (``policy closed on
-    the stub``, ``target already off or held``).
+    ``make_expert(close_here)`` builds the expert at the take-over step, so it plans from the arm's
+    pose then (``close_here``: it starts by closing the jaws where they are,
+    :meth:`sim.expert.ScriptedExpert.close_here`). ``may_take_over()``: whether a take-over would
+    still be a label (the target is on its stem and not held); ``stub_in_jaws()``: whether a closing
+    command now would close on the target's stub. After the episode, ``switch_step`` is the index
+    of the expert's first action (None: no take-over) and ``switch_reason`` says why (``close``,
+    ``close on stub``, ``time``) or why not (``policy closed on the stub`` when ``label_closes`` is
+    off, ``target already off or held``).
     """
 
-    def __init__(self, policy: Any, make_expert: Callable[[], Any], switch_step: int, close_below: float,
-                 may_take_over: Callable[[], bool], stub_in_jaws: Callable[[], bool]) -> None:
+    def __init__(self, policy: Any, make_expert: Callable[[bool], Any], switch_step: int, close_below: float,
+                 may_take_over: Callable[[], bool], stub_in_jaws: Callable[[], bool], label_closes: bool = True) -> None:
         self.policy, self.make_expert = policy, make_expert
         self.max_policy_steps, self.close_below = int(switch_step), float(close_below)
-        self.may_take_over, self.stub_in_jaws = may_take_over, stub_in_jaws
+        self.may_take_over, self.stub_in_jaws, self.label_closes = may_take_over, stub_in_jaws, label_closes
         self.reset()
 
     def reset(self) -> None:
@@ -174,7 +178,8 @@ class Takeover:
             if reason is None:
                 self.t += 1
                 return action
-            self.expert, self.switch_step, self.switch_reason = self.make_expert(), self.t, reason
+            self.expert = self.make_expert(reason == "close on stub")
+            self.switch_step, self.switch_reason = self.t, reason
         self.t += 1
         return self.expert.act(obs)
 
@@ -188,6 +193,8 @@ class Takeover:
             self._decided, self.switch_reason = True, "target already off or held"
             return None
         if closing and self.stub_in_jaws():
+            if self.label_closes:
+                return "close on stub"
             self._decided, self.switch_reason = True, "policy closed on the stub"
             return None
         return "close" if closing else "time"
@@ -228,13 +235,16 @@ def label_rollout(world: Any, policy: Any, state: int, seed: int, cfg: DaggerCon
     t0 = time.perf_counter()
     world.reset(seed=seed, state=state)
     if make_expert is None:
-        def make_expert() -> ScriptedExpert:
-            return ScriptedExpert(world.privileged, world.spec, seed=seed, control_hz=world.control_hz,
-                                  config=takeover_expert_config(cfg))
+        def make_expert(close_here: bool) -> ScriptedExpert:
+            expert = ScriptedExpert(world.privileged, world.spec, seed=seed, control_hz=world.control_hz,
+                                    config=takeover_expert_config(cfg))
+            if close_here:
+                expert.close_here()
+            return expert
     rng = np.random.default_rng(seed)
     switch = round(float(rng.uniform(*cfg.switch_s)) * world.control_hz)
     mixed = Takeover(policy, make_expert, switch, cfg.close_below_m, lambda: target_free(world),
-                     lambda: stub_between_jaws(world))
+                     lambda: stub_between_jaws(world), cfg.label_closes)
     cams = tuple(world.config.cameras)
     rec = EpisodeRecorder(ScaraKinematics(world.spec), cams, world=world)
     record, _ = run_judged_episode(world, mixed, state, seed, hooks=[rec], follow_through_s=cfg.follow_through_s,
@@ -450,6 +460,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--switch-s", type=_range, default=(1.0, 6.0), metavar="LO,HI",
                     help="latest take-over time, drawn per roll-in (sim seconds)")
     ap.add_argument("--close-below", type=float, default=0.008, help="gripper target (m) that counts as closing")
+    ap.add_argument("--no-label-closes", action="store_true",
+                    help="leave a close with the stub between the jaws to the policy (no take-over there)")
     ap.add_argument("--turn-cost", type=float, default=20.0,
                     help="the taking-over expert's heading-choice cost per radian of tool turn (from home: 0.8)")
     ap.add_argument("--steps", type=nonneg_int, default=0, help="training steps per round (0: the checkpoint's)")
@@ -471,7 +483,7 @@ def main(argv: list[str] | None = None) -> int:
             torch.set_num_threads(args.threads)
         cfg = DaggerConfig(checkpoint=args.checkpoint, out=args.out, data=args.data, rounds=args.rounds,
                            states=tuple(parse_states(args.states)), rollouts=args.rollouts, seed_base=args.seed_base,
-                           switch_s=args.switch_s, close_below_m=args.close_below, turn_cost=args.turn_cost, steps=args.steps,
+                           switch_s=args.switch_s, close_below_m=args.close_below, turn_cost=args.turn_cost, label_closes=not args.no_label_closes, steps=args.steps,
                            warm_start=args.warm_start, overrides=tuple(args.set),
                            eval_states=tuple(parse_states(args.eval_states)), eval_trials=args.eval_trials,
                            eval_seed=args.eval_seed, timeout_s=args.timeout)
