@@ -130,7 +130,7 @@ class PickConfig:
     via_backoffs: tuple[float, ...] = (0.03, 0.06)  # via points behind the pre-grasp tried before OMPL
     replan_distance: float = 0.006  # re-plan the approach if the target moved more than this
     max_replans: int = 2
-    empty_grip: float = 0.0008  # finger gap (m) below which the closed jaws hold nothing (a stub keeps >= 0.4 mm)
+    empty_grip: float = 0.0002  # finger gap (m) below which the closed jaws hold nothing (a held stub keeps 0.4-4 mm)
     max_regrasps: int = 2  # fresh attempts after the jaws closed on nothing
     regrasp_backoff: float = 0.06
     settle_tolerance: float = 0.01  # rad / m: joints this close to a plan's end count as there
