@@ -180,7 +180,7 @@ def test_one_tiny_round_end_to_end(tmp_path) -> None:
     init = tmp_path / "init"
     train(preset("tiny", "epact-ee", "both", steps=4, val_every=2, ckpt_every=2), demos, init, progress=False)
     cfg = DaggerConfig(checkpoint=str(init), out=str(tmp_path / "dagger"), rounds=1, states=(0,), rollouts=2,
-                       switch_s=(0.2, 0.4), steps=4, eval_states=(0,), eval_trials=1, timeout_s=10.0)
+                       switch_s=(0.2, 0.4), steps=4, eval_states=(0,), eval_trials=1, timeout_s=8.0)
     summary = run_dagger(cfg, device="cpu", progress=False)
 
     rd = tmp_path / "dagger" / "round-1"
@@ -214,6 +214,10 @@ def test_one_tiny_round_end_to_end(tmp_path) -> None:
     assert again["rounds"][0]["train"]["trained_steps"] == 0
     with pytest.raises(ValueError, match="another"):
         run_dagger(DaggerConfig(**{**cfg.__dict__, "rollouts": 3}), device="cpu", progress=False)
+    # a warm start continues the initial training (4 steps) for 4 more on the aggregate
+    warm = DaggerConfig(**{**cfg.__dict__, "out": str(tmp_path / "warm"), "rollouts": 1, "warm_start": True,
+                           "eval_trials": 0})
+    assert run_dagger(warm, device="cpu", progress=False)["rounds"][0]["train"]["step"] == 8
 
 
 def test_reported_seed_bases_are_refused(tmp_path) -> None:

@@ -77,7 +77,7 @@ class DaggerConfig:
     label_closes: bool = True  # a close on the stub: the expert closes, pulls and retreats from there
     turn_cost: float = 20.0  # the taking-over expert's cost per radian of tool turn (sim.expert: 0.8 from home)
     steps: int = 0  # training steps per round (0: the checkpoint's); with warm_start: steps added
-    warm_start: bool = False  # continue from the previous round's weights instead of training afresh
+    warm_start: bool = False  # continue the initial (round 1) or previous round's training instead of afresh
     overrides: tuple[str, ...] = ()  # FIELD=VALUE changes of the retraining config (as train --set)
     eval_states: tuple[int, ...] = (0, 1, 2, 3, 4, 5)
     eval_trials: int = 5  # per state and round (0: no evaluation)
@@ -384,6 +384,18 @@ def retrain_config(base: Any, cfg: DaggerConfig) -> Any:
                                train=dataclasses.replace(base.train, **t))
 
 
+def _last_weights(checkpoint: str) -> Path:
+    """The file a warm start continues: a training folder's ``last.pt`` (with its optimiser), or the file."""
+    from learned.epact.checkpoint import LAST
+
+    p = Path(checkpoint)
+    if p.is_dir():
+        if not (p / LAST).exists():
+            raise ValueError(f"--warm-start needs {p / LAST}")
+        return p / LAST
+    return p
+
+
 def _demo_scenes(data: str) -> set[tuple[int, int]]:
     from learned.epact.dataset import DatasetIndex
 
@@ -419,8 +431,8 @@ def run_dagger(cfg: DaggerConfig, device: Any = None, progress: bool = True) -> 
             folders.append(str(rd / "episodes"))
         train_dir = rd / "train"
         steps = run.train.steps
-        if cfg.warm_start and r > 1:
-            prev = out / f"round-{r - 1}" / "train" / LAST
+        if cfg.warm_start:  # round 1 continues the initial checkpoint's training, later rounds the previous round's
+            prev = _last_weights(cfg.checkpoint) if r == 1 else out / f"round-{r - 1}" / "train" / LAST
             if not (train_dir / LAST).exists():
                 writable_dir(train_dir, "training folder")
                 shutil.copy2(prev, train_dir / LAST)
@@ -465,7 +477,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--turn-cost", type=float, default=20.0,
                     help="the taking-over expert's heading-choice cost per radian of tool turn (from home: 0.8)")
     ap.add_argument("--steps", type=nonneg_int, default=0, help="training steps per round (0: the checkpoint's)")
-    ap.add_argument("--warm-start", action="store_true", help="continue from the previous round's weights")
+    ap.add_argument("--warm-start", action="store_true",
+                    help="continue the initial checkpoint's (round 1) or the previous round's training for --steps more")
     ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="retraining config override")
     ap.add_argument("--eval-states", default="all")
     ap.add_argument("--eval-trials", type=nonneg_int, default=5, help="development trials per state and round")
