@@ -99,6 +99,8 @@ class PickConfig:
     jaw_fruit_max: int = 2  # perceived points of another fruit allowed between the closing jaws
     jaw_stem_max: int = 3  # more stem/leaf points than this between the jaws: push them down first
     stub_margin: float = 0.01  # another berry's stub this close outside the jaws (beside, past the tips) counts
+    near_stub_radius: float = 0.045  # another stub this close to the target's picking point ...
+    near_stub_opening: float = 0.022  # ... puts openings up to this first
     stem_check_opening: float = 0.03  # jaw width over which stems between the jaws are counted
     own_stub_radius: float = 0.007  # points this close (horizontally) above the picking point are the target's stub
     push_aside: bool = True  # sweep a blocking berry aside when every approach heading is blocked
@@ -539,6 +541,17 @@ class PerceivePlanPickPolicy:
         t_ik = 0.0
         t_check = 0.0
         opening = self.spec.gripper_max_opening
+        # Another berry's stub near the target's: fingers that brush it swing it into the jaws, so
+        # narrower jaws (at most near_stub_opening) are tried before the wide ones.
+        t = scene.target_berry
+        near_stub = t is not None and any(
+            i != scene.target and float(np.linalg.norm(b.picking_point - pick)) < cfg.near_stub_radius
+            for i, b in enumerate(scene.berries))
+        openings = tuple(cfg.approach_openings)
+        if near_stub:
+            openings = tuple(o for o in openings if o <= cfg.near_stub_opening) + \
+                tuple(o for o in openings if o > cfg.near_stub_opening)
+        self.info["near_stub"] = bool(near_stub)
         for yaws in yaw_sets:
             lines_by_dz: dict[float, list[tuple[float, np.ndarray, np.ndarray]]] = {}
             clear_cache: dict[tuple[float, float, int], float] = {}
@@ -546,7 +559,7 @@ class PerceivePlanPickPolicy:
             # then the widest opening, then the lowest grasp on the stub. All headings are scored
             # at each level and the first level with a feasible approach wins.
             for margin in cfg.approach_margins:
-                for opening in cfg.approach_openings:
+                for opening in openings:
                     approach_cc.set_gripper(opening)
                     if soft_cc is not None:
                         soft_cc.set_gripper(opening)
