@@ -8,8 +8,8 @@ earlier views, apply the target rule on the start axis again)]* -> ``plan`` (app
 IK, the separation primitive the scene calls for, :mod:`primitives`; OMPL transit to the
 pre-grasp) -> ``transit`` -> ``verify`` (perceive again from the pre-grasp; if the target moved,
 re-plan the approach) -> ``push`` (push_aside only) -> ``approach`` (straight, or push_down from
-above) -> ``drag`` (drag_target only) -> ``close`` -> ``pull`` (back and down; up and back after a
-push-down) -> ``retreat`` -> done.
+above) -> ``drag`` (drag_target only) -> ``close`` [-> ``backoff`` -> ``perceive`` again when the jaws
+closed on nothing] -> ``pull`` (back and down; up and back after a push-down) -> ``retreat`` -> done.
 
 It gives up cleanly (``done`` with ``info["reason"]``) when the input is unusable or no plan
 exists: ``no_camera``, ``no_depth``, ``no_ripe_berry``, ``target_not_visible`` (also after the
@@ -17,7 +17,7 @@ further views), ``target_out_of_workspace``, ``no_ik``, ``approach_blocked`` (no
 primitive), ``no_plan``, ``start_in_collision``, ``internal_error``. It then holds its position;
 no exception escapes ``act``. ``info`` also holds the timings the harness records:
 ``perception_s``, ``ik_s``, ``planning_s``, ``execution_s`` and ``replans``, and ``primitive``,
-``views``, ``found_after_views``.
+``views``, ``found_after_views``, ``missed_grasps``.
 """
 
 from __future__ import annotations
