@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from baselines.perceive_plan_pick.primitives import (
+    PRIMITIVES,
     PrimitiveConfig,
     ToolPath,
     drag_target,
@@ -134,5 +135,5 @@ def test_policy_pushes_crossed_stems_down_and_picks():
         seed = 53000
         policy = PerceivePlanPickPolicy(w.spec, PickConfig(control_hz=w.control_hz, seed=seed))
         rec, _ = run_judged_episode(w, policy, 3, seed)
-    assert policy.info["primitive"] == "push_down", policy.info
+    assert policy.info["primitive"] == "push_down" and "push_down" in PRIMITIVES, policy.info
     assert rec["category"] == "success", rec["reason"]

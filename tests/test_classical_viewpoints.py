@@ -53,3 +53,19 @@ def test_second_viewpoint_finds_hidden_target():
     assert fused.target is not None, "the second view finds the target"
     err = float(np.linalg.norm(fused.target_berry.picking_point - true_pick))
     assert err < 0.012, f"picking point estimate {err * 1000:.1f} mm off"
+
+
+def test_policy_looks_again_and_picks_the_hidden_target():
+    """The policy no longer gives up on state 1: it looks from a second view, then picks."""
+    from baselines.perceive_plan_pick.policy import PerceivePlanPickPolicy, PickConfig
+    from sim.episode import run_judged_episode
+
+    with StrawberryWorld(SimConfig(timeout_s=12.0)) as w:
+        policy = PerceivePlanPickPolicy(w.spec, PickConfig(control_hz=w.control_hz, seed=SEED))
+        rec, _ = run_judged_episode(w, policy, 1, SEED)
+        no_look = PerceivePlanPickPolicy(w.spec, PickConfig(control_hz=w.control_hz, seed=SEED,
+                                                            active_perception=False))
+        rec_no_look, _ = run_judged_episode(w, no_look, 1, SEED)
+    assert policy.info["found_after_views"] == 2, policy.info
+    assert rec["category"] == "success", rec["reason"]
+    assert no_look.info["reason"] == "target_not_visible"

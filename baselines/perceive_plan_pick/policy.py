@@ -226,9 +226,8 @@ class PerceivePlanPickPolicy:
             self._verify(obs)
             if self.done:
                 return self._hold(obs)
-        if self._phase == "review":
-            if not self._review(obs):
-                return self._hold(obs)
+        if self._phase == "review" and not self._review(obs):
+            return self._hold(obs)
         if not self._queue:
             self._finish(obs)
             return self._hold(obs)
@@ -836,7 +835,6 @@ class PerceivePlanPickPolicy:
                                yaw_now: float) -> list:
         """Every heading blocked: sweep the berry hanging in the corridor aside with the closed hand."""
         cfg = self.config
-        t = scene.target_berry
         out = []
         grasp_pt = pick + np.array([0.0, 0.0, cfg.grasp_height_offsets[0]])
         for yaw in sorted(yaws, key=lambda y: abs(float(wrap_angle(y - yaw_now)))):
