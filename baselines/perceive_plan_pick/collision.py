@@ -67,6 +67,8 @@ class CollisionConfig:
     ``floor_z``: height of the table plane (m) below which nothing may go.
     ``certified_segments``: segment checks evaluate a few states and certify the intervals
     between them (:func:`segments_valid`) rather than every state; the answer is the same.
+    ``off_grid_bound``: a point off the voxel grid reads at least its distance to the box of
+    the occupied voxels (:meth:`VoxelObstacles.raise_outside`), not just the boundary voxel's value.
     """
 
     margin: float = 0.004
@@ -78,6 +80,7 @@ class CollisionConfig:
     floor_z: float = 0.0
     self_collision: bool = True
     certified_segments: bool = True  # False: check every state of a segment (the old, slower way; same answer)
+    off_grid_bound: bool = True  # False: off-grid points read the boundary voxel only (the old model)
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -674,7 +677,8 @@ class CollisionChecker:
             return v.distance(c)
         idx = np.floor((c - v.origin) * (1.0 / v.voxel_size)).astype(np.int64)
         idx = np.minimum(np.maximum(idx, 0), self._vmax)
-        return v.raise_outside(c[:, 0], c[:, 1], c[:, 2], self._lookup(idx @ self._strides))
+        vals = self._lookup(idx @ self._strides)
+        return v.raise_outside(c[:, 0], c[:, 1], c[:, 2], vals) if self.config.off_grid_bound else vals
 
     def _self_gap(self, c: np.ndarray) -> float:
         """Exact gap from the hand, quill and link 2 spheres to the column and link 1 shapes."""
@@ -783,7 +787,8 @@ class CollisionChecker:
         ix = mn(mx((xy.real - v.origin[0]) * inv, 0.0), hi[0]).astype(np.int64)
         iy = mn(mx((xy.imag - v.origin[1]) * inv, 0.0), hi[1]).astype(np.int64)
         iz = mn(mx((z - v.origin[2]) * inv, 0.0), hi[2]).astype(np.int64)
-        return v.raise_outside(xy.real, xy.imag, z, self._lookup(ix * self._strides[0] + iy * self._strides[1] + iz))
+        vals = self._lookup(ix * self._strides[0] + iy * self._strides[1] + iz)
+        return v.raise_outside(xy.real, xy.imag, z, vals) if self.config.off_grid_bound else vals
 
     def _self_gaps_batch(self, xy: np.ndarray, z: np.ndarray,
                          frames: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]) -> np.ndarray:
