@@ -132,7 +132,7 @@ def bench_wall(planners: list[str], runs: int, planner_kw: dict, collision_kw: d
             t0 = time.perf_counter()
             try:
                 path, _ = plan_joint_motion(start, goals, cc.is_valid, arm.spec.joint_lower, arm.spec.joint_upper, cfg,
-                                            segment_valid=lambda a, b: cc.segment_valid(a, b, cfg.resolution),
+                                            segment_valid=lambda a, b, r=cfg.resolution: cc.segment_valid(a, b, r),
                                             **batch)
                 ok += 1
                 durations.append(time_parameterize(path, arm.spec.joint_velocity, cfg).duration)

@@ -171,7 +171,9 @@ def test_shortcut_simplifier_keeps_the_path_valid_and_shortens_it(arms, kin):
     goals = ik_goals(kin, 0.45, 0.16, 0.25, 0.0)
     raw, _ = plan_joint_motion(start, goals, cc.is_valid, spec.joint_lower, spec.joint_upper,
                                PlannerConfig(seed=2, simplify=False, time_limit_s=10.0), segment_valid=cc.segment_valid)
-    length = lambda p: float(np.sum(np.linalg.norm(np.diff(p, axis=0), axis=1)))  # noqa: E731
+    def length(p: np.ndarray) -> float:
+        return float(np.sum(np.linalg.norm(np.diff(p, axis=0), axis=1)))
+
     short = shortcut_path(raw, cc.segment_valid, 24, np.random.default_rng(0), cc.segments_valid)
     again = shortcut_path(raw, cc.segment_valid, 24, np.random.default_rng(0))  # unbatched: same result
     np.testing.assert_array_equal(short, again)
