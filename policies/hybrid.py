@@ -22,7 +22,9 @@ from robot.validate import check_fields
 
 log = logging.getLogger(__name__)
 
-# Classical give-up reasons after which nothing was moved yet, so the learned policy may try.
+# Classical give-up reasons after which the learned policy may try: the arm has not touched the plant
+# (nothing moved yet, or, for target_not_visible, only collision-checked looks from further viewpoints;
+# the learned policy is closed-loop and starts from wherever the arm is).
 FALLBACK_REASONS = frozenset({"no_plan", "approach_blocked", "no_ik", "start_in_collision", "no_ripe_berry", "target_not_visible",
                               "target_out_of_workspace", "no_depth"})
 
