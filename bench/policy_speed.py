@@ -40,7 +40,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from learned.epact.config import PRECISIONS, VARIANTS, preset
 from learned.epact.model import EpactModel, count_parameters
 from learned.epact.policy import EpactPolicy
-from learned.epact.train import autocast, parse_set_items, resolve_precision
+from learned.epact.train import default_device, parse_set_items, resolve_precision
 from robot.interface import CameraFrame, Observation
 from robot.validate import positive_int
 
@@ -114,28 +114,36 @@ def chunk_difference(a: Any, b: Any, obs: Observation) -> float:
 
 def train_throughput(model: EpactModel, batch_size: int, device: torch.device, reps: int,
                      precision: str = "fp32") -> float:
-    """Training samples per second (forward, backward, AdamW step) on random data."""
+    """Training samples per second of the trainer's own step (:func:`learned.epact.train.training_step`:
+    forward under ``precision``, backward, gradient clip, the trainer's AdamW) from a loader-like batch
+    of uint8 frames, on random data."""
+    from learned.epact.train import batch_to_device, make_optimizer, training_step
+
     c = model.config
     model.to(device).train()
-    opt = torch.optim.AdamW(model.parameters(), 1e-4)
+    opt = make_optimizer(model, 1e-4, 1e-4, 1e-4, device)
     B = batch_size
-    b = {"qpos": torch.randn(B, 4), "images": torch.rand(B, len(c.cameras), 3, *c.image_hw),
-         "action": torch.randn(B, c.chunk, 5), "end_pose": torch.randn(B, c.chunk, 6),
+    g = torch.Generator().manual_seed(0)
+    b = {"qpos": torch.randn(B, 4, generator=g),
+         "images": torch.randint(0, 256, (B, len(c.cameras), *c.image_hw, 3), dtype=torch.uint8, generator=g),
+         "action": torch.randn(B, c.chunk, 5, generator=g), "end_pose": torch.randn(B, c.chunk, 6, generator=g),
          "is_pad": torch.zeros(B, c.chunk, dtype=torch.bool)}
-    b = {k: v.to(device) for k, v in b.items()}
     times = []
     for i in range(reps + 1):
         _sync(device)
         t = time.perf_counter()
-        with autocast(device, precision):
-            loss = model.loss(b)["loss"]
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
+        training_step(model, opt, batch_to_device(b, device), 10.0, precision, device)
         _sync(device)
         if i:
             times.append(time.perf_counter() - t)
     return B / float(np.median(times))
+
+
+def bench_devices(spec: str) -> list[str]:
+    """``auto``: the CPU, plus the trainer's default device when that is a GPU; else the listed ones."""
+    if spec == "auto":
+        return ["cpu"] + ([default_device().type] if default_device().type != "cpu" else [])
+    return [d.strip() for d in spec.split(",") if d.strip()]
 
 
 def _bench_row(args: argparse.Namespace, pname: str, variant: str, cname: str, dev: str, model: EpactModel,
@@ -175,10 +183,10 @@ def _bench_row(args: argparse.Namespace, pname: str, variant: str, cname: str, d
     if args.train:
         bs = preset(pname, variant, cams).train.batch_size
         # a copy: training changes the weights the exported file (and the next device's rows) were made from
-        sps = train_throughput(copy.deepcopy(model), bs, device, 2 if slow else 5,
-                               resolve_precision(args.precision, device))
-        row["train_samples_per_s"] = sps
-        line += f" {sps:.1f} (batch {bs}) |"
+        precision = resolve_precision(args.precision, device)
+        sps = train_throughput(copy.deepcopy(model), bs, device, 2 if slow else 5, precision)
+        row.update(train_samples_per_s=sps, train_precision=precision)
+        line += f" {sps:.1f} (batch {bs}, {precision}) |"
     print(line, flush=True)
     return row
 
@@ -193,8 +201,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--paper-reps-cpu", type=positive_int, default=3, help="timed calls for the paper preset on a CPU")
     ap.add_argument("--threads", type=positive_int, help="torch CPU threads (default: torch's)")
     ap.add_argument("--train", action="store_true", help="also measure training samples/s at the preset's batch")
-    ap.add_argument("--precision", default="fp32", choices=PRECISIONS,
-                    help="training forward pass precision for --train (bf16: autocast)")
+    ap.add_argument("--precision", default="auto", choices=PRECISIONS,
+                    help="training forward pass precision for --train (bf16: autocast; auto, the default: bf16 "
+                         "where the device has native bf16, so on CUDA, else fp32)")
     ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                     help="override a model field of the presets (JSON value), e.g. --set backbone=resnet18-l2")
     ap.add_argument("--runtimes", default="torch,onnx", help="torch, onnx (onnxruntime) or both (default)")
@@ -216,8 +225,7 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(str(exc))
     if args.threads:
         torch.set_num_threads(args.threads)
-    devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() else []) if args.devices == "auto" else \
-        args.devices.split(",")
+    devices = bench_devices(args.devices)
     rng = np.random.default_rng(0)
     rows = []
     onnx_cols = "onnx" in runtimes

@@ -248,7 +248,7 @@ def preset(name: str, variant: str = "epact-ee", cameras: str | tuple[str, ...] 
         model = ModelConfig(variant=variant, cameras=cams, image_hw=(480, 640), backbone="resnet18",
                             hidden=512, heads=8, ff=3200, enc_layers=4, dec_layers=7, cvae_layers=4,
                             chunk=100, beta=10.0, gamma=1.0, ik_hidden=256, ik_layers=2)
-        train = TrainConfig(steps=100_000, batch_size=8, lr=1e-5, lr_backbone=1e-5)
+        train = TrainConfig(steps=100_000, batch_size=8, lr=1e-5, lr_backbone=1e-5, precision="auto")
     elif name == "cpu":
         model = ModelConfig(variant=variant, cameras=cams, image_hw=(48, 64), backbone="resnet18-l3",
                             hidden=128, heads=4, ff=512, enc_layers=2, dec_layers=2, cvae_layers=2,

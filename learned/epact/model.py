@@ -29,6 +29,7 @@ number of real steps (ACT divides by all steps, padded included).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -91,13 +92,19 @@ class ImageBackbone(nn.Module):
             channels = 512
         self.body = nn.Sequential(*layers)
         _replace_batchnorm(self.body, norm)
+        # Channels-last (NHWC) weights and activations: oneDNN's native layout on CPUs (no reorder of
+        # every weight at every call, which NCHW weights meeting the NHWC frames of the loader cost)
+        # and the tensor-core layout on GPUs. Memory layout only: the same numbers, and state_dict
+        # loads copy values into it (checkpoints of either layout load into either).
+        self.body.to(memory_format=torch.channels_last)
         self.channels = channels
         self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
 
     def forward(self, image: torch.Tensor) -> torch.Tensor:
-        """``image``: (B, 3, H, W) floats in [0, 1]."""
-        return self.body((image - self.mean) / self.std)
+        """``image``: (B, 3, H, W) floats in [0, 1] (any layout) -> channels-last features."""
+        x = ((image - self.mean) / self.std).contiguous(memory_format=torch.channels_last)
+        return self.body(x)
 
 
 def sine_position_2d(h: int, w: int, dim: int, device: torch.device, dtype: torch.dtype) -> torch.Tensor:
@@ -133,9 +140,22 @@ class EncoderLayer(nn.Module):
         self.norm1, self.norm2 = nn.LayerNorm(d), nn.LayerNorm(d)
         self.drop1, self.drop2 = nn.Dropout(dropout), nn.Dropout(dropout)
 
-    def forward(self, x: torch.Tensor, pos: torch.Tensor, pad: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, pos: torch.Tensor, pad: torch.Tensor | None = None,
+                first_only: bool = False) -> torch.Tensor:
+        """(B, S, d) -> (B, S, d); with ``first_only`` just the first token's row (B, 1, d).
+
+        Every row of a layer's output depends on all rows of its input only through the keys and
+        values, so the first row alone needs the keys and values of all tokens but the query,
+        attention output, residual, norms and feed-forward of that row only: the same numbers
+        as ``forward(...)[:, :1]`` at a fraction of the cost (the CVAE encoder's last layer, whose
+        only used output is its CLS token).
+        """
         q = x + pos
-        x = self.norm1(x + self.drop1(self.attn(q, q, x, key_padding_mask=pad, need_weights=False)[0]))
+        if first_only:
+            x = self.norm1(x[:, :1] + self.drop1(self.attn(q[:, :1], q, x, key_padding_mask=pad,
+                                                           need_weights=False)[0]))
+        else:
+            x = self.norm1(x + self.drop1(self.attn(q, q, x, key_padding_mask=pad, need_weights=False)[0]))
         return self.norm2(x + self.drop2(self.ff(x)))
 
 
@@ -148,13 +168,44 @@ class DecoderLayer(nn.Module):
         self.norm1, self.norm2, self.norm3 = nn.LayerNorm(d), nn.LayerNorm(d), nn.LayerNorm(d)
         self.drop1, self.drop2, self.drop3 = nn.Dropout(dropout), nn.Dropout(dropout), nn.Dropout(dropout)
 
-    def forward(self, x: torch.Tensor, query_pos: torch.Tensor, memory: torch.Tensor,
+    def forward(self, x: torch.Tensor | None, query_pos: torch.Tensor, memory: torch.Tensor,
                 memory_pos: torch.Tensor) -> torch.Tensor:
-        q = x + query_pos
-        x = self.norm1(x + self.drop1(self.self_attn(q, q, x, need_weights=False)[0]))
+        """``x`` (B, k, d), or None for the first layer's all-zero input (see :meth:`zero_input_self_attention`)."""
+        if x is None:
+            x = self.norm1(self.drop1(self.zero_input_self_attention(query_pos)))
+        else:
+            q = x + query_pos
+            x = self.norm1(x + self.drop1(self.self_attn(q, q, x, need_weights=False)[0]))
         x = self.norm2(x + self.drop2(self.cross_attn(x + query_pos, memory + memory_pos, memory,
                                                        need_weights=False)[0]))
         return self.norm3(x + self.drop3(self.ff(x)))
+
+    def zero_input_self_attention(self, query_pos: torch.Tensor) -> torch.Tensor:
+        """``self_attn(query_pos, query_pos, 0)`` (B, k, d) without its (B, k, d) projections.
+
+        With a zero input every value row is the value bias b_v, so head h's output at query i is
+        s_hi * b_v^h with s_hi the sum of that query's (dropped-out) attention weights, and the
+        output projection maps it to sum_h s_hi * W_o^h b_v^h + b_o. Without dropout (eval, or
+        ``dropout=0``) s = 1 and the weights are not needed at all; in training the weights come
+        from ``query_pos`` alone, computed once for the batch, and dropout acts on them as inside
+        ``nn.MultiheadAttention``. The same function as the full attention (up to rounding).
+        """
+        attn = self.self_attn
+        B, k, d = query_pos.shape
+        H = attn.num_heads
+        dh = d // H
+        w_in = attn.in_proj_weight
+        b_in = attn.in_proj_bias if attn.in_proj_bias is not None else w_in.new_zeros(3 * d)
+        b_v = b_in[2 * d:]
+        u = (attn.out_proj.weight.view(d, H, dh) * b_v.view(1, H, dh)).sum(-1).t()  # (H, d): W_o^h b_v^h
+        b_o = attn.out_proj.bias if attn.out_proj.bias is not None else torch.zeros_like(b_v)
+        if not (self.training and attn.dropout > 0):
+            return (u.sum(0) + b_o).expand(B, k, d)
+        qp = query_pos[0]  # the positions are the same for every sample
+        qk = F.linear(qp, w_in[: 2 * d], b_in[: 2 * d]).view(k, 2, H, dh)
+        weights = torch.softmax(torch.einsum("ihc,jhc->hij", qk[:, 0], qk[:, 1]) / math.sqrt(dh), dim=-1)
+        s = F.dropout(weights.expand(B, H, k, k), attn.dropout, True).sum(-1)  # (B, H, k)
+        return torch.einsum("bhi,hd->bid", s, u) + b_o
 
 
 def mlp(n_in: int, hidden: int, n_out: int, layers: int) -> nn.Sequential:
@@ -169,7 +220,16 @@ def mlp(n_in: int, hidden: int, n_out: int, layers: int) -> nn.Sequential:
 
 # ---- the policy network -------------------------------------------------------------------
 class EpactModel(nn.Module):
-    """The CVAE transformer policy; ``config.variant`` picks the head (see module docstring)."""
+    """The CVAE transformer policy; ``config.variant`` picks the head (see module docstring).
+
+    ``shortcuts`` (default True) skips arithmetic whose result is known, giving the same function:
+    the CVAE encoder's last layer computes its CLS row only (the only one used) and the first
+    decoder layer's self-attention on its all-zero input needs no projections of that input (see
+    :meth:`DecoderLayer.zero_input_self_attention`). False computes every row as written (the
+    reference the tests compare with).
+    """
+
+    shortcuts: bool = True
 
     def __init__(self, config: ModelConfig) -> None:
         super().__init__()
@@ -219,8 +279,8 @@ class EpactModel(nn.Module):
         pad = torch.cat([torch.zeros(B, 2, dtype=torch.bool, device=is_pad.device), is_pad], dim=1)
         pos = self.cvae_pos[None, : tokens.shape[1]].to(tokens.dtype)
         x = tokens
-        for layer in self.cvae:
-            x = layer(x, pos, pad)
+        for i, layer in enumerate(self.cvae):  # only the CLS token of the last layer is used
+            x = layer(x, pos, pad, first_only=self.shortcuts and i == len(self.cvae) - 1)
         stats = self.latent_proj(x[:, 0])
         return stats[:, : self.config.latent_dim], stats[:, self.config.latent_dim:]
 
@@ -241,7 +301,7 @@ class EpactModel(nn.Module):
         for layer in self.encoder:
             memory = layer(memory, pos)
         query_pos = self.query_embed.weight[None].expand(B, -1, -1)
-        x = torch.zeros_like(query_pos)
+        x = None if self.shortcuts else torch.zeros_like(query_pos)  # None: the first layer's input is zero
         for layer in self.decoder:
             x = layer(x, query_pos, memory, pos)
         return self.decoder_norm(x)
@@ -315,11 +375,15 @@ class EpactModel(nn.Module):
         result["loss"] = total
         return result
 
-    @torch.no_grad()
-    def predict(self, qpos: torch.Tensor, images: torch.Tensor) -> dict[str, torch.Tensor | None]:
-        """Physical-unit chunks: action (B, k, 5) and, for EPACT, end_pose (B, k, 6)."""
+    @torch.inference_mode()
+    def predict(self, qpos: torch.Tensor, images: torch.Tensor,
+                network: Callable[..., dict[str, torch.Tensor | None]] | None = None) -> dict[str, torch.Tensor | None]:
+        """Physical-unit chunks: action (B, k, 5) and, for EPACT, end_pose (B, k, 6).
+
+        ``network``: what computes ``self(qpos_n, images)`` (a compiled copy of this model), default ``self``.
+        """
         nz = self.normalizer
-        out = self(nz.normalize("qpos", qpos), images)
+        out = (network if network is not None else self)(nz.normalize("qpos", qpos), images)
         action = nz.unnormalize("action", out["action"])
         end_pose = nz.unnormalize("end_pose", out["end_pose"]) if out["end_pose"] is not None else None
         return {"action": action, "end_pose": end_pose}

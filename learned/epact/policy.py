@@ -23,6 +23,7 @@ resizes it to the network input, which changes the image statistics the network 
 
 from __future__ import annotations
 
+import contextlib
 import logging
 from collections.abc import Sequence
 from pathlib import Path
@@ -32,7 +33,7 @@ import torch
 
 from learned.epact.checkpoint import load_checkpoint, model_from_checkpoint
 from learned.epact.chunking import ChunkedPolicy, TemporalEnsembler  # noqa: F401  (re-exported)
-from learned.epact.config import RunConfig
+from learned.epact.config import PRECISIONS, RunConfig
 from learned.epact.dataset import images_to_float
 from learned.epact.frames import network_images
 from learned.epact.model import EpactModel
@@ -47,9 +48,11 @@ class EpactPolicy(ChunkedPolicy):
     def __init__(self, model: EpactModel | Sequence[EpactModel], frame_hw: dict[str, tuple[int, int]],
                  temporal_ensemble: bool = True, m: float = 0.01, query_every: int | None = None,
                  allow_resize: bool = False, device: torch.device | str | None = None, run: RunConfig | None = None,
-                 control_hz: float | None = None) -> None:
-        self.device = torch.device(device) if device is not None else torch.device(
-            "cuda" if torch.cuda.is_available() else "cpu")
+                 control_hz: float | None = None, precision: str = "auto", compile_network: bool = False) -> None:
+        from learned.epact.train import default_device
+
+        self.device = torch.device(device) if device is not None else default_device()
+        self.precision = inference_precision(precision, self.device)
         models = [model] if isinstance(model, EpactModel) else list(model)
         if not models:
             raise ValueError("a policy needs at least one model")
@@ -68,7 +71,32 @@ class EpactPolicy(ChunkedPolicy):
         self.allow_resize = allow_resize
         self._init_chunking(self.config.chunk, temporal_ensemble, m, query_every)
         self._fk = None
+        self.compile_s: float | None = None  # seconds the compilation took (None: eager)
+        self._compiled: list[torch.nn.Module] | None = None
+        if compile_network:
+            self._compile()
         self.reset()
+
+    def _compile(self) -> None:
+        """``torch.compile`` (inductor, frozen weights) of every network, warmed up here on a blank
+        observation so no episode step waits for it; any failure logs a warning and keeps eager."""
+        import time
+
+        t = time.perf_counter()
+        h, w = self.config.image_hw
+        images = torch.zeros(1, len(self.cameras), 3, h, w, device=self.device)
+        qpos = self.model.normalizer.qpos_mean[None].to(self.device)
+        try:
+            self._compiled = [torch.compile(m, dynamic=False) for m in self.models]
+            for model, net in zip(self.models, self._compiled):
+                with _freezing(), autocast_for(self.device, self.precision):
+                    model.predict(qpos, images, network=net)
+        except Exception as exc:  # no C++ compiler, an unsupported op, ...: the eager network serves
+            log.warning("torch.compile of the policy failed (%s: %s); running eagerly", type(exc).__name__, exc)
+            self._compiled = None
+            return
+        self.compile_s = time.perf_counter() - t
+        log.info("policy network compiled in %.1f s", self.compile_s)
 
     @classmethod
     def from_checkpoint(cls, path: Path | str | Sequence[Path | str], device: torch.device | str | None = None,
@@ -106,7 +134,9 @@ class EpactPolicy(ChunkedPolicy):
         """One network query: action chunk (k, 5) and end poses (k, 6) in physical units."""
         images = self._images(obs)
         qpos = torch.as_tensor(obs.qpos, dtype=torch.float32, device=self.device)[None]
-        outs = [model.predict(qpos, images) for model in self.models]
+        nets = self._compiled or [None] * len(self.models)
+        with _freezing() if self._compiled else contextlib.nullcontext(), autocast_for(self.device, self.precision):
+            outs = [model.predict(qpos, images, network=net) for model, net in zip(self.models, nets)]
         action = np.mean([out["action"][0].double().cpu().numpy() for out in outs], axis=0)
         if outs[0]["end_pose"] is not None:
             end_pose = np.mean([out["end_pose"][0].double().cpu().numpy() for out in outs], axis=0)
@@ -121,6 +151,32 @@ class EpactPolicy(ChunkedPolicy):
             self._fk = TorchFK()
         with torch.no_grad():
             return self._fk(torch.as_tensor(joints, dtype=torch.float64)).numpy()
+
+
+def autocast_for(device: torch.device, precision: str) -> contextlib.AbstractContextManager[object]:
+    """The network query's autocast context (:func:`learned.epact.train.autocast`)."""
+    from learned.epact.train import autocast
+
+    return autocast(device, precision)
+
+
+def _freezing() -> contextlib.AbstractContextManager[object]:
+    """Inductor's weight freezing (constant-folded, prepacked weights) for a compiled policy network."""
+    import torch._inductor.config as inductor_config
+
+    return inductor_config.patch(freezing=True)
+
+
+def inference_precision(precision: str, device: torch.device) -> str:
+    """The network query's precision: ``auto`` is bf16 autocast on a CUDA device with bf16 and fp32
+    elsewhere (a CPU policy gives the same actions on every CPU); ``fp32``/``bf16`` force one."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {list(PRECISIONS)}, got {precision!r}")
+    if precision == "auto":
+        from learned.epact.train import native_bf16
+
+        return "bf16" if device.type == "cuda" and native_bf16(device) else "fp32"
+    return precision
 
 
 def split_checkpoint_paths(path: Path | str | Sequence[Path | str]) -> list[Path]:

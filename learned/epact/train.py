@@ -148,14 +148,75 @@ def autocast(device: torch.device, precision: str) -> contextlib.AbstractContext
 
 @torch.no_grad()
 def update_ema(ema: torch.nn.Module, model: torch.nn.Module, decay: float) -> None:
-    """``ema <- decay * ema + (1 - decay) * model`` for parameters; buffers are copied."""
-    for e, p in zip(ema.parameters(), model.parameters()):
-        e.lerp_(p, 1.0 - decay)
+    """``ema <- decay * ema + (1 - decay) * model`` for parameters; buffers are copied.
+
+    One multi-tensor (``foreach``) call for all parameters instead of one small op each.
+    """
+    torch._foreach_lerp_(list(ema.parameters()), list(model.parameters()), 1.0 - decay)
     for e, b in zip(ema.buffers(), model.buffers()):
         e.copy_(b)
 
 
-def _to_device(batch: dict[str, torch.Tensor], device: torch.device) -> dict[str, torch.Tensor]:
+def fused_adamw_supported(device: torch.device) -> bool:
+    """Whether torch has a fused (one kernel per step) AdamW for ``device`` (CPU and CUDA do)."""
+    return device.type in ("cpu", "cuda")
+
+
+def make_optimizer(model: torch.nn.Module, lr: float, lr_backbone: float, weight_decay: float,
+                   device: torch.device) -> torch.optim.AdamW:
+    """AdamW over two groups (the backbones at ``lr_backbone``, the rest at ``lr``), fused where the
+    device has a fused kernel: the same update as the per-tensor loop, in one pass over the weights."""
+    backbone = [p for n, p in model.named_parameters() if n.startswith("backbones.")]
+    other = [p for n, p in model.named_parameters() if not n.startswith("backbones.")]
+    fused = fused_adamw_supported(device)
+    return torch.optim.AdamW([{"params": other, "lr": lr}, {"params": backbone, "lr": lr_backbone}],
+                             weight_decay=weight_decay, fused=fused or None)
+
+
+def load_optimizer_state(opt: torch.optim.Optimizer, state: dict[str, Any]) -> None:
+    """``opt.load_state_dict(state)`` keeping ``opt``'s own kernel choice (fused/foreach): a checkpoint
+    written by the per-tensor AdamW resumes with the fused one and vice versa (same state tensors)."""
+    kernels = [{k: g.get(k) for k in ("fused", "foreach")} for g in opt.param_groups]
+    opt.load_state_dict(state)
+    for group, keep in zip(opt.param_groups, kernels):
+        group.update(keep)
+        for p in group["params"] if keep["fused"] else ():
+            st = opt.state.get(p)
+            if st and torch.is_tensor(st.get("step")):  # the fused kernel keeps its step count beside the weight
+                st["step"] = st["step"].to(device=p.device, dtype=torch.float32)
+
+
+class NonFiniteStep(RuntimeError):
+    """A training step met a NaN/inf loss or gradient norm (``what`` says which); weights unchanged."""
+
+    def __init__(self, what: str) -> None:
+        super().__init__(what)
+        self.what = what
+
+
+def training_step(model: EpactModel, opt: torch.optim.Optimizer, batch: dict[str, torch.Tensor],
+                  grad_clip: float, precision: str, device: torch.device) -> tuple[dict[str, torch.Tensor], float]:
+    """One optimiser step on a device batch (:func:`batch_to_device`): forward under ``precision``, backward,
+    gradient-norm clip, AdamW. Returns the losses and the gradient norm before clipping.
+
+    Raises :class:`NonFiniteStep` before the optimiser touches the weights when the loss or the
+    gradient norm is not finite. ``bench/lerobot_speed.py`` times exactly this function.
+    """
+    with autocast(device, precision):
+        losses = model.loss(batch)
+    opt.zero_grad(set_to_none=True)
+    if not bool(torch.isfinite(losses["loss"])):
+        raise NonFiniteStep(f"the loss is {float(losses['loss'].detach())}")
+    losses["loss"].backward()
+    grad_norm = float(torch.nn.utils.clip_grad_norm_(model.parameters(), grad_clip, foreach=True))
+    if not math.isfinite(grad_norm):
+        raise NonFiniteStep(f"the gradient norm is {grad_norm}")
+    opt.step()
+    return losses, grad_norm
+
+
+def batch_to_device(batch: dict[str, torch.Tensor], device: torch.device) -> dict[str, torch.Tensor]:
+    """A loader batch on ``device`` with its uint8 (B, ncam, H, W, 3) frames as the model's float images."""
     out = {k: v.to(device, non_blocking=True) for k, v in batch.items()}
     out["images"] = images_to_float(out["images"])
     return out
@@ -187,7 +248,7 @@ def evaluate_loss(model: EpactModel, ds: ChunkDataset, batch_size: int, batches:
         torch.manual_seed(seed)
         for i in range(0, len(order), batch_size):
             items = [ds[int(j)] for j in order[i:i + batch_size]]
-            batch = _to_device({k: torch.stack([it[k] for it in items]) for k in items[0]}, device)
+            batch = batch_to_device({k: torch.stack([it[k] for it in items]) for k in items[0]}, device)
             out = model.loss(batch)
             for k, v in out.items():
                 sums[k] = sums.get(k, 0.0) + float(v) * len(items)
@@ -279,10 +340,7 @@ def train(run: RunConfig, data: Path | str, out: Path | str, resume: bool = True
     model = EpactModel(mc)
     model.normalizer.fit(index.stats(train_idx))
     model.to(device)
-    backbone_params = [p for n, p in model.named_parameters() if n.startswith("backbones.")]
-    other_params = [p for n, p in model.named_parameters() if not n.startswith("backbones.")]
-    opt = torch.optim.AdamW([{"params": other_params, "lr": tc.lr},
-                             {"params": backbone_params, "lr": tc.lr_backbone}], weight_decay=tc.weight_decay)
+    opt = make_optimizer(model, tc.lr, tc.lr_backbone, tc.weight_decay, device)
     ema = copy.deepcopy(model).requires_grad_(False) if tc.ema_decay > 0 else None
     step, best = 0, math.inf
     if ckpt is not None:
@@ -290,7 +348,7 @@ def train(run: RunConfig, data: Path | str, out: Path | str, resume: bool = True
         model.load_state_dict(ckpt.get("raw_model", ckpt["model"]))  # includes the fitted normaliser
         if ema is not None:
             ema.load_state_dict(ckpt["model"] if "raw_model" in ckpt else model.state_dict())
-        opt.load_state_dict(ckpt["optimizer"])
+        load_optimizer_state(opt, ckpt["optimizer"])
         step, best = int(ckpt["step"]), float(ckpt["best"])
         log.info("resuming %s at step %d", out, step)
     writable_dir(out, "training output folder")
@@ -352,21 +410,15 @@ def train(run: RunConfig, data: Path | str, out: Path | str, resume: bool = True
     try:
         with _StopRequest() as stop:
             while step < tc.steps:
-                batch = _to_device(next(batches), device)
+                batch = batch_to_device(next(batches), device)
                 if tc.augment:
                     batch["images"] = random_shift(batch["images"], max(1, mc.image_hw[0] // 18), aug_gen)
                 for group, base in zip(opt.param_groups, (tc.lr, tc.lr_backbone)):
                     group["lr"] = base * tc.lr_factor(step)
-                with autocast(device, tc.precision):
-                    losses = model.loss(batch)
-                opt.zero_grad(set_to_none=True)
-                if not bool(torch.isfinite(losses["loss"])):
-                    diverged(f"the loss is {float(losses['loss'].detach())}", step + 1)
-                losses["loss"].backward()
-                grad_norm = float(torch.nn.utils.clip_grad_norm_(model.parameters(), tc.grad_clip))
-                if not math.isfinite(grad_norm):
-                    diverged(f"the gradient norm is {grad_norm}", step + 1)
-                opt.step()
+                try:
+                    losses, _ = training_step(model, opt, batch, tc.grad_clip, tc.precision, device)
+                except NonFiniteStep as exc:
+                    diverged(exc.what, step + 1)
                 step += 1
                 if ema is not None:
                     update_ema(ema, model, tc.ema_factor(step))
