@@ -415,12 +415,7 @@ class PerceivePlanPickPolicy:
                     path = np.array([q_now, vp.q])
                 else:
                     try:
-                        self.info["plans"] += 1
-                        path, _ = plan_joint_motion(q_now, [vp.q], cc.is_valid, self.spec.joint_lower,
-                                                    self.spec.joint_upper, cfg.planner,
-                                                    segment_valid=lambda a, b, cc=cc: cc.segment_valid(
-                                                        a, b, cfg.planner.resolution),
-                                                    seed=self._plan_seed + self.info["plans"])
+                        path = self._plan_motion(q_now, vp.q, cc)
                     except PlanningError:
                         path = None
             if path is None:
@@ -668,12 +663,7 @@ class PerceivePlanPickPolicy:
                     path = self._via_path(q_start, q_pre, yaw, cc)
                     if path is None:
                         try:
-                            self.info["plans"] += 1
-                            path, _ = plan_joint_motion(q_start, [q_pre], cc.is_valid, self.spec.joint_lower,
-                                                        self.spec.joint_upper, cfg.planner,
-                                                        segment_valid=lambda a, b, cc=cc: cc.segment_valid(
-                                                            a, b, cfg.planner.resolution),
-                                                        seed=self._plan_seed + self.info["plans"])
+                            path = self._plan_motion(q_start, q_pre, cc)
                         except PlanningError as exc:
                             last_error = exc
                             continue
@@ -883,6 +873,17 @@ class PerceivePlanPickPolicy:
                     break
         out.sort(key=lambda c: -c[0])
         return out
+
+    def _plan_motion(self, q_from: np.ndarray, q_to: np.ndarray, cc: CascadeChecker) -> np.ndarray:
+        """An OMPL joint path from ``q_from`` to ``q_to`` valid for ``cc`` (its segments checked in batches)."""
+        res = self.config.planner.resolution
+        self.info["plans"] += 1
+        path, _ = plan_joint_motion(q_from, [q_to], cc.is_valid, self.spec.joint_lower, self.spec.joint_upper,
+                                    self.config.planner,
+                                    segment_valid=lambda a, b: cc.segment_valid(a, b, res),
+                                    segments_valid=lambda segs: cc.segments_valid(segs, res),
+                                    seed=self._plan_seed + self.info["plans"])
+        return path
 
     def _via_path(self, q_start: np.ndarray, q_pre: np.ndarray, yaw: float,
                   cc: CascadeChecker) -> np.ndarray | None:
