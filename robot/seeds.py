@@ -31,9 +31,14 @@ USED_REPORT_BASES: dict[int, str] = {
     5000: "2026-12-14 expert table (5000 + 10000·state + i)",
     100_000: "2026-12-13..15 comparisons under the old judge (three looks at the same 60 episodes)",
     900_000: "learned.epact.eval's old default base",
+    300_000: "2026-12-16 the strict-judge round (every table of that section of docs/RESULTS.md)",
+    310_000: "2026-12-16 the classical baseline with active perception, separation primitives and fast planning "
+             "(the classical evaluator, the planning bench and compare.py's classical and hybrid rows)",
 }
 # This round (2026-12-16, the strict judge): every table of docs/RESULTS.md's strict-judge section.
 STRICT_JUDGE_BASE = 300_000
+# The classical round of the same day (issue 25): the improved classical picker and the hybrid using it.
+CLASSICAL_ROUND_BASE = 310_000
 
 
 def episode_seed(base: int, state: int, trial: int) -> int:
