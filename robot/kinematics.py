@@ -80,6 +80,8 @@ class ScaraKinematics:
         self.tcp_id = self.model.getFrameId(TCP_FRAME)
         self.lower = spec.joint_lower
         self.upper = spec.joint_upper
+        self._lower_tol = (np.asarray(self.lower, dtype=np.float64) - _LIMIT_TOL).tolist()  # for the scalar check
+        self._upper_tol = (np.asarray(self.upper, dtype=np.float64) + _LIMIT_TOL).tolist()
         self._check_urdf_limits()
 
     def _check_urdf_limits(self) -> None:
@@ -90,8 +92,12 @@ class ScaraKinematics:
 
     # ---- limits ------------------------------------------------------------------------
     def within_limits(self, q: np.ndarray, tol: float = _LIMIT_TOL) -> bool:
+        """Whether every joint lies within its limits (``tol`` beyond them allowed); False for NaN."""
         q = np.asarray(q, dtype=np.float64)
-        return bool(np.all(q >= self.lower - tol) and np.all(q <= self.upper + tol))
+        if tol != _LIMIT_TOL or q.shape != (JOINT_DIM,):
+            return bool(np.all(q >= self.lower - tol) and np.all(q <= self.upper + tol))
+        # the common case, called per IK branch: plain floats are several times faster than numpy here
+        return all(a <= v <= b for v, a, b in zip(q.tolist(), self._lower_tol, self._upper_tol))
 
     def check_joints(self, q: object) -> np.ndarray:
         """Validate a joint vector: shape (4,), finite, within limits; else ``ValueError``."""

@@ -143,3 +143,23 @@ def test_wilson_interval_and_summary():
     assert d["reasons"]["policy stopped (approach_blocked) before any verdict"] == 1
     assert sum(d["failures"].values()) + d["successes"] == d["trials"]
     assert "| 2 | 3 | 1 | 33% |" in format_table(summ)
+
+
+def test_cloud_near_the_tool_keeps_every_point_within_reach(policy):
+    """The jaw checks' crop around the picking point loses no point the jaws could hold."""
+    from types import SimpleNamespace
+
+    rng = np.random.default_rng(3)
+    pick = np.array([0.5, 0.02, 0.3])
+    points = pick + rng.uniform(-0.2, 0.2, (4000, 3))
+    scene = SimpleNamespace(points=points, point_labels=rng.integers(-1, 3, 4000),
+                            target_berry=SimpleNamespace(picking_point=pick))
+    policy.reset()
+    reach = policy._jaw_reach(0.05)
+    assert reach > 0.035  # the fingers reach 3.5 cm behind the tool point
+    for tool in pick + rng.uniform(-0.08, 0.08, (50, 3)):
+        near, labels = policy._cloud_near(scene, tool, reach)
+        want = np.linalg.norm(points - tool, axis=1) <= reach
+        got = {tuple(p) for p in near[np.linalg.norm(near - tool, axis=1) <= reach]}
+        assert got == {tuple(p) for p in points[want]}
+        assert len(labels) == len(near)

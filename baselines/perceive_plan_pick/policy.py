@@ -195,6 +195,7 @@ class PerceivePlanPickPolicy:
         self._opening = self.spec.gripper_max_opening
         self._scene: SceneEstimate | None = None
         self._target: dict[str, Any] = {}
+        self._crop: tuple[SceneEstimate, np.ndarray, np.ndarray, np.ndarray] | None = None
         self._views: list[SceneEstimate] = []  # every view perceived before the pick was planned
         self._start_pose: np.ndarray | None = None  # the start view's camera pose (the target rule)
         self._viewpoints: list[Viewpoint] = []  # further views still to try
@@ -574,12 +575,14 @@ class PerceivePlanPickPolicy:
                                     lines_by_dz[dz].append((float(yaw), q_pre, line))
                             t_ik += time.perf_counter() - t0
                         t1 = time.perf_counter()
+                        # clearances do not depend on the margin level: each line's once, all in one call
+                        missing = [k for k in range(len(lines_by_dz[dz])) if (opening, dz, k) not in clear_cache]
+                        if missing:
+                            found = approach_cc.clearance_lines([lines_by_dz[dz][k][2] for k in missing])
+                            clear_cache.update({(opening, dz, k): float(v) for k, v in zip(missing, found)})
                         for k, (yaw, q_pre, line) in enumerate(lines_by_dz[dz]):
                             any_ik = True
-                            key = (opening, dz, k)
-                            if key not in clear_cache:  # clearances do not depend on the margin level
-                                clear_cache[key] = float(np.min(approach_cc.clearance_batch(line)))
-                            clear = clear_cache[key]
+                            clear = clear_cache[(opening, dz, k)]
                             fruit_in, stems_in = self._jaws_clutter(scene, line[-1], yaw, opening)
                             if fruit_in > cfg.jaw_fruit_max:
                                 continue  # another fruit's stub would end between the jaws (multi-pick)
@@ -783,8 +786,11 @@ class PerceivePlanPickPolicy:
         """
         t = scene.target_berry
         tool = self.kin.fk(q_grasp, check_limits=False)[:3]
-        inside = points_in_jaws(scene.points, tool, yaw, opening, self.spec)
-        pts, lab = scene.points[inside], scene.point_labels[inside]
+        m = self.config.stub_margin
+        points, labels = self._cloud_near(scene, tool, self._jaw_reach(max(opening + 2 * m,
+                                                                          self.config.stem_check_opening)))
+        inside = points_in_jaws(points, tool, yaw, opening, self.spec)
+        pts, lab = points[inside], labels[inside]
         rel = pts - t.picking_point
         own_stub = (np.hypot(rel[:, 0], rel[:, 1]) < self.config.own_stub_radius) & (rel[:, 2] > -0.012)
         on_target = (lab == scene.target) | (np.linalg.norm(pts - t.centre, axis=1) < 1.1 * t.radius)
@@ -793,17 +799,35 @@ class PerceivePlanPickPolicy:
         # another berry's stub (its estimated picking point) between or just beside the jaws
         stubs = np.array([b.picking_point for i, b in enumerate(scene.berries) if i != scene.target]).reshape(-1, 3)
         if len(stubs):
-            m = self.config.stub_margin
             fruit += 10 * int(np.count_nonzero(points_in_jaws(stubs, tool, yaw, opening + 2 * m, self.spec, inset=0.0,
                                                               half_height=0.015, tip_margin=m)))
         # stems: the width of a 30 mm jaw at least and a little past the tips (the hand sweeps them in)
-        wide = points_in_jaws(scene.points, tool, yaw, max(opening, self.config.stem_check_opening), self.spec,
+        wide = points_in_jaws(points, tool, yaw, max(opening, self.config.stem_check_opening), self.spec,
                               tip_margin=0.005)
-        pw, lw = scene.points[wide], scene.point_labels[wide]
+        pw, lw = points[wide], labels[wide]
         relw = pw - t.picking_point
         stub_w = (np.hypot(relw[:, 0], relw[:, 1]) < self.config.own_stub_radius) & (relw[:, 2] > -0.012)
         fruit_w = (lw == scene.target) | (np.linalg.norm(pw - t.centre, axis=1) < 1.1 * t.radius)
         return fruit, int(np.count_nonzero(~stub_w & ~fruit_w & (lw < 0)))
+
+    def _jaw_reach(self, width: float, tip_margin: float = 0.005, half_height: float = 0.01) -> float:
+        """Farthest a point between jaws of ``width`` (any inset, up to ``tip_margin`` past the tips) lies from the tool point."""
+        sp = self.spec
+        x = max(sp.tcp_offset - sp.palm_length, sp.palm_length + sp.finger_length - sp.tcp_offset + tip_margin)
+        return math.hypot(x, width / 2, half_height)
+
+    def _cloud_near(self, scene: SceneEstimate, tool: np.ndarray, reach: float) -> tuple[np.ndarray, np.ndarray]:
+        """The scene's points (and labels) that can lie within ``reach`` of ``tool``: a crop around the
+        picking point made once per scene, or the whole cloud when the tool is too far from it (exact either way)."""
+        crop_radius = 0.1
+        if self._crop is None or self._crop[0] is not scene:
+            centre = np.asarray(scene.target_berry.picking_point, dtype=float)
+            near = np.linalg.norm(scene.points - centre, axis=1) <= crop_radius
+            self._crop = (scene, centre, scene.points[near], scene.point_labels[near])
+        _, centre, pts, lab = self._crop
+        if float(np.linalg.norm(np.asarray(tool, dtype=float) - centre)) + reach <= crop_radius:
+            return pts, lab
+        return scene.points, scene.point_labels
 
     def _push_down_line(self, q_ref: np.ndarray, q_grasp: np.ndarray, yaw: float, opening: float,
                         approach_cc: CollisionChecker, margin: float) -> np.ndarray | None:
