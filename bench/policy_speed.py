@@ -6,7 +6,12 @@ with torch and with onnxruntime (the ONNX export of ``learned.epact.export``) si
     python bench/policy_speed.py --presets cpu --train  # also training throughput at the preset's batch
     python bench/policy_speed.py --presets cpu --variants epact-ee --cameras both --train \
         --set backbone=resnet18-l2 --set image_hw=[64,86]   # a variant of the preset
-    python bench/policy_speed.py --presets cpu --variants epact-ee --cameras both --train --precision bf16
+    python bench/policy_speed.py --presets cpu --variants epact-ee --cameras both --train --precision fp32
+
+``--train`` times the trainer's own step (``learned.epact.train.training_step``) under ``--precision``
+(default ``auto``: bf16 autocast where the device has native bf16, CUDA included, else fp32); the
+latency rows use the policy's default precision (bf16 autocast on CUDA, fp32 on CPUs). A CUDA device,
+when present, is benchmarked beside the CPU.
 
 Latency is one ``EpactPolicy.act`` call (preprocessing, network query, temporal ensembling)
 on observations at the frames the preset expects (sim 96x128 for ``cpu``, 480x640 for

@@ -240,3 +240,43 @@ def test_cuda_is_chosen_with_bf16_where_present(monkeypatch) -> None:
     assert train_mod.resolve_precision("auto", torch.device("cpu")) == "fp32"
     with pytest.raises(ValueError, match="precision"):
         inference_precision("fp16", cuda)
+
+
+def _tiny_policy(**options):
+    from learned.epact.policy import EpactPolicy
+
+    m = _model("epact-ee").eval()
+    hw = m.config.image_hw
+    return EpactPolicy(m, {c: hw for c in m.config.cameras}, device="cpu", **options)
+
+
+def _observation(policy, seed: int = 0):
+    from robot.interface import CameraFrame, Observation
+
+    rng = np.random.default_rng(seed)
+    frames = {c: CameraFrame(rgb=rng.integers(0, 256, (*policy.frame_hw[c], 3), dtype=np.uint8), K=np.eye(3),
+                             pose=np.eye(4)) for c in policy.cameras}
+    return Observation(qpos=np.array([-0.9, 1.8, 0.15, -0.9]), gripper=0.04, time=0.0, images=frames)
+
+
+def test_a_failing_compile_falls_back_to_the_eager_network(monkeypatch, caplog) -> None:
+    def broken(*args, **kwargs):
+        raise RuntimeError("no compiler here")
+
+    monkeypatch.setattr(torch, "compile", broken)
+    policy = _tiny_policy(compile_network=True)
+    assert policy.compile_s is None and "running eagerly" in caplog.text
+    eager = _tiny_policy()
+    obs = _observation(policy)
+    assert np.allclose(policy.predict_chunk(obs)["action"], eager.predict_chunk(obs)["action"])
+
+
+@pytest.mark.slow
+def test_compiled_policy_gives_the_eager_chunks() -> None:
+    policy, eager = _tiny_policy(compile_network=True), _tiny_policy()
+    assert policy.compile_s is not None and policy.compile_s > 0
+    for seed in range(3):
+        obs = _observation(policy, seed)
+        a, b = policy.predict_chunk(obs), eager.predict_chunk(obs)
+        assert np.allclose(a["action"], b["action"], atol=1e-4)
+        assert np.allclose(a["end_pose"], b["end_pose"], atol=1e-4)

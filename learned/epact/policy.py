@@ -16,6 +16,12 @@ After each query, :attr:`future_end_poses` holds the predicted end poses for the
 steps (base frame, ``{x, y, z, roll, pitch, yaw}``): the EPACT end-pose head's output, or,
 for ACT, the forward kinematics of its predicted joints. Draw them with :func:`project_end_poses`.
 
+Speed options: ``precision`` (``auto``: bf16 autocast on a CUDA GPU with bf16, fp32 on CPUs so a CPU policy
+acts the same on every CPU; ``fp32``/``bf16`` force one) and ``compile_network=True``, which runs the network
+through ``torch.compile`` (inductor, frozen weights), compiled once in the constructor (about 20-70 s on a
+2-core CPU) and then about 0.7x the eager latency at the issue-20 size; if compilation fails the policy logs
+a warning and runs eagerly. See ``learned/epact/README.md`` (Training and inference speed).
+
 Observations must carry the checkpoint's cameras at the frame size seen in training
 (they are then resized exactly as in training); ``allow_resize=True`` accepts any size and
 resizes it to the network input, which changes the image statistics the network saw.

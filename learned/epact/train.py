@@ -9,8 +9,11 @@ and ``losses.png``. Checkpoints are written atomically. Re-running the same comm
 from ``last.pt`` at its step (a larger ``--steps`` extends a finished run); a folder holding
 a run of a different model config is refused. CUDA is used when available.
 
-``--set precision=bf16`` runs the training forward pass under bfloat16 autocast (about 1.3x
-faster on CPUs with AMX/AVX512-BF16; the weights and the optimiser stay fp32). ``--set
+``--set precision=bf16`` runs the training forward pass under bfloat16 autocast (about 2x
+faster on CPUs with AMX at the issue-20 size; the weights and the optimiser stay fp32); ``--set
+precision=fp32`` forces fp32 where the preset says ``auto`` (bf16 on CUDA and on CPUs with native
+bf16). Each step is :func:`training_step` (forward, backward, gradient clip, AdamW fused into one
+kernel where the device has it), the function ``bench/lerobot_speed.py`` times. ``--set
 ema_decay=0.999`` keeps an exponential moving average of the weights: checkpoints then serve the
 average as ``model`` (what policies load) and keep the trained weights as ``raw_model`` (for
 resumption); validation losses are the average's, ``val_loss_raw`` the trained weights'.
