@@ -58,6 +58,7 @@ from baselines.perceive_plan_pick.planner import (
 )
 from baselines.perceive_plan_pick.primitives import (
     PrimitiveConfig,
+    ToolPath,
     drag_target,
     joint_path,
     points_in_jaws,
@@ -728,13 +729,10 @@ class PerceivePlanPickPolicy:
             h = np.array([math.cos(yaw), math.sin(yaw), 0.0])
             path = drag_target(grasp_pt + cfg.approach_overshoot * h, float(yaw), cfg.pregrasp_distance, near,
                                cfg.primitives)
-            sols = ik_goals(self.kin, *path.points[0], float(yaw), q_ref=q_now)
-            if not sols:
+            found = self._joint_path(path, float(yaw), q_now)
+            if found is None:
                 continue
-            try:
-                line, marks = joint_path(self.kin, sols[0], path, step=0.01)
-            except PlanningError:
-                continue
+            line, marks = found
             app, drag = line[:marks[1] + 1], line[marks[1]:]
             clear = float(np.min(full.clearance_batch(app)))
             if clear < cfg.approach_margins[-1] or float(np.min(free.clearance_batch(drag))) < cfg.approach_margins[-1]:
@@ -873,13 +871,10 @@ class PerceivePlanPickPolicy:
                 for opening in cfg.approach_openings[::-1]:
                     path = push_aside(grasp_pt + cfg.approach_overshoot * h, float(yaw), cfg.pregrasp_distance,
                                       opening, b.centre, b.radius, direction, cfg.primitives)
-                    sols = ik_goals(self.kin, *path.points[0], float(yaw), q_ref=q_now)
-                    if not sols:
+                    found = self._joint_path(path, float(yaw), q_now)
+                    if found is None:
                         continue
-                    try:
-                        line, marks = joint_path(self.kin, sols[0], path, step=0.01)
-                    except PlanningError:
-                        continue
+                    line, marks = found
                     push_line, app_line = line[:marks[2] + 1], line[marks[2]:]
                     blocker_free.set_gripper(0.0)
                     if float(np.min(blocker_free.clearance_batch(push_line))) < cfg.approach_margins[0]:
@@ -897,6 +892,16 @@ class PerceivePlanPickPolicy:
                     break
         out.sort(key=lambda c: -c[0])
         return out
+
+    def _joint_path(self, path: ToolPath, yaw: float, q_ref: np.ndarray) -> tuple[np.ndarray, list[int]] | None:
+        """Joints along a primitive's tool path from the IK solution nearest ``q_ref``, or None."""
+        sols = ik_goals(self.kin, *path.points[0], yaw, q_ref=q_ref)
+        if not sols:
+            return None
+        try:
+            return joint_path(self.kin, sols[0], path, step=0.01)
+        except PlanningError:
+            return None
 
     def _plan_motion(self, q_from: np.ndarray, q_to: np.ndarray, cc: CascadeChecker) -> np.ndarray:
         """An OMPL joint path from ``q_from`` to ``q_to`` valid for ``cc`` (its segments checked in batches)."""
