@@ -130,7 +130,7 @@ def test_no_resume_restart_removes_the_old_runs_checkpoints(demos, tmp_path, mon
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(train_mod, "_to_device", interrupted)  # Ctrl-C before the first checkpoint
+    monkeypatch.setattr(train_mod, "batch_to_device", interrupted)  # Ctrl-C before the first checkpoint
     rc = train_mod.main(_train_cli(demos, out, "--steps", "4", "--no-resume"))
     assert rc == 130 and "no checkpoint was written yet" in capsys.readouterr().err
     assert json.loads((out / "config.json").read_text())["model"]["variant"] == "epact-ee"
