@@ -270,7 +270,7 @@ def ended_normally(stop_reason: str) -> bool:
 
 
 def load_policy(name: str, checkpoint: str | None = None, spec: ScaraSpec = DEFAULT_SPEC, control_hz: float = 30.0,
-                seed: int = 0, hybrid: Any = None) -> Policy:
+                seed: int = 0, hybrid: Any = None, compile_network: bool = False) -> Policy:
     """The policy ``name`` of :func:`policies.factory.make_policy` for the arm, or, for an existing path
     given as the name, the learned policy it holds. ``ValueError`` names what is wrong."""
     if not is_policy_name(name):
@@ -282,8 +282,8 @@ def load_policy(name: str, checkpoint: str | None = None, spec: ScaraSpec = DEFA
                              "(e.g. --policy epact-ee --checkpoint PATH)")
         from policies.factory import learned_policy
 
-        return learned_policy(name)
-    return make_policy(name, spec, control_hz, seed, checkpoint=checkpoint, hybrid=hybrid)
+        return learned_policy(name, compile_network=compile_network)
+    return make_policy(name, spec, control_hz, seed, checkpoint=checkpoint, hybrid=hybrid, compile_network=compile_network)
 
 
 def hardware_backend(cfg: HardwareConfig) -> Backend:
@@ -312,6 +312,9 @@ def _main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=nonneg_int, default=0, help="seed of the classical pipeline's planner")
     p.add_argument("--hybrid-threshold", type=fraction, default=None,
                    help="occlusion score above which the hybrid picker uses the learned policy")
+    p.add_argument("--compile", action="store_true",
+                   help="a torch checkpoint's network compiled once with torch.compile before the run (about 0.7x "
+                        "the per-step latency on a CPU; tens of seconds of compiling; falls back to eager)")
     p.add_argument("--seconds", type=positive_float, default=30.0)
     p.add_argument("--out", default="", help="folder for stats.json and the resolved config")
     p.add_argument("--stop-file", default="", help="creating this file stops the run (e-stop hook)")
@@ -331,7 +334,8 @@ def _main(argv: list[str] | None = None) -> int:
             from policies.hybrid import HybridConfig
 
             hybrid = HybridConfig(threshold=args.hybrid_threshold)
-        policy = load_policy(args.policy, args.checkpoint, DEFAULT_SPEC, cfg.control_hz, args.seed, hybrid)
+        policy = load_policy(args.policy, args.checkpoint, DEFAULT_SPEC, cfg.control_hz, args.seed, hybrid,
+                             compile_network=args.compile)
         check_policy_fits(policy, cfg)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -56,13 +56,14 @@ def is_onnx_file(checkpoint: Checkpoint | None) -> bool:
 
 def make_policy(name: str, spec: ScaraSpec = DEFAULT_SPEC, control_hz: float = 30.0, seed: int = 0, *,
                 checkpoint: Checkpoint | None = None, privileged: Any = None, hybrid: Any = None,
-                device: str | None = None, onnx_threads: int = 0) -> Policy:
+                device: str | None = None, onnx_threads: int = 0, compile_network: bool = False) -> Policy:
     """The policy called ``name`` (see the module docs) for an arm of ``spec`` at ``control_hz``.
 
     ``privileged``: the simulator's privileged view, for ``scripted`` only; ``hybrid``: a
     :class:`policies.hybrid.HybridConfig` (default: its defaults); ``device``: the torch device of
     a learned policy (default: CUDA when present); ``onnx_threads``: onnxruntime's threads for an
-    ONNX policy (0: onnxruntime's default, every core).
+    ONNX policy (0: onnxruntime's default, every core); ``compile_network``: a torch checkpoint's
+    network compiled once with torch.compile (faster per step after tens of seconds of compiling).
     """
     if not isinstance(name, str) or not name:
         raise ValueError(f"policy name must be text, got {name!r}; choose from {NAMES_HELP}")
@@ -82,11 +83,13 @@ def make_policy(name: str, spec: ScaraSpec = DEFAULT_SPEC, control_hz: float = 3
 
         return HoldPolicy()
     if name in LEARNED_NAMES:
-        return learned_policy(_need_checkpoint(name, checkpoint), variant=name, device=device, onnx_threads=onnx_threads)
+        return learned_policy(_need_checkpoint(name, checkpoint), variant=name, device=device, onnx_threads=onnx_threads,
+                              compile_network=compile_network)
     if name == "hybrid":
         from policies.hybrid import HybridConfig, HybridPolicy
 
-        learned = learned_policy(_need_checkpoint(name, checkpoint), device=device, onnx_threads=onnx_threads)
+        learned = learned_policy(_need_checkpoint(name, checkpoint), device=device, onnx_threads=onnx_threads,
+                                 compile_network=compile_network)
         return HybridPolicy(classical_policy(spec, control_hz, seed), learned, hybrid or HybridConfig())
     if name.startswith(ONNX_PREFIX):
         path = name[len(ONNX_PREFIX):]
@@ -106,7 +109,7 @@ def classical_policy(spec: ScaraSpec, control_hz: float, seed: int) -> Policy:
 
 
 def learned_policy(checkpoint: Checkpoint, variant: str | None = None, device: str | None = None,
-                   onnx_threads: int = 0) -> Policy:
+                   onnx_threads: int = 0, compile_network: bool = False) -> Policy:
     """A learned policy: an ONNX export (onnxruntime) or a torch checkpoint (EpactPolicy).
 
     ``variant``, when given, must be the checkpoint's.
@@ -125,7 +128,7 @@ def learned_policy(checkpoint: Checkpoint, variant: str | None = None, device: s
         for part in str(p).split(","):
             if part.strip() and not Path(part.strip()).exists():
                 raise ValueError(f"no such checkpoint {part.strip()}")
-    return EpactPolicy.from_checkpoint(checkpoint, device=device, variant=variant)
+    return EpactPolicy.from_checkpoint(checkpoint, device=device, variant=variant, compile_network=compile_network)
 
 
 def _need_checkpoint(name: str, checkpoint: Checkpoint | None) -> Checkpoint:

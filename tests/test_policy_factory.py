@@ -142,3 +142,23 @@ def test_the_harness_builds_its_methods_through_the_factory(ckpts, onnx_file):
         resolve_methods([f"onnx:{onnx_file}", f"onnx:{onnx_file}"], found, None)
     with pytest.raises(ValueError, match="unknown method 'magic'.*or onnx:FILE"):
         resolve_methods(["magic"], found, None)
+
+
+def test_compile_network_reaches_the_learned_policy(ckpts, monkeypatch):
+    """make_policy(..., compile_network=True) compiles a torch checkpoint's network (here a compiler
+    that fails, so the policy reports it and stays eager) for the learned and the hybrid policy."""
+    import torch
+
+    calls = []
+
+    def broken(*args, **kwargs):
+        calls.append(1)
+        raise RuntimeError("no compiler here")
+
+    monkeypatch.setattr(torch, "compile", broken)
+    learned = make_policy("epact-ee", checkpoint=ckpts["epact-ee"], device="cpu", compile_network=True)
+    assert calls and learned.compile_s is None
+    make_policy("hybrid", checkpoint=ckpts["epact-ee"], device="cpu", compile_network=True)
+    assert len(calls) == 2
+    make_policy("epact-ee", checkpoint=ckpts["epact-ee"], device="cpu")
+    assert len(calls) == 2  # eager by default
