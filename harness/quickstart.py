@@ -23,6 +23,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+from robot.seeds import DEV_BASE
 from robot.validate import check_fields, positive_int
 
 log = logging.getLogger(__name__)
@@ -40,6 +41,7 @@ class QuickstartConfig:
     data: str = "data/quickstart/demos"
     checkpoints: str = "checkpoints/quickstart"
     out: str = "results/quickstart"
+    seed: int = DEV_BASE  # the comparison's episodes: development ones (a smoke run never re-reads a reported base)
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -79,7 +81,7 @@ def run_quickstart(cfg: QuickstartConfig) -> Path:
     print(f"[3/3] comparison -> {cfg.out}", flush=True)
     paths = run_comparison(CompareConfig(states=(0, 1, 2, 3, 4, 5), trials=cfg.trials, checkpoints=cfg.checkpoints,
                                          workers=cfg.compare_workers, out=cfg.out,
-                                         timeout_s=cfg.timeout_s))
+                                         timeout_s=cfg.timeout_s, seed=cfg.seed))
     from harness.compare import remaining_errors
 
     errors = remaining_errors(paths)

@@ -156,3 +156,12 @@ def test_replicates_folder_is_one_method_and_hybrid_prefers_it(tiny_checkpoints,
     assert len(EpactPolicy.from_checkpoint(specs["epact-ee-x2"].checkpoint, device="cpu").models) == 2
     shutil.rmtree(root / "epact-ee-x2" / "replicate-1")  # a half-trained replicates folder is no method
     assert [c.path.name for c in find_checkpoints(root)] == ["epact-ee"]
+
+
+def test_quickstart_compares_on_development_episodes():
+    """The quick start is a smoke run: its comparison never re-reads a reported seed base."""
+    from harness.quickstart import QuickstartConfig
+    from robot.seeds import USED_REPORT_BASES, is_reported_base
+
+    seed = QuickstartConfig().seed
+    assert not is_reported_base(seed) and seed not in USED_REPORT_BASES
