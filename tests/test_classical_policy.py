@@ -153,12 +153,12 @@ def test_cloud_near_the_tool_keeps_every_point_within_reach(policy):
     pick = np.array([0.5, 0.02, 0.3])
     points = pick + rng.uniform(-0.2, 0.2, (4000, 3))
     scene = SimpleNamespace(points=points, point_labels=rng.integers(-1, 3, 4000),
-                            target_berry=SimpleNamespace(picking_point=pick))
+                            target_berry=SimpleNamespace(picking_point=pick), berries=[], target=0)
     policy.reset()
     reach = policy._jaw_reach(0.05)
     assert reach > 0.035  # the fingers reach 3.5 cm behind the tool point
     for tool in pick + rng.uniform(-0.08, 0.08, (50, 3)):
-        near, labels = policy._cloud_near(scene, tool, reach)
+        near, labels = policy._near_target(scene).cloud(tool, reach)
         want = np.linalg.norm(points - tool, axis=1) <= reach
         got = {tuple(p) for p in near[np.linalg.norm(near - tool, axis=1) <= reach]}
         assert got == {tuple(p) for p in points[want]}

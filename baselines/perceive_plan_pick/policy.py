@@ -165,6 +165,33 @@ class _Phase:
     settle: float = 0.0
 
 
+@dataclass(frozen=True, eq=False)
+class _NearTarget:
+    """A scene's points within ``radius`` of the target's picking point (and their labels), and the
+    other berries' estimated stubs: what the jaw checks read, made once per scene."""
+
+    scene: SceneEstimate
+    centre: np.ndarray
+    points: np.ndarray
+    labels: np.ndarray
+    stubs: np.ndarray
+    radius: float = 0.1
+
+    @classmethod
+    def of(cls, scene: SceneEstimate, radius: float = 0.1) -> _NearTarget:
+        centre = np.asarray(scene.target_berry.picking_point, dtype=float)
+        near = np.linalg.norm(scene.points - centre, axis=1) <= radius
+        stubs = np.array([b.picking_point for i, b in enumerate(scene.berries) if i != scene.target]).reshape(-1, 3)
+        return cls(scene, centre, scene.points[near], scene.point_labels[near], stubs, radius)
+
+    def cloud(self, tool: np.ndarray, reach: float) -> tuple[np.ndarray, np.ndarray]:
+        """Points (and labels) that can lie within ``reach`` of ``tool``: the crop, or the whole cloud
+        when the tool is too far from the picking point (exact either way)."""
+        if float(np.linalg.norm(np.asarray(tool, dtype=float) - self.centre)) + reach <= self.radius:
+            return self.points, self.labels
+        return self.scene.points, self.scene.point_labels
+
+
 class PerceivePlanPickPolicy:
     """Detect -> point cloud -> picking point -> OMPL plan -> Pinocchio IK -> execute."""
 
@@ -196,7 +223,7 @@ class PerceivePlanPickPolicy:
         self._opening = self.spec.gripper_max_opening
         self._scene: SceneEstimate | None = None
         self._target: dict[str, Any] = {}
-        self._crop: tuple[SceneEstimate, np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._near: _NearTarget | None = None
         self._views: list[SceneEstimate] = []  # every view perceived before the pick was planned
         self._start_pose: np.ndarray | None = None  # the start view's camera pose (the target rule)
         self._viewpoints: list[Viewpoint] = []  # further views still to try
@@ -783,30 +810,26 @@ class PerceivePlanPickPolicy:
         The target's fruit and its own stub (a vertical column above the picking point) do not count.
         """
         t = scene.target_berry
+        cfg = self.config
         tool = self.kin.fk(q_grasp, check_limits=False)[:3]
-        m = self.config.stub_margin
-        points, labels = self._cloud_near(scene, tool, self._jaw_reach(max(opening + 2 * m,
-                                                                          self.config.stem_check_opening)))
-        inside = points_in_jaws(points, tool, yaw, opening, self.spec)
-        pts, lab = points[inside], labels[inside]
-        rel = pts - t.picking_point
-        own_stub = (np.hypot(rel[:, 0], rel[:, 1]) < self.config.own_stub_radius) & (rel[:, 2] > -0.012)
-        on_target = (lab == scene.target) | (np.linalg.norm(pts - t.centre, axis=1) < 1.1 * t.radius)
-        other = ~own_stub & ~on_target
-        fruit = int(np.count_nonzero(other & (lab >= 0)))
-        # another berry's stub (its estimated picking point) between or just beside the jaws
-        stubs = np.array([b.picking_point for i, b in enumerate(scene.berries) if i != scene.target]).reshape(-1, 3)
-        if len(stubs):
-            fruit += 10 * int(np.count_nonzero(points_in_jaws(stubs, tool, yaw, opening + 2 * m, self.spec, inset=0.0,
-                                                              half_height=0.015, tip_margin=m)))
-        # stems: the width of a 30 mm jaw at least and a little past the tips (the hand sweeps them in)
-        wide = points_in_jaws(points, tool, yaw, max(opening, self.config.stem_check_opening), self.spec,
-                              tip_margin=0.005)
+        m = cfg.stub_margin
+        near = self._near_target(scene)
+        points, labels = near.cloud(tool, self._jaw_reach(max(opening + 2 * m, cfg.stem_check_opening)))
+        # the space a jaw at least 30 mm wide sweeps, a little past the tips (stems are swept in);
+        # the jaws' own space (``inside``) lies within it
+        wide = points_in_jaws(points, tool, yaw, max(opening, cfg.stem_check_opening), self.spec, tip_margin=0.005)
         pw, lw = points[wide], labels[wide]
-        relw = pw - t.picking_point
-        stub_w = (np.hypot(relw[:, 0], relw[:, 1]) < self.config.own_stub_radius) & (relw[:, 2] > -0.012)
-        fruit_w = (lw == scene.target) | (np.linalg.norm(pw - t.centre, axis=1) < 1.1 * t.radius)
-        return fruit, int(np.count_nonzero(~stub_w & ~fruit_w & (lw < 0)))
+        rel = pw - t.picking_point
+        own_stub = (np.hypot(rel[:, 0], rel[:, 1]) < cfg.own_stub_radius) & (rel[:, 2] > -0.012)
+        on_target = (lw == scene.target) | (np.linalg.norm(pw - t.centre, axis=1) < 1.1 * t.radius)
+        other = ~own_stub & ~on_target
+        inside = points_in_jaws(pw, tool, yaw, opening, self.spec)
+        fruit = int(np.count_nonzero(other & inside & (lw >= 0)))
+        # another berry's stub (its estimated picking point) between or just beside the jaws
+        if len(near.stubs):
+            fruit += 10 * int(np.count_nonzero(points_in_jaws(near.stubs, tool, yaw, opening + 2 * m, self.spec,
+                                                              inset=0.0, half_height=0.015, tip_margin=m)))
+        return fruit, int(np.count_nonzero(other & (lw < 0)))
 
     def _jaw_reach(self, width: float, tip_margin: float = 0.005, half_height: float = 0.01) -> float:
         """Farthest a point between jaws of ``width`` (any inset, up to ``tip_margin`` past the tips) lies from the tool point."""
@@ -814,18 +837,11 @@ class PerceivePlanPickPolicy:
         x = max(sp.tcp_offset - sp.palm_length, sp.palm_length + sp.finger_length - sp.tcp_offset + tip_margin)
         return math.hypot(x, width / 2, half_height)
 
-    def _cloud_near(self, scene: SceneEstimate, tool: np.ndarray, reach: float) -> tuple[np.ndarray, np.ndarray]:
-        """The scene's points (and labels) that can lie within ``reach`` of ``tool``: a crop around the
-        picking point made once per scene, or the whole cloud when the tool is too far from it (exact either way)."""
-        crop_radius = 0.1
-        if self._crop is None or self._crop[0] is not scene:
-            centre = np.asarray(scene.target_berry.picking_point, dtype=float)
-            near = np.linalg.norm(scene.points - centre, axis=1) <= crop_radius
-            self._crop = (scene, centre, scene.points[near], scene.point_labels[near])
-        _, centre, pts, lab = self._crop
-        if float(np.linalg.norm(np.asarray(tool, dtype=float) - centre)) + reach <= crop_radius:
-            return pts, lab
-        return scene.points, scene.point_labels
+    def _near_target(self, scene: SceneEstimate) -> _NearTarget:
+        """What the jaw checks read of ``scene``, made once per scene."""
+        if self._near is None or self._near.scene is not scene:
+            self._near = _NearTarget.of(scene)
+        return self._near
 
     def _push_down_line(self, q_ref: np.ndarray, q_grasp: np.ndarray, yaw: float, opening: float,
                         approach_cc: CollisionChecker, margin: float) -> np.ndarray | None:
