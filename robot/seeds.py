@@ -34,11 +34,15 @@ USED_REPORT_BASES: dict[int, str] = {
     300_000: "2026-12-16 the strict-judge round (every table of that section of docs/RESULTS.md)",
     310_000: "2026-12-16 the classical baseline with active perception, separation primitives and fast planning "
              "(the classical evaluator, the planning bench and compare.py's classical and hybrid rows)",
+    320_000: "2026-12-16 the learned policies over three training seeds (ACT, EPACT-L, EPACT-EE, hybrid; classical "
+             "beside them)",
 }
 # This round (2026-12-16, the strict judge): every table of docs/RESULTS.md's strict-judge section.
 STRICT_JUDGE_BASE = 300_000
 # The classical round of the same day (issue 25): the improved classical picker and the hybrid using it.
 CLASSICAL_ROUND_BASE = 310_000
+# The training-seeds round of the same day (issue 20): three training seeds per learned method.
+TRAINING_SEEDS_ROUND_BASE = 320_000
 
 
 def episode_seed(base: int, state: int, trial: int) -> int:

@@ -1,0 +1,192 @@
+"""Pool comparison folders over training seeds: one table per method, paired tests over matched episodes.
+
+A learned method's success rate depends on its training seed as much as on the episodes, so a
+round trains each method several times (the same data, preset and steps; training seeds 0, 1, 2)
+and runs ``compare.py`` once per training seed on the same episode base. This module reads those
+folders and writes one pooled account of them::
+
+    python -m harness.training_seeds --run 0=results/r20/seed0-all --run 1=results/r20/seed1-main \\
+        --run 1=results/r20/seed1-l ... --out docs/results/seeds-2026-12-16
+
+* per method and state: successes over all training seeds (20 trials x 3 seeds = 60), Wilson 95%;
+  the average over states, and each training seed's own average (the spread between trainings);
+* per pair of methods: an exact McNemar test over matched episodes, the key being
+  (training seed, state, episode seed); and the same test within each training seed;
+* methods that do not depend on a training seed (``scripted``, ``classical``) ran once; they are
+  paired with every training seed's episodes, so their pooled tests count each episode once per
+  training seed (said in the report; the per-seed tests do not repeat episodes).
+
+Writes ``summary.json``, ``results.jsonl`` (every record with its ``training_seed``) and ``report.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+from harness.report import _method_sort_key, trial_record
+from harness.results import ERROR, TrialResult
+from robot.stats import SUCCESS, paired_comparison, summarize_by_state, wilson_interval
+
+log = logging.getLogger(__name__)
+
+SEED_INDEPENDENT = ("scripted", "classical")
+Key = tuple[int, int, int]  # (training seed, state, episode seed)
+
+
+def read_runs(runs: list[tuple[int, Path]]) -> list[tuple[int, TrialResult]]:
+    """Every non-error record of the folders, with its training seed; a (seed, method, episode) twice is refused."""
+    out: list[tuple[int, TrialResult]] = []
+    seen: set[tuple[int, str, int, int]] = set()
+    for training_seed, folder in runs:
+        lines = (folder / "results.jsonl").read_text().splitlines()
+        for line in lines:
+            if not line.strip():
+                continue
+            r = TrialResult.from_dict(json.loads(line))
+            if r.outcome == ERROR:
+                log.warning("%s: %s state %d seed %d crashed; left out", folder, r.method, r.state, r.seed)
+                continue
+            key = (training_seed, r.method, r.state, r.seed)
+            if key in seen:
+                raise ValueError(f"{folder}: {r.method} state {r.state} seed {r.seed} appears twice for training "
+                                 f"seed {training_seed}")
+            seen.add(key)
+            out.append((training_seed, r))
+    return out
+
+
+def outcomes_by_method(records: list[tuple[int, TrialResult]], training_seeds: list[int],
+                       seed_independent: tuple[str, ...] = SEED_INDEPENDENT) -> dict[str, dict[Key, bool]]:
+    """Per method, success per (training seed, state, episode seed); a seed-independent method's
+    single run stands for every training seed."""
+    wins: dict[str, dict[Key, bool]] = defaultdict(dict)
+    for ts, r in records:
+        keys = [(t, r.state, r.seed) for t in training_seeds] if r.method in seed_independent else [(ts, r.state, r.seed)]
+        for k in keys:
+            wins[r.method][k] = r.outcome == SUCCESS
+    return dict(wins)
+
+
+def method_summary(records: list[tuple[int, TrialResult]], method: str) -> dict[str, Any]:
+    """The pooled per-state table of one method, its pooled Wilson interval and each training seed's average."""
+    mine = [(ts, r) for ts, r in records if r.method == method]
+    pooled = summarize_by_state([trial_record(r) for _, r in mine])
+    k = sum(r.outcome == SUCCESS for _, r in mine)
+    pooled["pooled"] = {"trials": len(mine), "successes": k, "rate": k / len(mine) if mine else 0.0,
+                        "ci95": list(wilson_interval(k, len(mine)))}
+    hard = [(ts, r) for ts, r in mine if r.state != 0]
+    k15 = sum(r.outcome == SUCCESS for _, r in hard)
+    pooled["states_1_5"] = {"trials": len(hard), "successes": k15, "rate": k15 / len(hard) if hard else 0.0,
+                            "ci95": list(wilson_interval(k15, len(hard)))}
+    per_seed = {}
+    for ts in sorted({ts for ts, _ in mine}):
+        per_seed[str(ts)] = summarize_by_state([trial_record(r) for t, r in mine if t == ts])["avg_rate"]
+    pooled["avg_rate_by_training_seed"] = per_seed
+    return pooled
+
+
+def paired_tests(wins: dict[str, dict[Key, bool]], training_seeds: list[int]) -> dict[str, Any]:
+    """Exact McNemar per pair of methods: pooled over training seeds, and within each."""
+    names = sorted(wins, key=_method_sort_key)
+    out: dict[str, Any] = {}
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            entry = paired_comparison(wins[a], wins[b])
+            entry["by_training_seed"] = {
+                str(t): paired_comparison({k: v for k, v in wins[a].items() if k[0] == t},
+                                          {k: v for k, v in wins[b].items() if k[0] == t}) for t in training_seeds}
+            out[f"{a} vs {b}"] = entry
+    return out
+
+
+def pool(runs: list[tuple[int, Path]], seed_independent: tuple[str, ...] = SEED_INDEPENDENT) -> dict[str, Any]:
+    """The pooled summary of the folders (see the module docstring)."""
+    records = read_runs(runs)
+    training_seeds = sorted({ts for ts, _ in runs})
+    methods = sorted({r.method for _, r in records}, key=_method_sort_key)
+    wins = outcomes_by_method(records, training_seeds, seed_independent)
+    return {"runs": [{"training_seed": ts, "folder": str(f)} for ts, f in runs],
+            "training_seeds": training_seeds, "seed_independent": [m for m in methods if m in seed_independent],
+            "methods": {m: method_summary(records, m) for m in methods},
+            "paired": paired_tests(wins, training_seeds)}
+
+
+def _pct(x: float) -> str:
+    return f"{100 * x:.0f}%"
+
+
+def report_markdown(summary: dict[str, Any]) -> str:
+    """The pooled table, each training seed's average and the paired tests, as markdown."""
+    ms = summary["methods"]
+    states = sorted({int(s) for m in ms.values() for s in m["states"]})
+    lines = ["# Pooled over training seeds " + ", ".join(map(str, summary["training_seeds"])), "",
+             "| Method | " + " | ".join(f"State {s}" for s in states)
+             + " | Avg. (states) | pooled (95% CI) | States 1-5 (95% CI) | avg. per training seed |",
+             "|---|" + "---|" * (len(states) + 4)]
+    for name, m in ms.items():
+        cells = [f"{m['states'][str(s)]['successes']}/{m['states'][str(s)]['trials']}" if str(s) in m["states"] else "–"
+                 for s in states]
+        p, h = m["pooled"], m["states_1_5"]
+        seeds = ", ".join(f"{t}: {_pct(v)}" for t, v in m["avg_rate_by_training_seed"].items())
+        if name in summary["seed_independent"]:
+            seeds += " (one run; no training seed)"
+        lines.append(f"| {name} | " + " | ".join(cells) + f" | {_pct(m['avg_rate'])} | {p['successes']}/{p['trials']}, "
+                     f"{_pct(p['ci95'][0])}–{_pct(p['ci95'][1])} | {h['successes']}/{h['trials']}, "
+                     f"{_pct(h['ci95'][0])}–{_pct(h['ci95'][1])} | {seeds} |")
+    lines += ["", "## Paired tests (exact McNemar over matched episodes)", "",
+              "Key: (training seed, state, episode seed). A seed-independent method's episodes are counted once "
+              "per training seed in the pooled test; the per-seed tests count each episode once.", "",
+              "| pair | episodes | successes | only the first | only the second | p pooled | p per training seed |",
+              "|---|---|---|---|---|---|---|"]
+    for pair, e in summary["paired"].items():
+        per = ", ".join(f"{t}: {v['only_a']} vs {v['only_b']}, p={v['p_value']:.3g}" for t, v in e["by_training_seed"].items())
+        lines.append(f"| {pair} | {e['episodes']} | {e['successes_a']} vs {e['successes_b']} | {e['only_a']} | "
+                     f"{e['only_b']} | {e['p_value']:.3g} | {per} |")
+    return "\n".join(lines) + "\n"
+
+
+def write_pool(runs: list[tuple[int, Path]], out: Path,
+               seed_independent: tuple[str, ...] = SEED_INDEPENDENT) -> dict[str, Any]:
+    """Write summary.json, results.jsonl and report.md of the pooled runs into ``out``."""
+    summary = pool(runs, seed_independent)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
+    with open(out / "results.jsonl", "w") as f:
+        for ts, r in read_runs(runs):
+            f.write(json.dumps({"training_seed": ts, **r.to_dict()}, sort_keys=True) + "\n")
+    (out / "report.md").write_text(report_markdown(summary))
+    return summary
+
+
+def parse_run(text: str) -> tuple[int, Path]:
+    """``SEED=FOLDER`` -> (seed, folder); the folder must hold a results.jsonl."""
+    seed, sep, folder = text.partition("=")
+    if not sep or not seed.strip().lstrip("-").isdigit():
+        raise argparse.ArgumentTypeError(f"expected TRAINING_SEED=FOLDER, got {text!r}")
+    path = Path(folder)
+    if not (path / "results.jsonl").is_file():
+        raise argparse.ArgumentTypeError(f"{path} has no results.jsonl")
+    return int(seed), path
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m harness.training_seeds", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--run", type=parse_run, action="append", required=True,
+                    help="TRAINING_SEED=FOLDER of a compare.py run (repeat; one training seed may have several)")
+    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--seed-independent", default=",".join(SEED_INDEPENDENT),
+                    help="methods that ran once for all training seeds (comma list)")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    write_pool(args.run, args.out, tuple(m for m in args.seed_independent.split(",") if m))
+    print((args.out / "report.md").read_text())
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
