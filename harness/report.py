@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import json
-import os
 import statistics
 from collections import Counter, defaultdict
 from pathlib import Path
 from typing import Any
 
 from harness.results import ERROR, TrialResult
+from robot.files import write_json_atomic, write_text_atomic
 from robot.stats import paired_comparison, summarize_by_state
 
 SUCCESS = "success"
@@ -305,11 +304,8 @@ def write_reports(results: list[TrialResult], config: dict[str, Any], out_dir: P
     out_dir = Path(out_dir)
     summary = summarize(results, config)
     paths = {"summary": out_dir / "summary.json", "report": out_dir / "report.md"}
-    for key, text in (("summary", json.dumps(summary, indent=1, sort_keys=False)),
-                      ("report", report_markdown(summary))):
-        tmp = paths[key].with_name(f".{paths[key].name}.tmp")
-        tmp.write_text(text)
-        os.replace(tmp, paths[key])
+    write_json_atomic(paths["summary"], summary)
+    write_text_atomic(paths["report"], report_markdown(summary))
     for p in plot_summary(summary, out_dir):
         paths[p.stem] = p
     return paths

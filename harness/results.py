@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable
 
-from robot.files import read_json_object
+from robot.files import read_json_object, write_json_atomic
 
 RESULTS_FILE = "results.jsonl"
 CONFIG_FILE = "config.json"
@@ -85,9 +85,7 @@ def check_or_write_config(out_dir: Path, fixed: dict[str, Any], extendable: dict
                 f"{out_dir} holds results of a different configuration (differs in: {', '.join(diff)}); "
                 "use another --out folder or delete it")
         merged = {**old_ext, **extendable}
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps({"fixed": fixed, "extendable": merged, "full": full}, indent=1, sort_keys=True))
-    os.replace(tmp, path)
+    write_json_atomic(path, {"fixed": fixed, "extendable": merged, "full": full}, sort_keys=True)
     return merged
 
 

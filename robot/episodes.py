@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from robot.files import write_json_atomic
 from robot.model import ACTION_DIM, END_POSE_DIM, JOINT_DIM
 
 EPISODE_RE = re.compile(r"^episode_(\d+)\.hdf5$")
@@ -127,9 +128,7 @@ def write_episode(path: Path | str, episode: Episode) -> Path:
                                          chunks=(1, *d.shape[1:]), compression="gzip", compression_opts=4)
             f.create_dataset("action", data=np.asarray(episode.action, dtype=np.float64))
         sidecar = path.with_suffix(".json")
-        tmp_json = sidecar.with_name(f".{sidecar.name}.tmp{os.getpid()}")
-        tmp_json.write_text(json.dumps(episode.sidecar, indent=1, default=_jsonable))
-        os.replace(tmp_json, sidecar)
+        write_json_atomic(sidecar, episode.sidecar, default=_jsonable)
         os.replace(tmp, path)  # the HDF5 file appears last: its presence means "finished"
     finally:
         if tmp.exists():

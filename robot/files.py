@@ -5,6 +5,8 @@
   a deployment or a calibration runs, not after it.
 * :func:`read_json_object` reads a JSON file that must hold an object; a broken file, or a list
   where an object belongs, is a ``ValueError`` that names the file.
+* :func:`write_text_atomic` / :func:`write_json_atomic` write a file whole or not at all (a
+  temporary file of this process, then ``os.replace``): a reader never sees half a file.
 """
 
 from __future__ import annotations
@@ -61,3 +63,20 @@ def read_json_object(path: Path | str, what: str = "file") -> dict[str, Any]:
     if not isinstance(data, dict):
         raise ValueError(f"{p}: expected a JSON object, found a {type(data).__name__}")
     return data
+
+
+def write_text_atomic(path: Path | str, text: str) -> Path:
+    """Write ``text`` to ``path`` through a temporary file of this process and ``os.replace``."""
+    p = Path(path)
+    tmp = p.with_name(f".{p.name}.tmp{os.getpid()}")
+    try:
+        tmp.write_text(text)
+        os.replace(tmp, p)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return p
+
+
+def write_json_atomic(path: Path | str, obj: Any, indent: int | None = 1, **dumps: Any) -> Path:
+    """Write ``obj`` as JSON to ``path`` atomically (:func:`write_text_atomic`); ``dumps`` go to ``json.dumps``."""
+    return write_text_atomic(path, json.dumps(obj, indent=indent, **dumps))

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from robot.files import read_json_object, writable_dir
+from robot.files import read_json_object, writable_dir, write_json_atomic
 from robot.parallel import add_backend_arguments
 from robot.validate import IMAGE_SIDE, check_fields, fraction, image_size, nonneg_float, nonneg_int, positive_int
 
@@ -279,9 +279,7 @@ def _collect(cfg: CollectConfig, session: Any, progress: bool) -> dict[str, Any]
             diff.append("sim_config (the simulator or its judge changed)")
         if diff:
             raise ValueError(f"{out} was collected with other settings ({', '.join(diff)}); use another --out")
-    tmp = cfg_path.with_name(f".{cfg_path.name}.tmp")
-    tmp.write_text(json.dumps({**cfg_dict, "sim_config": dataclasses.asdict(_sim_config(cfg))}, indent=1))
-    os.replace(tmp, cfg_path)
+    write_json_atomic(cfg_path, {**cfg_dict, "sim_config": dataclasses.asdict(_sim_config(cfg))})
     _clean(out)
     ok, bad, n_episodes = _done_attempts(out)
     free = _free_indices(out)

@@ -50,7 +50,7 @@ from typing import Any
 
 import numpy as np
 
-from robot.files import writable_dir
+from robot.files import writable_dir, write_json_atomic
 from robot.validate import check_fields, nonneg_int, positive_int
 
 log = logging.getLogger(__name__)
@@ -272,9 +272,7 @@ def label_rollout(world: Any, policy: Any, state: int, seed: int, cfg: DaggerCon
 
 # ---- rounds -------------------------------------------------------------------------------------
 def _write_json(path: Path, obj: Any) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(obj, indent=1, default=float))
-    tmp.replace(path)
+    write_json_atomic(path, obj, default=float)
 
 
 def _check_config(path: Path, d: dict[str, Any], what: str) -> None:

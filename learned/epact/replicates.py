@@ -11,7 +11,6 @@ averages their chunks; the harness treats ``OUT`` as one method (``epact-ee-x2``
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 import subprocess
@@ -22,7 +21,7 @@ from typing import Any
 
 from tqdm import tqdm
 
-from robot.files import read_json_object
+from robot.files import read_json_object, write_json_atomic
 
 log = logging.getLogger(__name__)
 
@@ -44,9 +43,7 @@ def write_replicates(out: Path | str, seeds: list[int]) -> Path:
         previous = read_json_object(path, "replicates file")
         if previous.get("members") != payload["members"] or previous.get("seeds") != payload["seeds"]:
             raise ValueError(f"{out} already holds replicates {previous.get('seeds')}, not {seeds}; use another --out")
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_text(json.dumps(payload, indent=1))
-    os.replace(tmp, path)
+    write_json_atomic(path, payload)
     return path
 
 
