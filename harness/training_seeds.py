@@ -30,6 +30,7 @@ from typing import Any
 
 from harness.report import _method_sort_key, trial_record
 from harness.results import ERROR, TrialResult
+from robot.files import write_json_atomic, write_text_atomic
 from robot.stats import SUCCESS, paired_comparison, summarize_by_state, wilson_interval
 
 log = logging.getLogger(__name__)
@@ -155,11 +156,10 @@ def write_pool(runs: list[tuple[int, Path]], out: Path,
     """Write summary.json, results.jsonl and report.md of the pooled runs into ``out``."""
     summary = pool(runs, seed_independent)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
-    with open(out / "results.jsonl", "w") as f:
-        for ts, r in read_runs(runs):
-            f.write(json.dumps({"training_seed": ts, **r.to_dict()}, sort_keys=True) + "\n")
-    (out / "report.md").write_text(report_markdown(summary))
+    write_json_atomic(out / "summary.json", summary)
+    write_text_atomic(out / "results.jsonl", "".join(json.dumps({"training_seed": ts, **r.to_dict()}, sort_keys=True) + "\n"
+                                                     for ts, r in read_runs(runs)))
+    write_text_atomic(out / "report.md", report_markdown(summary))
     return summary
 
 
