@@ -140,8 +140,8 @@ def report_markdown(summary: dict[str, Any]) -> str:
                      f"{_pct(p['ci95'][0])}–{_pct(p['ci95'][1])} | {h['successes']}/{h['trials']}, "
                      f"{_pct(h['ci95'][0])}–{_pct(h['ci95'][1])} | {seeds} |")
     lines += ["", "## Paired tests (exact McNemar over matched episodes)", "",
-              "Key: (training seed, state, episode seed). A seed-independent method's episodes are counted once "
-              "per training seed in the pooled test; the per-seed tests count each episode once.", "",
+              ("Key: (training seed, state, episode seed). A seed-independent method's episodes are counted once "
+               "per training seed in the pooled test; the per-seed tests count each episode once."), "",
               "| pair | episodes | successes | only the first | only the second | p pooled | p per training seed |",
               "|---|---|---|---|---|---|---|"]
     for pair, e in summary["paired"].items():
