@@ -16,7 +16,8 @@ folders and writes one pooled account of them::
   paired with every training seed's episodes, so their pooled tests count each episode once per
   training seed (said in the report; the per-seed tests do not repeat episodes).
 
-Writes ``summary.json``, ``results.jsonl`` (every record with its ``training_seed``) and ``report.md``.
+Writes ``summary.json``, ``results.jsonl`` (every record with its ``training_seed``), ``report.md`` and
+``success_by_state.png`` (pooled bars, a dot per training seed).
 """
 
 from __future__ import annotations
@@ -84,10 +85,13 @@ def method_summary(records: list[tuple[int, TrialResult]], method: str) -> dict[
     k15 = sum(r.outcome == SUCCESS for _, r in hard)
     pooled["states_1_5"] = {"trials": len(hard), "successes": k15, "rate": k15 / len(hard) if hard else 0.0,
                             "ci95": list(wilson_interval(k15, len(hard)))}
-    per_seed = {}
+    per_seed, per_seed_state = {}, {}
     for ts in sorted({ts for ts, _ in mine}):
-        per_seed[str(ts)] = summarize_by_state([trial_record(r) for t, r in mine if t == ts])["avg_rate"]
+        own = summarize_by_state([trial_record(r) for t, r in mine if t == ts])
+        per_seed[str(ts)] = own["avg_rate"]
+        per_seed_state[str(ts)] = {s: e["rate"] for s, e in own["states"].items()}
     pooled["avg_rate_by_training_seed"] = per_seed
+    pooled["state_rates_by_training_seed"] = per_seed_state
     return pooled
 
 
@@ -151,6 +155,40 @@ def report_markdown(summary: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def plot_pool(summary: dict[str, Any], path: Path) -> Path:
+    """Bars: each method's pooled rate per state (95% Wilson whiskers); dots: each training seed's own rate."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    ms = summary["methods"]
+    states = sorted({int(s) for m in ms.values() for s in m["states"]})
+    width = 0.8 / max(1, len(ms))
+    fig, ax = plt.subplots(figsize=(max(6, 1.3 * len(states) + 2), 4))
+    for i, (name, m) in enumerate(ms.items()):
+        x = np.arange(len(states)) + (i - (len(ms) - 1) / 2) * width
+        es = [m["states"].get(str(s)) for s in states]
+        rate = np.array([e["rate"] if e else np.nan for e in es])
+        err = [[e["rate"] - e["ci95"][0] if e else 0 for e in es], [e["ci95"][1] - e["rate"] if e else 0 for e in es]]
+        bars = ax.bar(x, rate, width, yerr=err, capsize=2, label=name, alpha=0.8)
+        if name not in summary["seed_independent"]:
+            for rates in m["state_rates_by_training_seed"].values():
+                ax.plot(x, [rates.get(str(s), np.nan) for s in states], "o", ms=3, color="k",
+                        markerfacecolor=bars.patches[0].get_facecolor())
+    ax.set_xticks(np.arange(len(states)), [f"State {s}" for s in states])
+    ax.set_ylim(0, 1.05)
+    ax.set_ylabel("success rate (pooled, 95% Wilson CI)")
+    ax.set_title("Pooled over training seeds " + ", ".join(map(str, summary["training_seeds"]))
+                 + " (dots: each training seed)")
+    ax.legend(fontsize=8, ncol=len(ms), loc="upper center", bbox_to_anchor=(0.5, -0.08))
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
 def write_pool(runs: list[tuple[int, Path]], out: Path,
                seed_independent: tuple[str, ...] = SEED_INDEPENDENT) -> dict[str, Any]:
     """Write summary.json, results.jsonl and report.md of the pooled runs into ``out``."""
@@ -159,7 +197,8 @@ def write_pool(runs: list[tuple[int, Path]], out: Path,
     write_json_atomic(out / "summary.json", summary)
     write_text_atomic(out / "results.jsonl", "".join(json.dumps({"training_seed": ts, **r.to_dict()}, sort_keys=True) + "\n"
                                                      for ts, r in read_runs(runs)))
-    write_text_atomic(out / "report.md", report_markdown(summary))
+    write_text_atomic(out / "report.md", report_markdown(summary) + "\n![success by state](success_by_state.png)\n")
+    plot_pool(summary, out / "success_by_state.png")
     return summary
 
 

@@ -44,6 +44,7 @@ def test_pooled_rates_and_spread_between_training_seeds(tmp_path: Path) -> None:
     assert act["states"]["1"]["successes"] == 1 and act["states"]["1"]["trials"] == 4
     assert act["pooled"] == {"trials": 8, "successes": 4, "rate": 0.5, "ci95": list(wilson_interval(4, 8))}
     assert act["avg_rate_by_training_seed"] == {"0": 0.25, "1": 0.75}
+    assert act["state_rates_by_training_seed"] == {"0": {"0": 0.5, "1": 0.0}, "1": {"0": 1.0, "1": 0.5}}
     ee = summary["methods"]["epact-ee"]
     assert ee["pooled"]["trials"] == 7  # the crashed episode is no trial
     assert ee["states_1_5"] == {"trials": 3, "successes": 3, "rate": 1.0, "ci95": list(wilson_interval(3, 3))}
@@ -81,3 +82,4 @@ def test_command_writes_the_pooled_files(tmp_path: Path) -> None:
     assert len(lines) == 19 and {r["training_seed"] for r in lines} == {0, 1}
     report = (out / "report.md").read_text()
     assert "| act |" in report and "McNemar" in report
+    assert (out / "success_by_state.png").stat().st_size > 1000
