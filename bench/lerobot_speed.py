@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import dataclasses
 import datetime
 import json
 import os
@@ -194,6 +195,9 @@ def run_bench(args: argparse.Namespace, mc: ModelConfig) -> dict[str, Any]:
                             "ours ACT fp32": Ours(mc, args.batch_size, "fp32")}
     if not args.no_compile:
         rows["ours ACT fp32, compiled policy"] = Ours(mc, args.batch_size, "fp32", compiled=True)
+    if mc.backbone_norm != "frozen_bn" and not args.no_frozen_bn:
+        # like for like with LeRobot's backbone: frozen batch norm, what ours uses with a pretrained file
+        rows["ours ACT fp32, frozen BN"] = Ours(dataclasses.replace(mc, backbone_norm="frozen_bn"), args.batch_size, "fp32")
     if machine()["native_bf16"] and not args.no_bf16:
         rows["ours ACT bf16 autocast"] = Ours(mc, args.batch_size, "bf16")
     times: dict[str, dict[str, list[float]]] = {name: {"train_s": [], "infer_ms": []} for name in rows}
@@ -275,6 +279,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--infer-calls", type=positive_int, default=10, help="inference calls per row and round")
     ap.add_argument("--no-bf16", action="store_true", help="leave out our bf16-autocast row")
     ap.add_argument("--no-compile", action="store_true", help="leave out our torch.compile'd policy row")
+    ap.add_argument("--no-frozen-bn", action="store_true",
+                    help="leave out our row with LeRobot's backbone normalisation (frozen batch norm, as with a "
+                         "pretrained backbone file; ours from scratch uses GroupNorm)")
     ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                     help="change a model field of the issue's configuration (both sides), e.g. --set chunk=50")
     ap.add_argument("--json", help="write the machine, config and all times here")
