@@ -96,15 +96,15 @@ def method_summary(records: list[tuple[int, TrialResult]], method: str) -> dict[
 
 
 def paired_tests(wins: dict[str, dict[Key, bool]], training_seeds: list[int]) -> dict[str, Any]:
-    """Exact McNemar per pair of methods: pooled over training seeds, and within each."""
+    """Exact McNemar per pair of methods: pooled over training seeds, and within each training seed both ran."""
     names = sorted(wins, key=_method_sort_key)
     out: dict[str, Any] = {}
     for i, a in enumerate(names):
         for b in names[i + 1:]:
             entry = paired_comparison(wins[a], wins[b])
-            entry["by_training_seed"] = {
-                str(t): paired_comparison({k: v for k, v in wins[a].items() if k[0] == t},
-                                          {k: v for k, v in wins[b].items() if k[0] == t}) for t in training_seeds}
+            per_seed = {str(t): paired_comparison({k: v for k, v in wins[a].items() if k[0] == t},
+                                                  {k: v for k, v in wins[b].items() if k[0] == t}) for t in training_seeds}
+            entry["by_training_seed"] = {t: e for t, e in per_seed.items() if e["episodes"]}  # seeds both ran
             out[f"{a} vs {b}"] = entry
     return out
 

@@ -64,6 +64,14 @@ def test_paired_tests_match_episodes_within_training_seeds(tmp_path: Path) -> No
     assert c["by_training_seed"]["0"]["episodes"] == 4
 
 
+def test_a_method_of_one_training_seed_is_tested_only_within_it(tmp_path: Path) -> None:
+    runs = _runs(tmp_path)
+    extra = _write_run(tmp_path / "l0", [("epact-l", 0, 10, "success"), ("epact-l", 1, 20, "success")])
+    paired = pool([*runs, (0, extra)])["paired"]
+    assert set(paired["act vs epact-l"]["by_training_seed"]) == {"0"}
+    assert paired["act vs epact-l"]["episodes"] == 2
+
+
 def test_a_training_seed_with_an_episode_twice_is_refused(tmp_path: Path) -> None:
     a = _write_run(tmp_path / "a", [("act", 0, 10, "success")])
     b = _write_run(tmp_path / "b", [("act", 0, 10, "trajectory_error")])
