@@ -15,7 +15,7 @@ SUCCESS = "success"
 METHOD_ORDER = ("scripted", "classical", "act", "epact-l", "epact-ee", "hybrid")
 
 
-def _method_sort_key(name: str) -> tuple[int, str]:
+def method_sort_key(name: str) -> tuple[int, str]:
     base = name.split("@")[0]
     return (METHOD_ORDER.index(base) if base in METHOD_ORDER else len(METHOD_ORDER), name)
 
@@ -44,7 +44,7 @@ def summarize(results: list[TrialResult], config: dict[str, Any]) -> dict[str, A
     for r in errors:
         by.setdefault(r.method, [])
     methods: dict[str, Any] = {}
-    for method in sorted(by, key=_method_sort_key):
+    for method in sorted(by, key=method_sort_key):
         methods[method] = summarize_by_state([trial_record(r) for r in by[method]])
         crashed = Counter(str(r.state) for r in errors if r.method == method)
         if crashed:
@@ -67,7 +67,7 @@ def summarize(results: list[TrialResult], config: dict[str, Any]) -> dict[str, A
 def _videos(by: dict[str, list[TrialResult]]) -> dict[str, dict[str, list[dict[str, Any]]]]:
     """Per method and state, the episodes' videos (paths relative to the run folder), by seed."""
     out: dict[str, dict[str, list[dict[str, Any]]]] = {}
-    for method in sorted(by, key=_method_sort_key):
+    for method in sorted(by, key=method_sort_key):
         for r in sorted(by[method], key=lambda r: (r.state, r.seed)):
             path = (r.details or {}).get("video")
             if path:
@@ -79,7 +79,7 @@ def _videos(by: dict[str, list[TrialResult]]) -> dict[str, dict[str, list[dict[s
 def _paired_tests(by: dict[str, list[TrialResult]]) -> dict[str, Any]:
     """Exact McNemar test for each pair of methods over the (state, seed) episodes both ran."""
     wins = {m: {(r.state, r.seed): r.outcome == SUCCESS for r in rs} for m, rs in by.items()}
-    names = sorted(wins, key=_method_sort_key)
+    names = sorted(wins, key=method_sort_key)
     return {f"{a} vs {b}": paired_comparison(wins[a], wins[b]) for i, a in enumerate(names) for b in names[i + 1:]}
 
 
@@ -172,7 +172,7 @@ def report_markdown(summary: dict[str, Any]) -> str:
         cam_sets = sorted({c for v in ablation.values() for c in v})
         lines += ["## Camera-view ablation (average success over the states run)", "",
                   "| Method | " + " | ".join(cam_sets) + " |", "|---|" + "---|" * len(cam_sets)]
-        for base, row in sorted(ablation.items(), key=lambda kv: _method_sort_key(kv[0])):
+        for base, row in sorted(ablation.items(), key=lambda kv: method_sort_key(kv[0])):
             lines.append(f"| {base} | " + " | ".join(_pct(row[c]) if c in row else "–" for c in cam_sets) + " |")
         lines.append("")
     return "\n".join(lines)

@@ -29,7 +29,7 @@ from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
-from harness.report import _method_sort_key, trial_record
+from harness.report import method_sort_key, trial_record
 from harness.results import ERROR, TrialResult
 from robot.files import write_json_atomic, write_text_atomic
 from robot.stats import SUCCESS, paired_comparison, summarize_by_state, wilson_interval
@@ -74,17 +74,19 @@ def outcomes_by_method(records: list[tuple[int, TrialResult]], training_seeds: l
     return dict(wins)
 
 
+def _pooled_rate(results: list[TrialResult]) -> dict[str, Any]:
+    """Trials, successes, rate and Wilson 95% interval of ``results`` taken as one sample."""
+    k = sum(r.outcome == SUCCESS for r in results)
+    return {"trials": len(results), "successes": k, "rate": k / len(results) if results else 0.0,
+            "ci95": list(wilson_interval(k, len(results)))}
+
+
 def method_summary(records: list[tuple[int, TrialResult]], method: str) -> dict[str, Any]:
     """The pooled per-state table of one method, its pooled Wilson interval and each training seed's average."""
     mine = [(ts, r) for ts, r in records if r.method == method]
     pooled = summarize_by_state([trial_record(r) for _, r in mine])
-    k = sum(r.outcome == SUCCESS for _, r in mine)
-    pooled["pooled"] = {"trials": len(mine), "successes": k, "rate": k / len(mine) if mine else 0.0,
-                        "ci95": list(wilson_interval(k, len(mine)))}
-    hard = [(ts, r) for ts, r in mine if r.state != 0]
-    k15 = sum(r.outcome == SUCCESS for _, r in hard)
-    pooled["states_1_5"] = {"trials": len(hard), "successes": k15, "rate": k15 / len(hard) if hard else 0.0,
-                            "ci95": list(wilson_interval(k15, len(hard)))}
+    pooled["pooled"] = _pooled_rate([r for _, r in mine])
+    pooled["states_1_5"] = _pooled_rate([r for _, r in mine if r.state != 0])
     per_seed, per_seed_state = {}, {}
     for ts in sorted({ts for ts, _ in mine}):
         own = summarize_by_state([trial_record(r) for t, r in mine if t == ts])
@@ -97,7 +99,7 @@ def method_summary(records: list[tuple[int, TrialResult]], method: str) -> dict[
 
 def paired_tests(wins: dict[str, dict[Key, bool]], training_seeds: list[int]) -> dict[str, Any]:
     """Exact McNemar per pair of methods: pooled over training seeds, and within each training seed both ran."""
-    names = sorted(wins, key=_method_sort_key)
+    names = sorted(wins, key=method_sort_key)
     out: dict[str, Any] = {}
     for i, a in enumerate(names):
         for b in names[i + 1:]:
@@ -111,9 +113,14 @@ def paired_tests(wins: dict[str, dict[Key, bool]], training_seeds: list[int]) ->
 
 def pool(runs: list[tuple[int, Path]], seed_independent: tuple[str, ...] = SEED_INDEPENDENT) -> dict[str, Any]:
     """The pooled summary of the folders (see the module docstring)."""
-    records = read_runs(runs)
+    return pool_records(read_runs(runs), runs, seed_independent)
+
+
+def pool_records(records: list[tuple[int, TrialResult]], runs: list[tuple[int, Path]],
+                 seed_independent: tuple[str, ...] = SEED_INDEPENDENT) -> dict[str, Any]:
+    """:func:`pool` of records already read from ``runs``."""
     training_seeds = sorted({ts for ts, _ in runs})
-    methods = sorted({r.method for _, r in records}, key=_method_sort_key)
+    methods = sorted({r.method for _, r in records}, key=method_sort_key)
     wins = outcomes_by_method(records, training_seeds, seed_independent)
     return {"runs": [{"training_seed": ts, "folder": str(f)} for ts, f in runs],
             "training_seeds": training_seeds, "seed_independent": [m for m in methods if m in seed_independent],
@@ -192,11 +199,12 @@ def plot_pool(summary: dict[str, Any], path: Path) -> Path:
 def write_pool(runs: list[tuple[int, Path]], out: Path,
                seed_independent: tuple[str, ...] = SEED_INDEPENDENT) -> dict[str, Any]:
     """Write summary.json, results.jsonl and report.md of the pooled runs into ``out``."""
-    summary = pool(runs, seed_independent)
+    records = read_runs(runs)
+    summary = pool_records(records, runs, seed_independent)
     out.mkdir(parents=True, exist_ok=True)
     write_json_atomic(out / "summary.json", summary)
     write_text_atomic(out / "results.jsonl", "".join(json.dumps({"training_seed": ts, **r.to_dict()}, sort_keys=True) + "\n"
-                                                     for ts, r in read_runs(runs)))
+                                                     for ts, r in records))
     write_text_atomic(out / "report.md", report_markdown(summary) + "\n![success by state](success_by_state.png)\n")
     plot_pool(summary, out / "success_by_state.png")
     return summary
