@@ -22,7 +22,7 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog=prog, description="Compare picking methods across occlusion states.")
     p.add_argument("--states", default="all", help="'all', a list '0,2,5' or a range '1-5'")
     p.add_argument("--methods", default=None,
-                   help="comma-separated subset of scripted,classical,act,epact-l,epact-ee,hybrid (default: all "
+                   help="comma-separated subset of scripted,classical,act,epact-l,epact-ee,hybrid,hybrid-epact-l,hybrid-act (default: all "
                         "available), and onnx:FILE for an ONNX export of learned.epact.export")
     p.add_argument("--trials", type=positive_int, default=10, help="trials per method and state (default 10, as in the paper)")
     p.add_argument("--seed", type=nonneg_int, default=STRICT_JUDGE_BASE,
@@ -38,6 +38,9 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--image-size", type=image_size, default=None, help="camera resolution WxH (default: the sim's)")
     p.add_argument("--timeout", type=positive_float, default=None, help="episode timeout in sim seconds (default: the sim's 20 s)")
     p.add_argument("--hybrid-threshold", type=fraction, default=None, help="occlusion score above which hybrid uses EPACT")
+    p.add_argument("--hybrid-rule", default=None, metavar="FILE",
+                   help="the hybrid's dispatch rule, a JSON file of policies.hybrid.HybridConfig fields "
+                        "(python -m harness.hybrid_tuning writes rule.json); --hybrid-threshold overrides its threshold")
     p.add_argument("--no-pictures", action="store_true", help="skip the predicted-trajectory pictures")
     p.add_argument("--videos", action="store_true",
                    help="save every episode as an H.264 mp4 of both wrist views with the predicted path "
@@ -74,7 +77,7 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> int:
                             cameras=args.cameras, checkpoints=checkpoints, workers=args.workers,
                             out=args.out, image_width=args.image_size[0] if args.image_size else None,
                             image_height=args.image_size[1] if args.image_size else None,
-                            timeout_s=args.timeout, hybrid_threshold=args.hybrid_threshold,
+                            timeout_s=args.timeout, hybrid_threshold=args.hybrid_threshold, hybrid_rule=args.hybrid_rule,
                             pictures=not args.no_pictures, backend=args.backend, ray_address=args.ray_address,
                             **extra)
         paths = run_comparison(cfg)

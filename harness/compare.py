@@ -36,7 +36,8 @@ class CompareConfig:
     image_width: int | None = None  # None: the simulator's default
     image_height: int | None = None
     timeout_s: float | None = None  # episode timeout in sim seconds; None: the simulator's default
-    hybrid_threshold: float | None = None  # None: HybridConfig's default
+    hybrid_threshold: float | None = None  # None: the rule's (or HybridConfig's default)
+    hybrid_rule: str | None = None  # a JSON file of HybridConfig fields (harness.hybrid_tuning's rule.json)
     pictures: bool = True
     videos: bool = False  # every episode as an H.264 mp4 under out/videos (harness.videos), linked from report.md
     backend: str = "process"  # where trials run (robot.parallel): process | ray; the records are the same
@@ -79,7 +80,17 @@ def _sim_config(cfg: CompareConfig) -> dict[str, Any]:
 def _hybrid_config(cfg: CompareConfig) -> dict[str, Any]:
     from policies.hybrid import HybridConfig
 
-    hc = HybridConfig() if cfg.hybrid_threshold is None else HybridConfig(threshold=cfg.hybrid_threshold)
+    from robot.files import read_json_object
+
+    hc = HybridConfig()
+    if cfg.hybrid_rule:
+        fields = read_json_object(cfg.hybrid_rule, "hybrid rule")
+        try:
+            hc = HybridConfig(**fields)
+        except TypeError as exc:
+            raise ValueError(f"{cfg.hybrid_rule}: not a hybrid rule ({exc})") from None
+    if cfg.hybrid_threshold is not None:
+        hc = dataclasses.replace(hc, threshold=cfg.hybrid_threshold)
     return dataclasses.asdict(hc)
 
 

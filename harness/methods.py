@@ -1,6 +1,7 @@
 """The methods the harness can run, how to find them and how to build their policies.
 
-Method names: ``scripted``, ``classical``, ``act``, ``epact-l``, ``epact-ee``, ``hybrid``;
+Method names: ``scripted``, ``classical``, ``act``, ``epact-l``, ``epact-ee``, ``hybrid`` (with
+EPACT-EE as its learned part, as in the paper; ``hybrid-epact-l`` and ``hybrid-act`` use another);
 a learned method trained on a camera subset other than both cameras carries a suffix,
 e.g. ``epact-ee@wrist_up``; one of N averaged training replicates (``train --replicates N``)
 another, ``epact-ee-x2``. ``onnx:FILE`` (requested by name only) runs an ONNX export
@@ -23,7 +24,12 @@ from policies.factory import ONNX_PREFIX
 
 log = logging.getLogger(__name__)
 
-ALL_METHODS = ("scripted", "classical", *LEARNED_VARIANTS, "hybrid")
+# The hybrid picker by its learned part: ``hybrid`` is the paper's (EPACT-EE); ``hybrid-epact-l`` and
+# ``hybrid-act`` dispatch the same way to another variant.
+HYBRID_METHODS: dict[str, str] = {"hybrid": "epact-ee",
+                                  **{f"hybrid-{v}": v for v in LEARNED_VARIANTS if v != "epact-ee"}}
+DEFAULT_METHODS = ("scripted", "classical", *LEARNED_VARIANTS, "hybrid")  # what runs when none is named
+ALL_METHODS = (*DEFAULT_METHODS, *(h for h in HYBRID_METHODS if h != "hybrid"))
 BOTH_CAMERAS = ("wrist_up", "wrist_down")
 CAMERA_CHOICES = {"wrist_up": ("wrist_up",), "wrist_down": ("wrist_down",), "both": BOTH_CAMERAS}
 
@@ -159,14 +165,14 @@ def find_checkpoints(root: Path | None) -> list[CheckpointInfo]:
 
 def resolve_methods(requested: list[str] | None, checkpoints: list[CheckpointInfo],
                     cameras: str | None, skipped: list[SkippedCheckpoint] | None = None) -> list[MethodSpec]:
-    """The methods to run: requested ones (or all available), with their checkpoints.
+    """The methods to run: requested ones (or the default ones available), with their checkpoints.
 
     ``cameras`` (``wrist_up``, ``wrist_down``, ``both`` or None for any) filters learned
     checkpoints by their camera set. Raises ``ValueError`` for an unknown method or a
     requested learned method with no matching checkpoint (naming the ``skipped`` folders).
     """
     why_skipped = ("; skipped folders: " + "; ".join(f"{s.path}: {s.reason}" for s in skipped)) if skipped else ""
-    names = list(ALL_METHODS) if not requested else requested
+    names = list(DEFAULT_METHODS) if not requested else requested
     for n in names:
         if n not in ALL_METHODS and not n.startswith(ONNX_PREFIX):
             raise ValueError(f"unknown method {n!r}; choose from {', '.join(ALL_METHODS)} or onnx:FILE")
@@ -191,24 +197,30 @@ def resolve_methods(requested: list[str] | None, checkpoints: list[CheckpointInf
                     continue
                 seen.add(name)
                 specs.append(MethodSpec(name, "learned", str(c.path), n, c.cameras))
-        elif n == "hybrid":
-            # the paper's EPACT-EE (base-frame end poses, both cameras) first, averaged replicates before one
-            paper_form = [c for c in usable if c.variant == "epact-ee" and c.cameras == BOTH_CAMERAS
-                          and c.end_pose_frame == "base"]
-            learned = (sorted(paper_form, key=lambda c: -c.replicates)
-                       or [c for c in usable if c.variant == "epact-ee" and c.cameras == BOTH_CAMERAS]
-                       or [c for c in usable if c.variant == "epact-ee"]
-                       or [c for c in usable if c.variant in LEARNED_VARIANTS])
-            if not learned:
+        elif n in HYBRID_METHODS:
+            learned = hybrid_learned_checkpoint(usable, HYBRID_METHODS[n])
+            if learned is None:
                 if requested:
-                    raise ValueError("method 'hybrid' needs a learned checkpoint (EPACT-EE preferred); none was found"
+                    raise ValueError(f"method {n!r} needs a learned checkpoint ({HYBRID_METHODS[n]}); none was found"
                                      + why_skipped)
                 continue
-            c = learned[0]
-            specs.append(MethodSpec("hybrid", "hybrid", str(c.path), c.variant, c.cameras))
+            specs.append(MethodSpec(n, "hybrid", str(learned.path), learned.variant, learned.cameras))
         elif n.startswith(ONNX_PREFIX):
             specs.append(onnx_method(n[len(ONNX_PREFIX):], taken={m.name for m in specs}))
     return specs
+
+
+def hybrid_learned_checkpoint(usable: list[CheckpointInfo], variant: str) -> CheckpointInfo | None:
+    """The learned part of a hybrid: the paper's form of ``variant`` (base-frame end poses, both
+    cameras; averaged replicates before one) first, then ``variant`` on both cameras, then any
+    ``variant``; for ``epact-ee`` (the paper's hybrid) any learned checkpoint last."""
+    of_variant = [c for c in usable if c.variant == variant]
+    paper_form = [c for c in of_variant if c.cameras == BOTH_CAMERAS and c.end_pose_frame == "base"]
+    choices = (sorted(paper_form, key=lambda c: -c.replicates)
+               or [c for c in of_variant if c.cameras == BOTH_CAMERAS]
+               or of_variant
+               or ([c for c in usable if c.variant in LEARNED_VARIANTS] if variant == "epact-ee" else []))
+    return choices[0] if choices else None
 
 
 def onnx_method(path: str, taken: frozenset[str] | set[str] = frozenset()) -> MethodSpec:

@@ -12,7 +12,7 @@ from robot.files import write_json_atomic, write_text_atomic
 from robot.stats import paired_comparison, summarize_by_state
 
 SUCCESS = "success"
-METHOD_ORDER = ("scripted", "classical", "act", "epact-l", "epact-ee", "hybrid")
+METHOD_ORDER = ("scripted", "classical", "act", "epact-l", "epact-ee", "hybrid", "hybrid-epact-l", "hybrid-act")
 
 
 def method_sort_key(name: str) -> tuple[int, str]:

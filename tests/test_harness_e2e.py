@@ -114,6 +114,24 @@ def test_tool_frame_checkpoints_get_their_own_name_and_hybrid_keeps_the_paper_fo
     assert specs["epact-ee-tool"].checkpoint == str(Path("c/epact-ee-tool"))
 
 
+def test_hybrid_methods_pick_their_learned_part():
+    """``hybrid`` takes EPACT-EE (the paper's form), ``hybrid-epact-l`` EPACT-L; neither falls back to
+    another variant's checkpoint except the paper's hybrid; the default run leaves the variants out."""
+    from harness.methods import CheckpointInfo
+
+    both = ("wrist_up", "wrist_down")
+    found = [CheckpointInfo(Path("c/epact-ee"), "epact-ee", both), CheckpointInfo(Path("c/epact-l"), "epact-l", both),
+             CheckpointInfo(Path("c/epact-l-up"), "epact-l", ("wrist_up",))]
+    specs = {m.name: m for m in resolve_methods(["hybrid", "hybrid-epact-l"], found, None)}
+    assert specs["hybrid"].checkpoint == str(Path("c/epact-ee")) and specs["hybrid"].variant == "epact-ee"
+    assert specs["hybrid-epact-l"].checkpoint == str(Path("c/epact-l")) and specs["hybrid-epact-l"].kind == "hybrid"
+    assert "hybrid-epact-l" not in [m.name for m in resolve_methods(None, found, None)]
+    with pytest.raises(ValueError, match="hybrid-act"):
+        resolve_methods(["hybrid-act"], found, None)
+    only_l = [c for c in found if c.variant == "epact-l"]
+    assert resolve_methods(["hybrid"], only_l, None)[0].checkpoint == str(Path("c/epact-l"))
+
+
 def test_crashing_episode_is_recorded_as_error(tmp_path, monkeypatch):
     import harness.runner as runner
 
