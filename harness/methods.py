@@ -51,10 +51,13 @@ class MethodSpec:
 
 
 def method_name(variant: str, cameras: tuple[str, ...], end_pose_frame: str = "base", replicates: int = 1,
-                runtime: str = "torch") -> str:
+                runtime: str = "torch", dagger: bool = False) -> str:
     """``epact-ee``, ``epact-ee@wrist_up``; a tool-frame EPACT (not the paper's form) adds ``-tool``,
-    N averaged replicates ``-xN``, an ONNX export ``-onnx``."""
+    a policy retrained on DAgger data (``learned.epact.dagger``) ``-dagger``, N averaged replicates
+    ``-xN``, an ONNX export ``-onnx``."""
     base = variant if end_pose_frame == "base" else f"{variant}-{end_pose_frame}"
+    if dagger:
+        base = f"{base}-dagger"
     if replicates > 1:
         base = f"{base}-x{replicates}"
     if runtime != "torch":
@@ -69,6 +72,14 @@ class CheckpointInfo:
     cameras: tuple[str, ...]
     end_pose_frame: str = "base"
     replicates: int = 1
+    dagger: bool = False  # retrained on interactive data (a DAgger round's train/ folder)
+
+
+def is_dagger_training(folder: Path) -> bool:
+    """Whether ``folder`` was trained by a DAgger round (``learned.epact.dagger`` leaves its marker there)."""
+    from learned.epact.dagger import DAGGER_MARKER
+
+    return (Path(folder) / DAGGER_MARKER).is_file()
 
 
 @dataclass(frozen=True)
@@ -122,7 +133,8 @@ def read_checkpoint_info(path: Path) -> CheckpointInfo:
             raise ValueError(f"{folder / name} holds a {held.variant} policy on cameras {list(held.cameras)}, but "
                              f"{cfg_path.name} describes a {run.model.variant} policy on {list(run.model.cameras)} "
                              f"(the checkpoint differs in {sorted(diff)}): retrain into a fresh folder")
-    return CheckpointInfo(folder, run.model.variant, tuple(run.model.cameras), run.model.end_pose_frame)
+    return CheckpointInfo(folder, run.model.variant, tuple(run.model.cameras), run.model.end_pose_frame,
+                          dagger=is_dagger_training(folder))
 
 
 def scan_checkpoints(root: Path | str) -> tuple[list[CheckpointInfo], list[SkippedCheckpoint]]:
@@ -191,7 +203,7 @@ def resolve_methods(requested: list[str] | None, checkpoints: list[CheckpointInf
                                  + (f", cameras {cameras}" if cameras else "") + ") and none was found" + why_skipped)
             seen: set[str] = set()
             for c in matches:
-                name = method_name(n, c.cameras, c.end_pose_frame, c.replicates)
+                name = method_name(n, c.cameras, c.end_pose_frame, c.replicates, dagger=c.dagger)
                 if name in seen:
                     log.warning("several %s checkpoints; using %s", name, [m.checkpoint for m in specs if m.name == name])
                     continue
@@ -204,7 +216,8 @@ def resolve_methods(requested: list[str] | None, checkpoints: list[CheckpointInf
                     raise ValueError(f"method {n!r} needs a learned checkpoint ({HYBRID_METHODS[n]}); none was found"
                                      + why_skipped)
                 continue
-            specs.append(MethodSpec(n, "hybrid", str(learned.path), learned.variant, learned.cameras))
+            name = f"{n}-dagger" if learned.dagger else n  # its learned part retrained on DAgger data
+            specs.append(MethodSpec(name, "hybrid", str(learned.path), learned.variant, learned.cameras))
         elif n.startswith(ONNX_PREFIX):
             specs.append(onnx_method(n[len(ONNX_PREFIX):], taken={m.name for m in specs}))
     return specs
@@ -212,11 +225,12 @@ def resolve_methods(requested: list[str] | None, checkpoints: list[CheckpointInf
 
 def hybrid_learned_checkpoint(usable: list[CheckpointInfo], variant: str) -> CheckpointInfo | None:
     """The learned part of a hybrid: the paper's form of ``variant`` (base-frame end poses, both
-    cameras; averaged replicates before one) first, then ``variant`` on both cameras, then any
-    ``variant``; for ``epact-ee`` (the paper's hybrid) any learned checkpoint last."""
+    cameras; trained on demonstrations before DAgger-retrained, averaged replicates before one) first,
+    then ``variant`` on both cameras, then any ``variant``; for ``epact-ee`` (the paper's hybrid) any
+    learned checkpoint last."""
     of_variant = [c for c in usable if c.variant == variant]
     paper_form = [c for c in of_variant if c.cameras == BOTH_CAMERAS and c.end_pose_frame == "base"]
-    choices = (sorted(paper_form, key=lambda c: -c.replicates)
+    choices = (sorted(paper_form, key=lambda c: (c.dagger, -c.replicates))
                or [c for c in of_variant if c.cameras == BOTH_CAMERAS]
                or of_variant
                or ([c for c in usable if c.variant in LEARNED_VARIANTS] if variant == "epact-ee" else []))

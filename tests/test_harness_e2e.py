@@ -132,6 +132,26 @@ def test_hybrid_methods_pick_their_learned_part():
     assert resolve_methods(["hybrid"], only_l, None)[0].checkpoint == str(Path("c/epact-l"))
 
 
+def test_dagger_retrained_checkpoint_is_its_own_method(tiny_checkpoints, tmp_path):
+    """A DAgger round's train/ folder (its marker file inside) is ``epact-ee-dagger``, and a
+    hybrid whose only learned checkpoint is one is ``hybrid-dagger``; beside a demonstrations-only
+    EPACT-EE the hybrid keeps the demonstrations-only one."""
+    import json
+    import shutil
+
+    from learned.epact.dagger import DAGGER_MARKER
+
+    shutil.copytree(tiny_checkpoints / "epact-ee", tmp_path / "root" / "epact-ee-dagger")
+    (tmp_path / "root" / "epact-ee-dagger" / DAGGER_MARKER).write_text(json.dumps({"round": 1, "dagger": {}}))
+    found = find_checkpoints(tmp_path / "root")
+    assert [c.dagger for c in found] == [True]
+    assert [m.name for m in resolve_methods(["epact-ee", "hybrid"], found, None)] == ["epact-ee-dagger", "hybrid-dagger"]
+    shutil.copytree(tiny_checkpoints / "epact-ee", tmp_path / "root" / "epact-ee")
+    specs = {m.name: m for m in resolve_methods(["epact-ee", "hybrid"], find_checkpoints(tmp_path / "root"), None)}
+    assert set(specs) == {"epact-ee", "epact-ee-dagger", "hybrid"}
+    assert specs["hybrid"].checkpoint == str(tmp_path / "root" / "epact-ee")
+
+
 def test_crashing_episode_is_recorded_as_error(tmp_path, monkeypatch):
     import harness.runner as runner
 

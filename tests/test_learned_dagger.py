@@ -202,6 +202,10 @@ def test_one_tiny_round_end_to_end(tmp_path) -> None:
         assert ev["seed_base"] == 50_000 and len(ev["episodes"]) == 1
     train_cfg = json.loads((rd / "train" / "config.json").read_text())
     assert str(rd / "episodes") in train_cfg["data"]
+    from harness.methods import find_checkpoints, resolve_methods  # the round's policy is its own method
+
+    assert json.loads((rd / "train" / "dagger.json").read_text())["round"] == 1
+    assert [m.name for m in resolve_methods(["epact-ee"], find_checkpoints(rd), None)] == ["epact-ee-dagger"]
 
     policy = EpactPolicy.from_checkpoint(rd / "train", device="cpu")
     with StrawberryWorld(SimConfig(image_width=40, image_height=32)) as world:

@@ -55,6 +55,7 @@ from robot.validate import check_fields, nonneg_int, positive_int
 
 log = logging.getLogger(__name__)
 
+DAGGER_MARKER = "dagger.json"  # in a round's train/: the round that made it (harness: a -dagger method)
 CONFIG = "config.json"
 COLLECTED = "collected.json"  # written last: a round's collection is complete
 EVAL = "eval.json"
@@ -438,6 +439,7 @@ def run_dagger(cfg: DaggerConfig, device: Any = None, progress: bool = True) -> 
         round_run = dataclasses.replace(run, train=dataclasses.replace(run.train, steps=steps))
         _check_config(rd / CONFIG, RoundConfig(cfg, r, policy_path, tuple(folders), steps).to_dict(), "round")
         trained = train(round_run, ",".join(folders), train_dir, resume=True, device=device, progress=progress)
+        _write_json(train_dir / DAGGER_MARKER, RoundConfig(cfg, r, policy_path, tuple(folders), steps).to_dict())
         policy_path = str(train_dir)
         ev = evaluate_round(cfg, policy_path, rd, device, progress)
         rounds.append({"round": r, "episodes_added": collected["episodes"], "rollouts": collected["rollouts"],
