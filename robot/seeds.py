@@ -36,6 +36,8 @@ USED_REPORT_BASES: dict[int, str] = {
              "(the classical evaluator, the planning bench and compare.py's classical and hybrid rows)",
     320_000: "2026-12-16 the learned policies over three training seeds (ACT, EPACT-L, EPACT-EE, hybrid; classical "
              "beside them)",
+    330_000: "2026-12-16 (night) EPACT-EE after a DAgger round and the hybrids with a dispatch rule from development "
+             "episodes, over three training seeds",
 }
 # This round (2026-12-16, the strict judge): every table of docs/RESULTS.md's strict-judge section.
 STRICT_JUDGE_BASE = 300_000
@@ -43,6 +45,8 @@ STRICT_JUDGE_BASE = 300_000
 CLASSICAL_ROUND_BASE = 310_000
 # The training-seeds round of the same day (issue 20): three training seeds per learned method.
 TRAINING_SEEDS_ROUND_BASE = 320_000
+# The DAgger and hybrid-rule round of the same night (issue 20).
+DAGGER_ROUND_BASE = 330_000
 
 
 def episode_seed(base: int, state: int, trial: int) -> int:
