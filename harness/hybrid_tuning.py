@@ -26,6 +26,7 @@ import argparse
 import dataclasses
 import itertools
 import logging
+import math
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -90,11 +91,13 @@ def pair_episodes(records: Iterable[tuple[int, TrialResult]], hybrid: str) -> li
             continue
         c = classical.get((ts, r.state, r.seed)) or any_seed.get((r.state, r.seed))
         d = r.dispatch or {}
-        if c is None or not all(k in d for k in CUES):
+        if c is None or not (all(k in d for k in CUES) or d.get("score") == 1.0):
             log.warning("%s state %d seed %d: no classical record or no cues; left out", hybrid, r.state, r.seed)
             continue
-        episodes.append(Episode(ts, r.state, r.seed, {k: float(d[k]) for k in CUES}, r.outcome == SUCCESS,
-                                c.outcome == SUCCESS, _gave_up_early(c)))
+        # no cues with score 1: perception found no target; NaN cues score 1 under every rule, as in the hybrid
+        cues = {k: float(d.get(k, math.nan)) for k in CUES}
+        episodes.append(Episode(ts, r.state, r.seed, cues, r.outcome == SUCCESS, c.outcome == SUCCESS,
+                                _gave_up_early(c)))
     return episodes
 
 

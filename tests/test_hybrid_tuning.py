@@ -28,20 +28,24 @@ def _records() -> list[tuple[int, TrialResult]]:
                                        details=details)))
             out.append((0, TrialResult("hybrid-epact-l", state, seed, i, "success" if learned_ok else "trajectory_error",
                                        dispatch={"chosen": "learned", "score": 1.0, **cues})))
+    out.append((0, TrialResult("classical", 1, 1002, 2, "trajectory_error")))  # perception saw no target:
+    out.append((0, TrialResult("hybrid-epact-l", 1, 1002, 2, "success",  # the hybrid's learned part, for any rule
+                               dispatch={"chosen": "learned", "score": 1.0, "reason": "no target"})))
     return out
 
 
 def test_the_rule_sends_clear_targets_to_classical_and_hidden_ones_to_learned():
     episodes = pair_episodes(_records(), "hybrid-epact-l")
-    assert len(episodes) == 4
+    assert len(episodes) == 5
     assert estimate(episodes, HybridConfig(threshold=0.25))["avg_rate"] == 1.0
     always_learned = estimate(episodes, HybridConfig(threshold=0.0))
     assert always_learned["states"] == {0: 0.0, 1: 1.0} and always_learned["to_learned"] == 1.0
     # threshold 1: everything to classical, but the episode it gave up on falls back to the learned part
-    assert estimate(episodes, HybridConfig(threshold=1.0))["states"] == {0: 1.0, 1: 0.5}
-    assert estimate(episodes, HybridConfig(threshold=1.0, fallback=False))["states"] == {0: 1.0, 1: 0.0}
+    assert estimate(episodes, HybridConfig(threshold=0.99))["states"] == {0: 1.0, 1: 2 / 3}
+    assert estimate(episodes, HybridConfig(threshold=0.99, fallback=False))["states"] == {0: 1.0, 1: 1 / 3}
     ref = parts(episodes)
     assert ref["best of both per episode"]["avg_rate"] == 1.0 and ref["classical alone"]["avg_rate"] == 0.5
+    assert pair_episodes(_records(), "hybrid-epact-l")[-1].cues["visible_fraction"] != 0.0  # NaN: scores 1
     assert search(episodes, HybridConfig(), top=1)[0]["avg_rate"] == 1.0
 
 
@@ -65,7 +69,7 @@ def test_cli_writes_the_tuning(tmp_path, capsys):
     assert main(["--run", f"0={run}", "--hybrid", "hybrid-epact-l", "--search", "--out", str(tmp_path / "out")]) == 0
     assert "best of both per episode" in capsys.readouterr().out
     tuning = json.loads((tmp_path / "out" / "tuning.json").read_text())
-    assert tuning["episodes"] == 4 and tuning["search"][0]["avg_rate"] == 1.0
+    assert tuning["episodes"] == 5 and tuning["search"][0]["avg_rate"] == 1.0
     rule = HybridConfig(**json.loads((tmp_path / "out" / "rule.json").read_text()))
     assert estimate(pair_episodes(_records(), "hybrid-epact-l"), rule)["avg_rate"] == 1.0
 
