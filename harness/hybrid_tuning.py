@@ -59,17 +59,21 @@ class Episode:
     classical_gave_up: bool  # it gave up before touching (the hybrid would fall back)
 
 
-def check_development_run(folder: Path, hybrid: str) -> None:
-    """Refuse a folder on a reported base, or one whose hybrid did not run at threshold 0."""
+def check_development_run(folder: Path, hybrid: str) -> bool:
+    """Refuse a folder on a reported base, or one whose hybrid did not run at threshold 0; whether
+    the folder holds the hybrid (a folder may hold only the classical rows)."""
     config = read_json_object(folder / "config.json", "comparison config")
     base = int(config["fixed"]["seed"])
     if is_reported_base(base):
         raise ValueError(f"{folder}: seed base {base} is a reported range; tune on development seeds "
                          "(robot.seeds.DEV_BASE) and measure the rule on a fresh base")
     entry = config["extendable"].get(hybrid)
-    if entry is None or entry.get("hybrid", {}).get("threshold") != 0.0:
+    if entry is None:
+        return False
+    if entry.get("hybrid", {}).get("threshold") != 0.0:
         raise ValueError(f"{folder}: {hybrid} must have run with --hybrid-threshold 0 (every episode to its learned "
                          "part, the cues recorded)")
+    return True
 
 
 def _gave_up_early(r: TrialResult) -> bool:
@@ -190,8 +194,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, help="write tuning.json here")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    for _, folder in args.run:
-        check_development_run(folder, args.hybrid)
+    if not [check_development_run(folder, args.hybrid) for _, folder in args.run].count(True):
+        raise SystemExit(f"no folder holds {args.hybrid}")
     episodes = pair_episodes(read_runs(args.run), args.hybrid)
     if not episodes:
         raise SystemExit("no episode has both a classical and a hybrid record")

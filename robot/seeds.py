@@ -38,6 +38,7 @@ USED_REPORT_BASES: dict[int, str] = {
              "beside them)",
     330_000: "2026-12-16 (night) EPACT-EE after a DAgger round and the hybrids with a dispatch rule from development "
              "episodes, over three training seeds",
+    340_000: "2026-12-16 (night) the hybrid over the DAgger EPACT-EE with a rule chosen for it on development episodes",
 }
 # This round (2026-12-16, the strict judge): every table of docs/RESULTS.md's strict-judge section.
 STRICT_JUDGE_BASE = 300_000

@@ -62,6 +62,7 @@ def test_reported_bases_and_dispatching_runs_are_refused(tmp_path):
         check_development_run(_folder(tmp_path / "reported", 320_000, 0.0), "hybrid-epact-l")
     with pytest.raises(ValueError, match="threshold 0"):
         check_development_run(_folder(tmp_path / "dispatching", 50_000, 0.25), "hybrid-epact-l")
+    assert check_development_run(tmp_path / "dispatching", "hybrid-dagger") is False  # classical rows only
 
 
 def test_cli_writes_the_tuning(tmp_path, capsys):
