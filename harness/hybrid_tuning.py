@@ -114,29 +114,28 @@ def hybrid_outcome(e: Episode, config: HybridConfig) -> tuple[bool, str]:
     return e.classical, "classical"
 
 
+def _state_rates(episodes: list[Episode], successes: Iterable[bool]) -> dict[str, Any]:
+    """Per-state success rate of ``successes`` (one per episode) and its average over states."""
+    by_state: dict[int, list[bool]] = {}
+    for e, ok in zip(episodes, successes, strict=True):
+        by_state.setdefault(e.state, []).append(ok)
+    rates = {s: sum(v) / len(v) for s, v in sorted(by_state.items())}
+    return {"states": rates, "avg_rate": sum(rates.values()) / len(rates) if rates else 0.0}
+
+
 def estimate(episodes: list[Episode], config: HybridConfig) -> dict[str, Any]:
     """Estimated success per state, the average over states and the share sent to the learned part."""
-    by_state: dict[int, list[bool]] = {}
-    to_learned = 0
-    for e in episodes:
-        ok, part = hybrid_outcome(e, config)
-        by_state.setdefault(e.state, []).append(ok)
-        to_learned += part == "learned"
-    rates = {s: sum(v) / len(v) for s, v in sorted(by_state.items())}
-    return {"states": rates, "avg_rate": sum(rates.values()) / len(rates) if rates else 0.0,
+    outcomes = [hybrid_outcome(e, config) for e in episodes]
+    to_learned = sum(part == "learned" for _, part in outcomes)
+    return {**_state_rates(episodes, (ok for ok, _ in outcomes)),
             "to_learned": to_learned / len(episodes) if episodes else 0.0}
 
 
 def parts(episodes: list[Episode]) -> dict[str, dict[str, Any]]:
     """Reference rows: each part alone, and the per-episode best of the two (no rule can beat it)."""
-    def row(pick) -> dict[str, Any]:
-        by_state: dict[int, list[bool]] = {}
-        for e in episodes:
-            by_state.setdefault(e.state, []).append(pick(e))
-        rates = {s: sum(v) / len(v) for s, v in sorted(by_state.items())}
-        return {"states": rates, "avg_rate": sum(rates.values()) / len(rates) if rates else 0.0}
-    return {"classical alone": row(lambda e: e.classical), "learned alone": row(lambda e: e.learned),
-            "best of both per episode": row(lambda e: e.classical or e.learned)}
+    return {"classical alone": _state_rates(episodes, (e.classical for e in episodes)),
+            "learned alone": _state_rates(episodes, (e.learned for e in episodes)),
+            "best of both per episode": _state_rates(episodes, (e.classical or e.learned for e in episodes))}
 
 
 def sweep(episodes: list[Episode], config: HybridConfig, thresholds: Iterable[float] = THRESHOLDS) -> list[dict[str, Any]]:
