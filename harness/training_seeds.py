@@ -17,7 +17,9 @@ folders and writes one pooled account of them::
   training seed (said in the report; the per-seed tests do not repeat episodes).
 
 Writes ``summary.json``, ``results.jsonl`` (every record with its ``training_seed``), ``report.md`` and
-``success_by_state.png`` (pooled bars, a dot per training seed).
+``success_by_state.png`` (pooled bars, a dot per training seed); where a variant also ran on a camera
+subset (``epact-ee@wrist_up``), the camera-view ablation table and ``camera_ablation.png``
+(:mod:`harness.camera_ablation`).
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
+from harness.camera_ablation import ablation_markdown, ablation_table, plot_ablation
 from harness.report import method_sort_key, trial_record
 from harness.results import ERROR, TrialResult
 from robot.files import write_json_atomic, write_text_atomic
@@ -122,10 +125,11 @@ def pool_records(records: list[tuple[int, TrialResult]], runs: list[tuple[int, P
     training_seeds = sorted({ts for ts, _ in runs})
     methods = sorted({r.method for _, r in records}, key=method_sort_key)
     wins = outcomes_by_method(records, training_seeds, seed_independent)
+    summaries = {m: method_summary(records, m) for m in methods}
+    paired = paired_tests(wins, training_seeds)
     return {"runs": [{"training_seed": ts, "folder": str(f)} for ts, f in runs],
             "training_seeds": training_seeds, "seed_independent": [m for m in methods if m in seed_independent],
-            "methods": {m: method_summary(records, m) for m in methods},
-            "paired": paired_tests(wins, training_seeds)}
+            "methods": summaries, "paired": paired, "camera_ablation": ablation_table(summaries, paired)}
 
 
 def _pct(x: float) -> str:
@@ -159,7 +163,8 @@ def report_markdown(summary: dict[str, Any]) -> str:
         per = ", ".join(f"{t}: {v['only_a']} vs {v['only_b']}, p={v['p_value']:.3g}" for t, v in e["by_training_seed"].items())
         lines.append(f"| {pair} | {e['episodes']} | {e['successes_a']} vs {e['successes_b']} | {e['only_a']} | "
                      f"{e['only_b']} | {e['p_value']:.3g} | {per} |")
-    return "\n".join(lines) + "\n"
+    lines += ["", *ablation_markdown(summary.get("camera_ablation") or {})]
+    return "\n".join(lines).rstrip("\n") + "\n"
 
 
 def plot_pool(summary: dict[str, Any], path: Path) -> Path:
@@ -205,8 +210,12 @@ def write_pool(runs: list[tuple[int, Path]], out: Path,
     write_json_atomic(out / "summary.json", summary)
     write_text_atomic(out / "results.jsonl", "".join(json.dumps({"training_seed": ts, **r.to_dict()}, sort_keys=True) + "\n"
                                                      for ts, r in records))
-    write_text_atomic(out / "report.md", report_markdown(summary) + "\n![success by state](success_by_state.png)\n")
+    figures = "\n![success by state](success_by_state.png)\n"
     plot_pool(summary, out / "success_by_state.png")
+    if summary["camera_ablation"]:
+        plot_ablation(summary["camera_ablation"], out / "camera_ablation.png")
+        figures += "\n![camera-view ablation](camera_ablation.png)\n"
+    write_text_atomic(out / "report.md", report_markdown(summary) + figures)
     return summary
 
 

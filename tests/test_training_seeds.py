@@ -91,3 +91,25 @@ def test_command_writes_the_pooled_files(tmp_path: Path) -> None:
     report = (out / "report.md").read_text()
     assert "| act |" in report and "McNemar" in report
     assert (out / "success_by_state.png").stat().st_size > 1000
+
+
+def test_camera_subsets_make_the_ablation_table_against_both_cameras(tmp_path: Path) -> None:
+    runs = _runs(tmp_path)
+    up = _write_run(tmp_path / "up0", [
+        ("epact-ee@wrist_up", 0, 10, "success"), ("epact-ee@wrist_up", 0, 11, "trajectory_error"),
+        ("epact-ee@wrist_up", 1, 20, "trajectory_error"), ("epact-ee@wrist_up", 1, 21, "success")])
+    summary = pool([*runs, (0, up)])
+    row = summary["camera_ablation"]["epact-ee"]
+    assert list(row) == ["wrist_up", "both"]  # the paper's column order; no wrist_down ran
+    assert row["wrist_up"]["pooled"]["successes"] == 2 and row["wrist_up"]["pooled"]["trials"] == 4
+    # matched with epact-ee of training seed 0 (3 episodes: its crash has no pair): both won 2 alone
+    assert row["wrist_up"]["vs_both"] == {"episodes": 3, "only_both": 2, "only_this": 0,
+                                          "p_value": summary["paired"]["epact-ee vs epact-ee@wrist_up"]["p_value"]}
+    assert "vs_both" not in row["both"] and row["both"]["pooled"]["trials"] == 7
+    assert "act" not in summary["camera_ablation"]  # no camera subset of ACT ran
+    out = tmp_path / "pooled"
+    write_pool([*runs, (0, up)], out)
+    report = (out / "report.md").read_text()
+    assert "## Camera-view ablation" in report and "| epact-ee | 50% (2/4" in report
+    assert (out / "camera_ablation.png").stat().st_size > 1000
+    assert pool(runs)["camera_ablation"] == {}
