@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -158,13 +159,29 @@ def scan_checkpoints(root: Path | str) -> tuple[list[CheckpointInfo], list[Skipp
             skipped.append(SkippedCheckpoint(folder, str(exc)))
             log.warning("skipping checkpoint folder %s: %s", folder, exc)
 
-    ensembles = sorted(p.parent for p in root.rglob(REPLICATES_FILE))
+    ensembles = sorted(p.parent for p in files_named(root, REPLICATES_FILE))
     for folder in ensembles:
         read(folder)
-    for cfg in sorted(root.rglob("config.json")):
+    for cfg in files_named(root, "config.json"):
         if not any(cfg.parent.is_relative_to(e) for e in ensembles):
             read(cfg.parent)
     return found, skipped
+
+
+def files_named(root: Path, name: str) -> list[Path]:
+    """Every file called ``name`` under ``root``, sorted, following symlinked folders (a round's folder
+    of links to trainings kept elsewhere) but entering each real folder once (no link loops)."""
+    found: list[Path] = []
+    entered: set[str] = set()
+    for folder, subfolders, files in os.walk(root, followlinks=True):
+        real = os.path.realpath(folder)
+        if real in entered:
+            subfolders.clear()
+            continue
+        entered.add(real)
+        if name in files:
+            found.append(Path(folder) / name)
+    return sorted(found)
 
 
 def find_checkpoints(root: Path | None) -> list[CheckpointInfo]:

@@ -101,6 +101,16 @@ def test_checkpoint_discovery_and_camera_filter(tiny_checkpoints):
         resolve_methods(["epact-ee"], found, "wrist_up")
 
 
+def test_checkpoint_folders_linked_into_a_round_folder_are_found_once(tiny_checkpoints, tmp_path):
+    """A round's folder of symlinks to trainings kept elsewhere finds each training; a link loop is entered once."""
+    root = tmp_path / "round"
+    root.mkdir()
+    (root / "epact-ee-both").symlink_to(tiny_checkpoints / "epact-ee", target_is_directory=True)
+    (root / "loop").symlink_to(root, target_is_directory=True)
+    found = find_checkpoints(root)
+    assert [(c.path, c.variant) for c in found] == [(root / "epact-ee-both", "epact-ee")]
+
+
 def test_tool_frame_checkpoints_get_their_own_name_and_hybrid_keeps_the_paper_form():
     from harness.methods import CheckpointInfo
 
