@@ -75,6 +75,12 @@ class PerceptionConfig:
     pick_radius_factor: float = 0.72  # calibrated on development scenes (state 0, seeds 100-139)
     pick_offset: float = 0.0133
     watershed_min_distance_px: float = 2.5
+    # an unripe blob's fitted radius may be at most this times its half extent (a partly hidden
+    # cap; a ripe blob's fit beyond 1.6 falls back to the cap's mean instead)
+    pale_radius_extent_max: float = 2.0
+    # two detections of one ripeness whose centres are closer than this times the sum of their
+    # radii are fragments of one fruit (fruit do not interpenetrate) and are joined
+    fragment_overlap: float = 0.9
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -103,6 +109,7 @@ class BerryDetection:
     points: np.ndarray  # (M, 3) its points in the base frame (down-sampled)
     fit_rms: float
     n_pixels: int
+    fragments: int = 1  # detections joined into this one (_merge_fragments)
 
     @property
     def top(self) -> np.ndarray:
@@ -324,11 +331,14 @@ def _detect_berry(frame: CameraFrame, mask: np.ndarray, ripe: bool, config: Perc
     # A visible cap lies on the camera side of its centre; a fit that is implausible (radius
     # out of range, centre in front of the surface, loose) falls back to pushing the cap's
     # mean back along the view ray by half its apparent radius.
-    implausible = (not (lo <= radius <= hi) or np.linalg.norm(centre - cam) < np.linalg.norm(mean - cam)
-                   or rms > 0.25 * radius or radius > 1.6 * max(extent, 1e-3))
-    if implausible and not ripe:
-        return None  # pale blobs must look like fruit (this rejects patches of the white gutter)
-    if implausible:
+    behind = np.linalg.norm(centre - cam) >= np.linalg.norm(mean - cam)
+    plausible = lo <= radius <= hi and behind and rms <= 0.25 * radius
+    if not ripe:
+        if not plausible or radius > config.pale_radius_extent_max * max(extent, 1e-3):
+            # pale blobs must look like fruit (this rejects patches of the white gutter); a cap a
+            # leaf cuts down is narrower than its sphere, so the extent bound is looser than for ripe
+            return None
+    elif not plausible or radius > 1.6 * max(extent, 1e-3):
         radius = float(np.clip(extent, lo, hi))
         ray = (mean - cam) / np.linalg.norm(mean - cam)
         centre = mean + ray * radius * 0.5
@@ -369,7 +379,7 @@ def perceive(frame: CameraFrame, config: PerceptionConfig = PerceptionConfig(),
             det = _detect_berry(frame, inst, ripe, config)
             if det is not None:
                 berries.append(det)
-    berries = _merge_duplicates(berries)
+    berries = _merge_fragments(_merge_duplicates(berries), config, frame.pose[:3, 3])
     t_fit = time.perf_counter()
     pts, _ = backproject(frame, finite, config.max_range, config.min_range)
     pts = clean_cloud(pts, config)
@@ -384,6 +394,59 @@ def perceive(frame: CameraFrame, config: PerceptionConfig = PerceptionConfig(),
                          camera_pose=frame.pose.copy(),
                          timings={"segmentation_s": t_seg - t0, "fitting_s": t_fit - t_seg,
                                   "cloud_s": t_end - t_fit, "total_s": t_end - t0})
+
+
+def _merge_fragments(berries: list[BerryDetection], config: PerceptionConfig,
+                     cam: np.ndarray) -> list[BerryDetection]:
+    """Join detections of one ripeness whose fitted spheres overlap deeply (centres closer than
+    ``fragment_overlap`` times the sum of the radii): fruit do not interpenetrate, so they are one
+    fruit cut apart by a leaf or stem across it (each part fitted as a smaller berry beside the
+    other, which then blocks every approach to it or passes for a neighbour's stub)."""
+    out = list(berries)
+    pair = _overlapping_pair(out, config.fragment_overlap)
+    while pair is not None:
+        i, j = pair
+        joined = _joined(out[i], out[j], config, cam)
+        out = [b for k, b in enumerate(out) if k not in (i, j)] + [joined]
+        pair = _overlapping_pair(out, config.fragment_overlap)
+    return out
+
+
+def _overlapping_pair(berries: list[BerryDetection], overlap: float) -> tuple[int, int] | None:
+    """The first (i, j) of one ripeness with centres closer than ``overlap`` x (r_i + r_j), or None."""
+    for i, a in enumerate(berries):
+        for j in range(i + 1, len(berries)):
+            b = berries[j]
+            if a.ripe == b.ripe and float(np.linalg.norm(a.centre - b.centre)) < overlap * (a.radius + b.radius):
+                return i, j
+    return None
+
+
+def _joined(a: BerryDetection, b: BerryDetection, config: PerceptionConfig, cam: np.ndarray) -> BerryDetection:
+    """One detection from two fragments: a sphere refitted to their joined points when plausible
+    (a fruit no larger than the smallest sphere holding both fragments' spheres), else that sphere."""
+    big = a if a.n_pixels >= b.n_pixels else b
+    pts = np.vstack([a.points, b.points])
+    gap = b.centre - a.centre
+    d = float(np.linalg.norm(gap))
+    radius = max(0.5 * (d + a.radius + b.radius), a.radius, b.radius)
+    if radius == a.radius or radius == b.radius:
+        centre = (a if radius == a.radius else b).centre.copy()
+    else:
+        centre = a.centre + (radius - a.radius) * gap / d
+    rms = float(np.sqrt(np.mean((np.linalg.norm(pts - centre, axis=1) - radius) ** 2)))
+    try:
+        c, r, e = fit_sphere(pts)
+        lo, hi = config.berry_radius_range
+        behind = np.linalg.norm(c - cam) >= np.linalg.norm(pts.mean(axis=0) - cam)
+        if lo <= r <= min(hi, 1.1 * radius) and behind and e <= 0.25 * r:
+            centre, radius, rms = c, r, e
+    except (ValueError, np.linalg.LinAlgError):
+        pass
+    return BerryDetection(ripe=big.ripe, centre=centre, radius=radius, axis=big.axis,
+                          picking_point=picking_point(centre, radius, big.axis, config), mask=a.mask | b.mask,
+                          points=pts, fit_rms=rms, n_pixels=a.n_pixels + b.n_pixels,
+                          fragments=a.fragments + b.fragments)
 
 
 def _merge_duplicates(berries: list[BerryDetection]) -> list[BerryDetection]:

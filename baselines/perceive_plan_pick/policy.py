@@ -40,6 +40,7 @@ from baselines.perceive_plan_pick.collision import (
     VoxelObstacles,
 )
 from baselines.perceive_plan_pick.perception import (
+    BerryDetection,
     PerceptionConfig,
     PerceptionError,
     SceneEstimate,
@@ -133,6 +134,7 @@ class PickConfig:
     via_backoffs: tuple[float, ...] = (0.03, 0.06)  # via points behind the pre-grasp tried before OMPL
     replan_distance: float = 0.006  # re-plan the approach if the target moved more than this
     max_replans: int = 2
+    verify_min_radius_ratio: float = 0.7  # a re-perceived target smaller than this (x planned radius) is a fragment
     empty_grip: float = 0.0002  # finger gap (m) below which the closed jaws hold nothing (a held stub keeps 0.4-4 mm)
     max_regrasps: int = 2  # fresh attempts after the jaws closed on nothing
     regrasp_backoff: float = 0.06
@@ -281,8 +283,9 @@ class PerceivePlanPickPolicy:
                     self._pending_grasp = self._queue
                     self._queue = []
                     self._phase = "verify"
-                elif ph.name == "close" and float(obs.gripper) < self.config.empty_grip:
-                    self._missed_grasp(obs)  # the jaws met nothing: back off and try again
+                elif ph.name in ("close", "pull") and float(obs.gripper) < self.config.empty_grip:
+                    # the jaws met nothing, or the stub slipped out on the pull: back off and try again
+                    self._missed_grasp(obs)
                 elif ph.name == "backoff":
                     self._phase = "perceive"  # a fresh attempt from here (same start view rule)
         return make_action(q, grip)
@@ -722,10 +725,14 @@ class PerceivePlanPickPolicy:
         yaw, q_pre, segments, prim = chosen
         h = np.array([math.cos(yaw), math.sin(yaw), 0.0])
         self._target = {"pick": pick.copy(), "yaw": yaw, "heading": h}
+        if scene.target_berry is not None:
+            self._target.update(centre=scene.target_berry.centre.copy(), radius=float(scene.target_berry.radius))
         self.info["heading"] = round(yaw, 4)
         self._opening = segments[-1][2]
         self.info["primitive"] = prim
         self.info["approach_opening"] = self._opening
+        self.info.setdefault("plan_history", []).append(
+            [prim, round(float(self._opening), 4), round(float(yaw), 3), bool(near_stub)])
         queue += self._grasp_phases(segments, yaw, h, lift=prim == "push_down")
         self._queue = queue
         self._phase = "execute"
@@ -1004,6 +1011,18 @@ class PerceivePlanPickPolicy:
         return phases
 
     # ---- verification at the pre-grasp -----------------------------------------------------------
+    def _fragmented(self, scene: SceneEstimate, match: BerryDetection) -> bool:
+        """True when the re-perceived target looks like a fragment of the planned one: its fitted
+        sphere much smaller (``verify_min_radius_ratio``), joined from fragments by perception, or
+        another detection's centre inside the planned target's sphere (one fruit seen as two)."""
+        centre, radius = self._target.get("centre"), self._target.get("radius")
+        if centre is None or radius is None:
+            return False
+        if match.radius < self.config.verify_min_radius_ratio * radius or match.fragments > 1:
+            return True
+        inside = [b for b in scene.berries if float(np.linalg.norm(b.centre - centre)) < radius]
+        return len(inside) > 1
+
     def _verify(self, obs: Observation) -> None:
         """From the pre-grasp, look again; if the target moved, re-plan the approach."""
         cfg = self.config
@@ -1024,6 +1043,12 @@ class PerceivePlanPickPolicy:
         self.info["verify_shift_m"] = round(moved, 5)
         if moved > 0.03:
             self._queue = self._pending_grasp  # a different berry: keep the original target
+            return
+        if self._fragmented(scene, b):
+            # Close up, stems across the fruit split it into smaller "berries": the estimate (and
+            # the phantom neighbour beside it) is worse than the one planned with; keep the plan.
+            self.info["verify_fragmented"] = True
+            self._queue = self._pending_grasp
             return
         if moved <= cfg.replan_distance or self.info["replans"] >= cfg.max_replans:
             self._queue = self._pending_grasp
