@@ -39,6 +39,8 @@ USED_REPORT_BASES: dict[int, str] = {
     330_000: "2026-12-16 (night) EPACT-EE after a DAgger round and the hybrids with a dispatch rule from development "
              "episodes, over three training seeds",
     340_000: "2026-12-16 (night) the hybrid over the DAgger EPACT-EE with a rule chosen for it on development episodes",
+    360_000: "2026-12-17 the classical pipeline with fragments joined, and the hybrids with rules chosen again on "
+             "development episodes (classical, hybrid, hybrid-dagger over three training seeds)",
     350_000: "2026-12-17 the camera ablation (EPACT-EE and EPACT-L on wrist-up, wrist-down, both cameras)",
 }
 # This round (2026-12-16, the strict judge): every table of docs/RESULTS.md's strict-judge section.
@@ -51,6 +53,8 @@ TRAINING_SEEDS_ROUND_BASE = 320_000
 DAGGER_ROUND_BASE = 330_000
 # The camera-view ablation (the paper's Fig. 7; issue 20's third target).
 CAMERA_ABLATION_ROUND_BASE = 350_000
+# The classical pipeline with fragments joined and the hybrids re-tuned for it (issue 20, target 1).
+HYBRID_V2_ROUND_BASE = 360_000
 
 
 def episode_seed(base: int, state: int, trial: int) -> int:
