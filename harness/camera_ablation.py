@@ -37,10 +37,10 @@ def ablation_table(methods: dict[str, Any], paired: dict[str, Any]) -> dict[str,
     for variant, row in table.items():
         if variant in methods:
             row[BOTH] = _cell(methods[variant], None)
-    return {v: dict(sorted(row.items(), key=lambda kv: _column_key(kv[0]))) for v, row in table.items()}
+    return {v: dict(sorted(row.items(), key=lambda kv: camera_column_key(kv[0]))) for v, row in table.items()}
 
 
-def _column_key(cameras: str) -> tuple[int, str]:
+def camera_column_key(cameras: str) -> tuple[int, str]:
     return (COLUMN_ORDER.index(cameras) if cameras in COLUMN_ORDER else len(COLUMN_ORDER), cameras)
 
 
@@ -61,7 +61,7 @@ def ablation_markdown(table: dict[str, dict[str, Any]]) -> list[str]:
     """The table as markdown lines (none for an empty table)."""
     if not table:
         return []
-    columns = sorted({c for row in table.values() for c in row}, key=_column_key)
+    columns = sorted({c for row in table.values() for c in row}, key=camera_column_key)
     lines = ["## Camera-view ablation (the paper's Fig. 7)", "",
              ("Average success over the states run, pooled over training seeds (successes/trials, Wilson 95%); "
               "against both cameras: episodes won only by this camera set vs only by both, exact McNemar p."), "",
@@ -79,7 +79,7 @@ def plot_ablation(table: dict[str, dict[str, Any]], path: Path) -> Path:
     import matplotlib.pyplot as plt
     import numpy as np
 
-    columns = sorted({c for row in table.values() for c in row}, key=_column_key)
+    columns = sorted({c for row in table.values() for c in row}, key=camera_column_key)
     width = 0.8 / len(columns)
     fig, ax = plt.subplots(figsize=(2.2 * len(table) + 2, 3.6))
     for i, cameras in enumerate(columns):

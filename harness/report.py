@@ -7,6 +7,7 @@ from collections import Counter, defaultdict
 from pathlib import Path
 from typing import Any
 
+from harness.camera_ablation import BOTH, camera_column_key
 from harness.results import ERROR, TrialResult
 from robot.files import write_json_atomic, write_text_atomic
 from robot.stats import paired_comparison, summarize_by_state
@@ -168,8 +169,11 @@ def report_markdown(summary: dict[str, Any]) -> str:
         if "@" in name:
             base, cams = name.split("@", 1)
             ablation[base][cams] = m["avg_rate"]
+    for base, row in ablation.items():
+        if base in methods:
+            row[BOTH] = methods[base]["avg_rate"]  # the same variant on both cameras
     if ablation:
-        cam_sets = sorted({c for v in ablation.values() for c in v})
+        cam_sets = sorted({c for v in ablation.values() for c in v}, key=camera_column_key)
         lines += ["## Camera-view ablation (average success over the states run)", "",
                   "| Method | " + " | ".join(cam_sets) + " |", "|---|" + "---|" * len(cam_sets)]
         for base, row in sorted(ablation.items(), key=lambda kv: method_sort_key(kv[0])):

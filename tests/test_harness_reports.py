@@ -68,6 +68,15 @@ def test_summary_counts_are_consistent(tmp_path):
     assert json.loads(paths["summary"].read_text())["methods"]["hybrid"]["states"]["1"]["dispatch"] == {"learned": 1}
 
 
+def test_camera_ablation_table_has_the_both_camera_column(tmp_path):
+    results = [_r("epact-ee", 0, 1, "success"), _r("epact-ee", 0, 2, "success"),
+               _r("epact-ee@wrist_down", 0, 1, "success"), _r("epact-ee@wrist_down", 0, 2, "multi_pick"),
+               _r("epact-ee@wrist_up", 0, 1, "multi_pick"), _r("epact-ee@wrist_up", 0, 2, "multi_pick")]
+    report = write_reports(results, {"trials": 2}, tmp_path)["report"].read_text()
+    assert "| Method | wrist_up | wrist_down | both |" in report  # the paper's order
+    assert "| epact-ee | 0% | 50% | 100% |" in report
+
+
 def test_config_mismatch_is_refused(tmp_path):
     check_or_write_config(tmp_path, {"seed": 1}, {"act": {"ckpt": "a"}}, {})
     check_or_write_config(tmp_path, {"seed": 1}, {"epact-ee": {"ckpt": "b"}}, {})  # a method may be added
