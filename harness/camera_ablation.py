@@ -10,6 +10,7 @@ cameras over the matched episodes (the pooled summary's ``paired`` entry of that
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -26,18 +27,28 @@ def _cell(method: dict[str, Any], against_both: dict[str, Any] | None) -> dict[s
     return cell
 
 
+def camera_sets(names: Iterable[str]) -> dict[str, dict[str, str]]:
+    """``{variant: {camera set: method name}}`` for every variant with a camera-subset method
+    (``epact-ee@wrist_up``), with ``both`` (the unsuffixed name) where it ran too; camera sets in the
+    paper's order."""
+    names = list(names)
+    table: dict[str, dict[str, str]] = {}
+    for name in names:
+        variant, sep, cameras = name.partition("@")
+        if sep:
+            table.setdefault(variant, {})[cameras] = name
+    for variant, row in table.items():
+        if variant in names:
+            row[BOTH] = variant
+    return {v: dict(sorted(row.items(), key=lambda kv: camera_column_key(kv[0]))) for v, row in table.items()}
+
+
 def ablation_table(methods: dict[str, Any], paired: dict[str, Any]) -> dict[str, dict[str, Any]]:
     """``{variant: {camera set: cell}}`` for every variant with a camera-subset method (``{}`` if none);
     the ``both`` column is there when the variant also ran on both cameras."""
-    table: dict[str, dict[str, Any]] = {}
-    for name, method in methods.items():
-        variant, sep, cameras = name.partition("@")
-        if sep:
-            table.setdefault(variant, {})[cameras] = _cell(method, paired.get(f"{variant} vs {name}"))
-    for variant, row in table.items():
-        if variant in methods:
-            row[BOTH] = _cell(methods[variant], None)
-    return {v: dict(sorted(row.items(), key=lambda kv: camera_column_key(kv[0]))) for v, row in table.items()}
+    return {variant: {cams: _cell(methods[name], None if cams == BOTH else paired.get(f"{variant} vs {name}"))
+                      for cams, name in row.items()}
+            for variant, row in camera_sets(methods).items()}
 
 
 def camera_column_key(cameras: str) -> tuple[int, str]:

@@ -193,7 +193,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, help="write tuning.json here")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    if not [check_development_run(folder, args.hybrid) for _, folder in args.run].count(True):
+    holds_hybrid = [check_development_run(folder, args.hybrid) for _, folder in args.run]  # checks every folder
+    if not any(holds_hybrid):
         raise SystemExit(f"no folder holds {args.hybrid}")
     episodes = pair_episodes(read_runs(args.run), args.hybrid)
     if not episodes:

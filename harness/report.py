@@ -7,7 +7,7 @@ from collections import Counter, defaultdict
 from pathlib import Path
 from typing import Any
 
-from harness.camera_ablation import BOTH, camera_column_key
+from harness.camera_ablation import camera_column_key, camera_sets
 from harness.results import ERROR, TrialResult
 from robot.files import write_json_atomic, write_text_atomic
 from robot.stats import paired_comparison, summarize_by_state
@@ -164,14 +164,8 @@ def report_markdown(summary: dict[str, Any]) -> str:
 
     lines += _video_table(summary.get("videos") or {})
 
-    ablation = defaultdict(dict)
-    for name, m in methods.items():
-        if "@" in name:
-            base, cams = name.split("@", 1)
-            ablation[base][cams] = m["avg_rate"]
-    for base, row in ablation.items():
-        if base in methods:
-            row[BOTH] = methods[base]["avg_rate"]  # the same variant on both cameras
+    ablation = {variant: {cams: methods[name]["avg_rate"] for cams, name in row.items()}
+                for variant, row in camera_sets(methods).items()}
     if ablation:
         cam_sets = sorted({c for v in ablation.values() for c in v}, key=camera_column_key)
         lines += ["## Camera-view ablation (average success over the states run)", "",
