@@ -38,7 +38,9 @@ import torch.nn.functional as F
 import torchvision
 from torch import nn
 
+from learned.epact.attention import attend
 from learned.epact.config import ModelConfig
+from learned.epact.dropout import Dropout, dropout as apply_dropout
 from learned.epact.normalizer import Normalizer
 from robot.model import ACTION_DIM, END_POSE_DIM, JOINT_DIM
 
@@ -136,9 +138,9 @@ class EncoderLayer(nn.Module):
     def __init__(self, d: int, heads: int, ff: int, dropout: float) -> None:
         super().__init__()
         self.attn = nn.MultiheadAttention(d, heads, dropout=dropout, batch_first=True)
-        self.ff = nn.Sequential(nn.Linear(d, ff), nn.ReLU(), nn.Dropout(dropout), nn.Linear(ff, d))
+        self.ff = nn.Sequential(nn.Linear(d, ff), nn.ReLU(), Dropout(dropout), nn.Linear(ff, d))
         self.norm1, self.norm2 = nn.LayerNorm(d), nn.LayerNorm(d)
-        self.drop1, self.drop2 = nn.Dropout(dropout), nn.Dropout(dropout)
+        self.drop1, self.drop2 = Dropout(dropout), Dropout(dropout)
 
     def forward(self, x: torch.Tensor, pos: torch.Tensor, pad: torch.Tensor | None = None,
                 first_only: bool = False) -> torch.Tensor:
@@ -152,10 +154,9 @@ class EncoderLayer(nn.Module):
         """
         q = x + pos
         if first_only:
-            x = self.norm1(x[:, :1] + self.drop1(self.attn(q[:, :1], q, x, key_padding_mask=pad,
-                                                           need_weights=False)[0]))
+            x = self.norm1(x[:, :1] + self.drop1(attend(self.attn, q[:, :1], q, x, pad)))
         else:
-            x = self.norm1(x + self.drop1(self.attn(q, q, x, key_padding_mask=pad, need_weights=False)[0]))
+            x = self.norm1(x + self.drop1(attend(self.attn, q, q, x, pad)))
         return self.norm2(x + self.drop2(self.ff(x)))
 
 
@@ -164,9 +165,9 @@ class DecoderLayer(nn.Module):
         super().__init__()
         self.self_attn = nn.MultiheadAttention(d, heads, dropout=dropout, batch_first=True)
         self.cross_attn = nn.MultiheadAttention(d, heads, dropout=dropout, batch_first=True)
-        self.ff = nn.Sequential(nn.Linear(d, ff), nn.ReLU(), nn.Dropout(dropout), nn.Linear(ff, d))
+        self.ff = nn.Sequential(nn.Linear(d, ff), nn.ReLU(), Dropout(dropout), nn.Linear(ff, d))
         self.norm1, self.norm2, self.norm3 = nn.LayerNorm(d), nn.LayerNorm(d), nn.LayerNorm(d)
-        self.drop1, self.drop2, self.drop3 = nn.Dropout(dropout), nn.Dropout(dropout), nn.Dropout(dropout)
+        self.drop1, self.drop2, self.drop3 = Dropout(dropout), Dropout(dropout), Dropout(dropout)
 
     def forward(self, x: torch.Tensor | None, query_pos: torch.Tensor, memory: torch.Tensor,
                 memory_pos: torch.Tensor) -> torch.Tensor:
@@ -175,9 +176,8 @@ class DecoderLayer(nn.Module):
             x = self.norm1(self.drop1(self.zero_input_self_attention(query_pos)))
         else:
             q = x + query_pos
-            x = self.norm1(x + self.drop1(self.self_attn(q, q, x, need_weights=False)[0]))
-        x = self.norm2(x + self.drop2(self.cross_attn(x + query_pos, memory + memory_pos, memory,
-                                                       need_weights=False)[0]))
+            x = self.norm1(x + self.drop1(attend(self.self_attn, q, q, x)))
+        x = self.norm2(x + self.drop2(attend(self.cross_attn, x + query_pos, memory + memory_pos, memory)))
         return self.norm3(x + self.drop3(self.ff(x)))
 
     def zero_input_self_attention(self, query_pos: torch.Tensor) -> torch.Tensor:
@@ -204,7 +204,7 @@ class DecoderLayer(nn.Module):
         qp = query_pos[0]  # the positions are the same for every sample
         qk = F.linear(qp, w_in[: 2 * d], b_in[: 2 * d]).view(k, 2, H, dh)
         weights = torch.softmax(torch.einsum("ihc,jhc->hij", qk[:, 0], qk[:, 1]) / math.sqrt(dh), dim=-1)
-        s = F.dropout(weights.expand(B, H, k, k), attn.dropout, True).sum(-1)  # (B, H, k)
+        s = apply_dropout(weights.expand(B, H, k, k), attn.dropout, True).sum(-1)  # (B, H, k)
         return torch.einsum("bhi,hd->bid", s, u) + b_o
 
 
