@@ -17,7 +17,7 @@ def _mha(p: float) -> nn.MultiheadAttention:
 @pytest.mark.parametrize("shape", ["self", "first_row", "cross"])
 def test_equals_the_module_when_dropout_draws_nothing(shape: str, monkeypatch: pytest.MonkeyPatch) -> None:
     """The manual path (forced: training, dropout > 0) with a keep-all mask gives the module's numbers."""
-    import learned.epact.attention as attention
+    from learned.epact import attention
 
     monkeypatch.setattr(attention, "dropout", lambda x, p, training: x)
     mha = _mha(0.1).train()
