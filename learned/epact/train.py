@@ -52,6 +52,7 @@ from learned.epact.checkpoint import BEST, LAST, load_checkpoint, save_checkpoin
 from learned.epact.config import PRESETS, VARIANTS, RunConfig, preset
 from learned.epact.dataset import ChunkDataset, DatasetIndex, images_to_float
 from learned.epact.dedupe import split_by_scene
+from learned.epact.fused_adamw import DenseViewAdamW
 from learned.epact.model import EpactModel, count_parameters
 from robot.files import writable_dir
 from robot.validate import nonneg_int, positive_float, positive_int
@@ -166,13 +167,14 @@ def fused_adamw_supported(device: torch.device) -> bool:
 
 
 def make_optimizer(model: torch.nn.Module, lr: float, lr_backbone: float, weight_decay: float,
-                   device: torch.device) -> torch.optim.AdamW:
+                   device: torch.device) -> DenseViewAdamW:
     """AdamW over two groups (the backbones at ``lr_backbone``, the rest at ``lr``), fused where the
-    device has a fused kernel: the same update as the per-tensor loop, in one pass over the weights."""
+    device has a fused kernel: the same update as the per-tensor loop, in one pass over the weights
+    (channels-last weights as flat views, :class:`learned.epact.fused_adamw.DenseViewAdamW`)."""
     backbone = [p for n, p in model.named_parameters() if n.startswith("backbones.")]
     other = [p for n, p in model.named_parameters() if not n.startswith("backbones.")]
     fused = fused_adamw_supported(device)
-    return torch.optim.AdamW([{"params": other, "lr": lr}, {"params": backbone, "lr": lr_backbone}],
+    return DenseViewAdamW([{"params": other, "lr": lr}, {"params": backbone, "lr": lr_backbone}],
                              weight_decay=weight_decay, fused=fused or None)
 
 
