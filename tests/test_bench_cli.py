@@ -34,3 +34,24 @@ def test_policy_bench_set_parses_json_and_refuses_items_without_a_value():
         "chunk": 60, "image_hw": [96, 128], "backbone": "resnet18-l2"}
     with pytest.raises(SystemExit):  # argparse error before any model is built
         _load("policy_speed").main(["--set", "chunk"])
+
+
+def test_trainer_ab_stock_row_is_torch_and_the_patch_is_undone():
+    import torch
+
+    import learned.epact.model as model_module
+    from learned.epact.dropout import Dropout
+    from learned.epact.fused_adamw import DenseViewAdamW
+
+    bench = _load("trainer_ab")
+    attend = model_module.attend
+    with bench.stock_functions():
+        assert model_module.attend is not attend
+    assert model_module.attend is attend
+    mc, batch = bench.model_config("tiny")
+    stock = bench.make_stock(bench.Ours(mc, batch, "fp32"))
+    assert not any(isinstance(m, Dropout) for m in stock.model.modules())
+    assert any(isinstance(m, torch.nn.Dropout) for m in stock.model.modules())
+    assert type(stock.opt) is torch.optim.AdamW and not isinstance(stock.opt, DenseViewAdamW)
+    row = bench.measure("tiny", "fp32", rounds=1, steps=1)
+    assert row["stock"] > 0 and row["ours"] > 0 and row["ratio"] > 0
