@@ -30,7 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from lerobot_speed import ISSUE_CONFIG, Ours, machine
 
 import learned.epact.model as model_module
-from learned.epact.config import preset
+from learned.epact.config import ModelConfig, preset
 from learned.epact.dropout import Dropout
 from robot.model import CAMERA_NAMES
 from robot.validate import positive_int
@@ -65,7 +65,8 @@ def make_stock(row: Ours) -> Ours:
     return row
 
 
-def model_config(name: str):
+def model_config(name: str) -> tuple[ModelConfig, int]:
+    """The model configuration and batch size a preset name stands for."""
     if name == "issue":
         return preset("cpu", "act", CAMERA_NAMES, **ISSUE_CONFIG).model, 16
     run = preset(name, "epact-ee", CAMERA_NAMES)

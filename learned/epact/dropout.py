@@ -13,6 +13,8 @@ and outside training, this is ``torch.nn.functional.dropout``.
 
 from __future__ import annotations
 
+import math
+
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -20,14 +22,11 @@ from torch import nn
 _LEVELS = 1 << 16
 
 
-def keep_mask(shape: torch.Size | tuple[int, ...], p: float, generator: torch.Generator | None = None
-              ) -> tuple[torch.Tensor, float]:
+def keep_mask(shape: torch.Size | tuple[int, ...], p: float) -> tuple[torch.Tensor, float]:
     """A boolean CPU mask of ``shape`` (True = keep, probability about 1 - p) and its exact keep probability."""
-    n = 1
-    for s in shape:
-        n *= int(s)
+    n = math.prod(shape)
     dropped_levels = round(p * _LEVELS)
-    words = torch.empty((n + 3) // 4, dtype=torch.int64).random_(-(2 ** 63), None, generator=generator)
+    words = torch.empty((n + 3) // 4, dtype=torch.int64).random_(-(2 ** 63), None)
     bits = words.view(torch.int16)[:n].view(shape)  # signed view of u: u - 32768
     return bits >= dropped_levels - _LEVELS // 2, 1.0 - dropped_levels / _LEVELS
 

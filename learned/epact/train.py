@@ -175,7 +175,7 @@ def make_optimizer(model: torch.nn.Module, lr: float, lr_backbone: float, weight
     other = [p for n, p in model.named_parameters() if not n.startswith("backbones.")]
     fused = fused_adamw_supported(device)
     return DenseViewAdamW([{"params": other, "lr": lr}, {"params": backbone, "lr": lr_backbone}],
-                             weight_decay=weight_decay, fused=fused or None)
+                          weight_decay=weight_decay, fused=fused or None)
 
 
 def load_optimizer_state(opt: torch.optim.Optimizer, state: dict[str, Any]) -> None:
