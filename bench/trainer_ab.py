@@ -97,13 +97,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rounds", type=positive_int, default=5)
     ap.add_argument("--steps", type=positive_int, default=2, help="training steps per row and round")
     args = ap.parse_args(argv)
+    presets, precisions = args.presets.split(","), args.precision.split(",")
+    for given, allowed, flag in ((presets, ("cpu", "paper", "issue", "tiny"), "--presets"),
+                                 (precisions, ("fp32", "bf16"), "--precision")):
+        if set(given) - set(allowed):
+            ap.error(f"{flag}: unknown {sorted(set(given) - set(allowed))}; choose from {', '.join(allowed)}")
     torch.set_num_threads(args.threads)
     m = machine()
     print(f"# {m['date_utc']}: {m['cpu']}, {m['cores']} cores, native bf16: {m['native_bf16']}; "
           f"{args.threads} threads; load average at start {m['load_avg'][0] if m['load_avg'] else '?'}")
     print("| preset | precision | stock s/step | ours s/step | ratio |\n|---|---|---|---|---|")
-    for name in args.presets.split(","):
-        for precision in args.precision.split(","):
+    for name in presets:
+        for precision in precisions:
             r = measure(name, precision, args.rounds, args.steps)
             print(f"| {name} | {precision} | {r['stock']:.3f} | {r['ours']:.3f} | {r['ratio']:.2f} |", flush=True)
     return 0

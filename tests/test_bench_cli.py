@@ -55,3 +55,10 @@ def test_trainer_ab_stock_row_is_torch_and_the_patch_is_undone():
     assert type(stock.opt) is torch.optim.AdamW and not isinstance(stock.opt, DenseViewAdamW)
     row = bench.measure("tiny", "fp32", rounds=1, steps=1)
     assert row["stock"] > 0 and row["ours"] > 0 and row["ratio"] > 0
+
+
+def test_trainer_ab_refuses_unknown_presets_and_precisions_before_building_anything():
+    bench = _load("trainer_ab")
+    for argv in (["--presets", "cpu,huge"], ["--precision", "fp16"]):
+        with pytest.raises(SystemExit):
+            bench.main(argv)
