@@ -218,10 +218,16 @@ def test_one_tiny_round_end_to_end(tmp_path) -> None:
     assert again["rounds"][0]["train"]["trained_steps"] == 0
     with pytest.raises(ValueError, match="another"):
         run_dagger(DaggerConfig(**{**cfg.__dict__, "rollouts": 3}), device="cpu", progress=False)
-    # a warm start continues the initial training (4 steps) for 4 more on the aggregate
+    # a warm start continues the initial training (4 steps) for 4 more on the aggregate; a rerun with
+    # one more round keeps round 1 as it was and continues round 1's training in round 2
     warm = DaggerConfig(**{**cfg.__dict__, "out": str(tmp_path / "warm"), "rollouts": 1, "warm_start": True,
                            "eval_trials": 0})
     assert run_dagger(warm, device="cpu", progress=False)["rounds"][0]["train"]["step"] == 8
+    two = run_dagger(DaggerConfig(**{**warm.__dict__, "rounds": 2}), device="cpu", progress=False)
+    assert [r["train"]["step"] for r in two["rounds"]] == [8, 12] and two["rounds"][0]["train"]["trained_steps"] == 0
+    assert json.loads((tmp_path / "warm" / "config.json").read_text())["rounds"] == 2
+    round2 = json.loads((tmp_path / "warm" / "round-2" / "config.json").read_text())
+    assert round2["policy"] == str(tmp_path / "warm" / "round-1" / "train") and len(round2["data"]) >= 2
 
 
 def test_reported_seed_bases_are_refused(tmp_path) -> None:

@@ -27,7 +27,8 @@ demonstrations plus every round so far, into ``OUT/round-<r>/train``, and evalua
 development seeds (``robot.seeds.DEV_BASE``; reported bases are refused) into
 ``OUT/round-<r>/eval.json`` (``OUT/round-0/eval.json``: the initial policy on the same seeds).
 Every round folder holds its ``config.json`` (:class:`RoundConfig`); ``OUT/config.json`` is the
-:class:`DaggerConfig` (a rerun resumes; a folder of another configuration is refused).
+:class:`DaggerConfig` (a rerun resumes, one with a larger ``--rounds`` adds rounds; a folder of another
+configuration is refused).
 Roll-in seeds are collection seeds (:func:`robot.seeds.collection_seed` with ``seed_base``,
 attempt ``(round - 1) * rollouts + i``), checked against the demonstrations' own.
 The design and its reasons: ``learned/epact/README.md`` (DAgger).
@@ -276,14 +277,27 @@ def _write_json(path: Path, obj: Any) -> None:
     write_json_atomic(path, obj, default=float)
 
 
+def _without_rounds(d: dict[str, Any]) -> dict[str, Any]:
+    """``d`` less its round count (also inside a round's ``dagger``): a run extended by more rounds is the same run."""
+    out = {k: v for k, v in d.items() if k != "rounds"}
+    if isinstance(out.get("dagger"), dict):
+        out["dagger"] = _without_rounds(out["dagger"])
+    return out
+
+
 def _check_config(path: Path, d: dict[str, Any], what: str) -> None:
-    """Write ``d`` to ``path``, or refuse if ``path`` already holds another configuration."""
+    """Write ``d`` to ``path``, or refuse if ``path`` already holds another configuration.
+
+    Configurations that differ only in ``rounds`` are the same run (a rerun with a larger ``--rounds``
+    adds rounds to a finished run); ``path`` then records the latest count.
+    """
     if path.exists():
         old = json.loads(path.read_text())
-        if old != d:
+        if _without_rounds(old) != _without_rounds(d):
             diff = {k: (old.get(k), v) for k, v in d.items() if old.get(k) != v}
             raise ValueError(f"{path} holds another {what} ({diff}); use another --out")
-        return
+        if old == d:
+            return
     _write_json(path, d)
 
 
