@@ -163,3 +163,11 @@ def test_cloud_near_the_tool_keeps_every_point_within_reach(policy):
         got = {tuple(p) for p in near[np.linalg.norm(near - tool, axis=1) <= reach]}
         assert got == {tuple(p) for p in points[want]}
         assert len(labels) == len(near)
+
+
+def test_a_near_stub_tries_the_narrow_openings_narrowest_first():
+    from baselines.perceive_plan_pick.policy import opening_order
+
+    cfg = PickConfig(approach_openings=(0.04, 0.03, 0.022, 0.014), near_stub_opening=0.022)
+    assert opening_order(cfg, near_stub=False) == (0.04, 0.03, 0.022, 0.014)
+    assert opening_order(cfg, near_stub=True) == (0.014, 0.022, 0.04, 0.03)

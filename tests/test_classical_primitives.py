@@ -126,6 +126,21 @@ def test_push_down_path_and_jaw_volume():
         ToolPath("bad", np.zeros((2, 3)), 0.0, (0.0, 0.0), 1)
 
 
+def test_push_down_descends_short_of_the_grasp_by_the_stub_depth():
+    """With the approach's overshoot the hand goes over and down beside the stub, not past it, and
+    slides the last ``stub_depth`` at the grasp height (the palm would swing the raised peduncle)."""
+    g = np.array([0.45, 0.05, 0.2])
+    h = np.array([math.cos(0.3), math.sin(0.3), 0.0])
+    path = push_down(g, 0.3, 0.07, 0.03, PrimitiveConfig(push_down_lift=0.03), stub_depth=0.012)
+    over = g - 0.012 * h
+    np.testing.assert_allclose(path.points, [over + [0, 0, 0.03] - 0.07 * h, over + [0, 0, 0.03], over, g], atol=1e-12)
+    assert path.grasp_index == 3 and path.openings == (0.03, 0.03, 0.03)
+    kin = ScaraKinematics(DEFAULT_SPEC)
+    qs, marks = joint_path(kin, ik_near(kin, path.points[0], 0.3, DEFAULT_SPEC.home()), path)
+    np.testing.assert_allclose(kin.fk(qs[marks[2]], check_limits=False)[:3], over, atol=1e-6)
+    np.testing.assert_allclose(kin.fk(qs[-1], check_limits=False)[:3], g, atol=1e-6)
+
+
 def test_policy_pushes_crossed_stems_down_and_picks():
     """State 3 (crossed peduncles, development seed): straight approaches would trap the stems."""
     from baselines.perceive_plan_pick.policy import PerceivePlanPickPolicy, PickConfig

@@ -126,8 +126,8 @@ class PickConfig:
     pull_drop: float = 0.03
     pull_time: float = 0.7
     pull_clearance: float = 0.004  # the held fruit's gap to other berries along the pull, if possible
-    lift_pull_up: float = 0.05  # after a push-down: pull up this far ...
-    lift_pull_back: float = 0.012  # ... and this far back, over the pressed stems
+    lift_pull_up: float = 0.015  # after a push-down: pull up this far ...
+    lift_pull_back: float = 0.05  # ... and this far back, over the pressed stems
     retreat_distance: float = 0.06
     retreat_time: float = 0.6
     transit_candidates: int = 3  # best approach candidates tried by the transit planner
@@ -192,6 +192,19 @@ class _NearTarget:
         if float(np.linalg.norm(np.asarray(tool, dtype=float) - self.centre)) + reach <= self.radius:
             return self.points, self.labels
         return self.scene.points, self.scene.point_labels
+
+
+def opening_order(cfg: PickConfig, near_stub: bool) -> tuple[float, ...]:
+    """The gripper openings the approach tries, in order: the widest first, unless another berry's
+    stub is near (``near_stub_radius``); then those up to ``near_stub_opening`` narrowest first, as
+    a finger farther out brushes the neighbour's fruit or stem into the jaws (development base
+    50000, State 4: twelve episodes, six of them two-berry picks at 22 mm, all twelve picked alone
+    at 14 mm), then the wider ones."""
+    openings = tuple(cfg.approach_openings)
+    if not near_stub:
+        return openings
+    return tuple(sorted(o for o in openings if o <= cfg.near_stub_opening)) + \
+        tuple(o for o in openings if o > cfg.near_stub_opening)
 
 
 class PerceivePlanPickPolicy:
@@ -573,10 +586,7 @@ class PerceivePlanPickPolicy:
         near_stub = t is not None and any(
             i != scene.target and float(np.linalg.norm(b.picking_point - pick)) < cfg.near_stub_radius
             for i, b in enumerate(scene.berries))
-        openings = tuple(cfg.approach_openings)
-        if near_stub:
-            openings = tuple(o for o in openings if o <= cfg.near_stub_opening) + \
-                tuple(o for o in openings if o > cfg.near_stub_opening)
+        openings = opening_order(cfg, near_stub)
         self.info["near_stub"] = bool(near_stub)
         for yaws in yaw_sets:
             lines_by_dz: dict[float, list[tuple[float, np.ndarray, np.ndarray]]] = {}
@@ -854,7 +864,8 @@ class PerceivePlanPickPolicy:
                         approach_cc: CollisionChecker, margin: float) -> np.ndarray | None:
         """Joints of the push-down approach to the grasp (None if unreachable or it hits fruit)."""
         grasp = self.kin.fk(q_grasp, check_limits=False)[:3]
-        path = push_down(grasp, yaw, self.config.pregrasp_distance, opening, self.config.primitives)
+        path = push_down(grasp, yaw, self.config.pregrasp_distance, opening, self.config.primitives,
+                         stub_depth=self.config.approach_overshoot)
         sols = ik_goals(self.kin, *path.points[0], yaw, q_ref=q_ref)
         if not sols:
             return None

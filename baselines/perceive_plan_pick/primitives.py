@@ -82,13 +82,23 @@ def _lateral(yaw: float) -> np.ndarray:
 
 
 def push_down(grasp: np.ndarray, yaw: float, pregrasp_distance: float, opening: float,
-              config: PrimitiveConfig = PrimitiveConfig()) -> ToolPath:
-    """Pre-grasp above the finger band -> over the stub -> straight down onto it (jaws open)."""
+              config: PrimitiveConfig = PrimitiveConfig(), stub_depth: float = 0.0) -> ToolPath:
+    """Pre-grasp above the finger band -> over the stub -> straight down -> (on to the grasp).
+
+    ``stub_depth``: how far past the stub the grasp lies along the heading (the approach's
+    overshoot). The hand moves over the stub only that far short of the grasp, descends there and
+    slides the rest at the grasp height: carried on above, the palm would push the peduncle nearer
+    its anchor and swing the fruit away by more than the push (development base 50000, State 3).
+    """
     g = np.asarray(grasp, dtype=float)
     up = np.array([0.0, 0.0, config.push_down_lift])
     h = np.array([math.cos(yaw), math.sin(yaw), 0.0])
-    pts = np.array([g + up - pregrasp_distance * h, g + up, g])
-    return ToolPath("push_down", pts, float(yaw), (opening, opening), grasp_index=2)
+    over = g - max(0.0, stub_depth) * h
+    if stub_depth > 0:
+        pts = np.array([over + up - pregrasp_distance * h, over + up, over, g])
+    else:
+        pts = np.array([g + up - pregrasp_distance * h, g + up, g])
+    return ToolPath("push_down", pts, float(yaw), (opening,) * (len(pts) - 1), grasp_index=len(pts) - 1)
 
 
 def push_aside(grasp: np.ndarray, yaw: float, pregrasp_distance: float, opening: float,
