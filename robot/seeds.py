@@ -42,6 +42,9 @@ USED_REPORT_BASES: dict[int, str] = {
     360_000: "2026-12-17 the classical pipeline with fragments joined, and the hybrids with rules chosen again on "
              "development episodes (classical, hybrid, hybrid-dagger over three training seeds)",
     350_000: "2026-12-17 the camera ablation (EPACT-EE and EPACT-L on wrist-up, wrist-down, both cameras)",
+    370_000: "2026-12-17 EPACT-EE after a second DAgger round and the hybrid over it with the classical pipeline's "
+             "push-down and near-stub changes (classical, EPACT-EE after rounds 1 and 2, hybrid-dagger; three "
+             "training seeds)",
 }
 # This round (2026-12-16, the strict judge): every table of docs/RESULTS.md's strict-judge section.
 STRICT_JUDGE_BASE = 300_000
