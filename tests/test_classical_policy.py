@@ -171,3 +171,6 @@ def test_a_near_stub_tries_the_narrow_openings_narrowest_first():
     cfg = PickConfig(approach_openings=(0.04, 0.03, 0.022, 0.014), near_stub_opening=0.022)
     assert opening_order(cfg, near_stub=False) == (0.04, 0.03, 0.022, 0.014)
     assert opening_order(cfg, near_stub=True) == (0.014, 0.022, 0.04, 0.03)
+    # after a grasp that met nothing, that opening goes last
+    assert opening_order(cfg, near_stub=True, missed={0.014}) == (0.022, 0.04, 0.03, 0.014)
+    assert opening_order(cfg, near_stub=False, missed={0.04, 0.03}) == (0.022, 0.014, 0.04, 0.03)

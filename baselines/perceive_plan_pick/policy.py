@@ -25,6 +25,7 @@ from __future__ import annotations
 import logging
 import math
 import time
+from collections.abc import Collection
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -194,17 +195,21 @@ class _NearTarget:
         return self.scene.points, self.scene.point_labels
 
 
-def opening_order(cfg: PickConfig, near_stub: bool) -> tuple[float, ...]:
-    """The gripper openings the approach tries, in order: the widest first, unless another berry's
-    stub is near (``near_stub_radius``); then those up to ``near_stub_opening`` narrowest first, as
-    a finger farther out brushes the neighbour's fruit or stem into the jaws (development base
-    50000, State 4: twelve episodes, six of them two-berry picks at 22 mm, all twelve picked alone
-    at 14 mm), then the wider ones."""
+def opening_order(cfg: PickConfig, near_stub: bool, missed: Collection[float] = ()) -> tuple[float, ...]:
+    """The gripper openings the approach tries, in order.
+
+    The widest first, unless another berry's stub is near (``near_stub_radius``): then those up to
+    ``near_stub_opening`` narrowest first, as a finger farther out brushes the neighbour's fruit or
+    stem into the jaws (development base 50000, State 4: twelve episodes, six of them two-berry
+    picks at 22 mm, all twelve picked alone at 14 mm), then the wider ones. Openings whose grasp
+    met nothing in this episode (``missed``) go last: the stub was not where those jaws expected it
+    (a leaf blade may have taken its place), and repeating them repeats the miss.
+    """
     openings = tuple(cfg.approach_openings)
-    if not near_stub:
-        return openings
-    return tuple(sorted(o for o in openings if o <= cfg.near_stub_opening)) + \
-        tuple(o for o in openings if o > cfg.near_stub_opening)
+    if near_stub:
+        openings = tuple(sorted(o for o in openings if o <= cfg.near_stub_opening)) + \
+            tuple(o for o in openings if o > cfg.near_stub_opening)
+    return tuple(o for o in openings if o not in missed) + tuple(o for o in openings if o in missed)
 
 
 class PerceivePlanPickPolicy:
@@ -236,6 +241,7 @@ class PerceivePlanPickPolicy:
         self._q_hold: np.ndarray | None = None
         self._grip = self.spec.gripper_max_opening
         self._opening = self.spec.gripper_max_opening
+        self._missed_openings: set[float] = set()  # openings whose grasp met nothing (not tried first again)
         self._scene: SceneEstimate | None = None
         self._target: dict[str, Any] = {}
         self._near: _NearTarget | None = None
@@ -307,6 +313,7 @@ class PerceivePlanPickPolicy:
         """The jaws closed on nothing: open, back off along the heading and perceive again."""
         cfg = self.config
         self.info["missed_grasps"] = self.info.get("missed_grasps", 0) + 1
+        self._missed_openings.add(self._opening)
         if self.info["missed_grasps"] > cfg.max_regrasps:
             return  # carry on (pull, retreat) and end as planned
         q = np.asarray(obs.qpos, dtype=float)
@@ -586,7 +593,7 @@ class PerceivePlanPickPolicy:
         near_stub = t is not None and any(
             i != scene.target and float(np.linalg.norm(b.picking_point - pick)) < cfg.near_stub_radius
             for i, b in enumerate(scene.berries))
-        openings = opening_order(cfg, near_stub)
+        openings = opening_order(cfg, near_stub, self._missed_openings)
         self.info["near_stub"] = bool(near_stub)
         for yaws in yaw_sets:
             lines_by_dz: dict[float, list[tuple[float, np.ndarray, np.ndarray]]] = {}
