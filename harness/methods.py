@@ -51,14 +51,19 @@ class MethodSpec:
                 "cameras": list(self.cameras), "options": dict(self.options)}
 
 
+def dagger_suffix(dagger_round: int) -> str:
+    """``-dagger`` for a policy retrained by DAgger round 1, ``-daggerR`` for round R > 1, "" for none."""
+    r = int(dagger_round)
+    return "" if r <= 0 else "-dagger" if r == 1 else f"-dagger{r}"
+
+
 def method_name(variant: str, cameras: tuple[str, ...], end_pose_frame: str = "base", replicates: int = 1,
-                runtime: str = "torch", dagger: bool = False) -> str:
+                runtime: str = "torch", dagger: int = 0) -> str:
     """``epact-ee``, ``epact-ee@wrist_up``; a tool-frame EPACT (not the paper's form) adds ``-tool``,
-    a policy retrained on DAgger data (``learned.epact.dagger``) ``-dagger``, N averaged replicates
-    ``-xN``, an ONNX export ``-onnx``."""
+    a policy retrained on DAgger data (``learned.epact.dagger``) ``-dagger`` (round 1) or ``-daggerR``
+    (round R), N averaged replicates ``-xN``, an ONNX export ``-onnx``."""
     base = variant if end_pose_frame == "base" else f"{variant}-{end_pose_frame}"
-    if dagger:
-        base = f"{base}-dagger"
+    base += dagger_suffix(dagger)
     if replicates > 1:
         base = f"{base}-x{replicates}"
     if runtime != "torch":
@@ -73,14 +78,23 @@ class CheckpointInfo:
     cameras: tuple[str, ...]
     end_pose_frame: str = "base"
     replicates: int = 1
-    dagger: bool = False  # retrained on interactive data (a DAgger round's train/ folder)
+    dagger: int = 0  # the DAgger round whose train/ folder this is (0: trained on demonstrations only)
 
 
-def is_dagger_training(folder: Path) -> bool:
-    """Whether ``folder`` was trained by a DAgger round (``learned.epact.dagger`` leaves its marker there)."""
+def dagger_round(folder: Path) -> int:
+    """The DAgger round that trained ``folder`` (``learned.epact.dagger`` leaves its marker there with
+    the round), 0 for none; a marker without a readable round counts as round 1."""
+    import json
+
     from learned.epact.dagger import DAGGER_MARKER
 
-    return (Path(folder) / DAGGER_MARKER).is_file()
+    marker = Path(folder) / DAGGER_MARKER
+    if not marker.is_file():
+        return 0
+    try:
+        return max(1, int(json.loads(marker.read_text()).get("round", 1)))
+    except (ValueError, TypeError, AttributeError):
+        return 1
 
 
 @dataclass(frozen=True)
@@ -135,7 +149,7 @@ def read_checkpoint_info(path: Path) -> CheckpointInfo:
                              f"{cfg_path.name} describes a {run.model.variant} policy on {list(run.model.cameras)} "
                              f"(the checkpoint differs in {sorted(diff)}): retrain into a fresh folder")
     return CheckpointInfo(folder, run.model.variant, tuple(run.model.cameras), run.model.end_pose_frame,
-                          dagger=is_dagger_training(folder))
+                          dagger=dagger_round(folder))
 
 
 def scan_checkpoints(root: Path | str) -> tuple[list[CheckpointInfo], list[SkippedCheckpoint]]:
@@ -233,7 +247,7 @@ def resolve_methods(requested: list[str] | None, checkpoints: list[CheckpointInf
                     raise ValueError(f"method {n!r} needs a learned checkpoint ({HYBRID_METHODS[n]}); none was found"
                                      + why_skipped)
                 continue
-            name = f"{n}-dagger" if learned.dagger else n  # its learned part retrained on DAgger data
+            name = n + dagger_suffix(learned.dagger)  # its learned part retrained on DAgger data
             specs.append(MethodSpec(name, "hybrid", str(learned.path), learned.variant, learned.cameras))
         elif n.startswith(ONNX_PREFIX):
             specs.append(onnx_method(n[len(ONNX_PREFIX):], taken={m.name for m in specs}))

@@ -154,8 +154,13 @@ def test_dagger_retrained_checkpoint_is_its_own_method(tiny_checkpoints, tmp_pat
     shutil.copytree(tiny_checkpoints / "epact-ee", tmp_path / "root" / "epact-ee-dagger")
     (tmp_path / "root" / "epact-ee-dagger" / DAGGER_MARKER).write_text(json.dumps({"round": 1, "dagger": {}}))
     found = find_checkpoints(tmp_path / "root")
-    assert [c.dagger for c in found] == [True]
+    assert [c.dagger for c in found] == [1]
     assert [m.name for m in resolve_methods(["epact-ee", "hybrid"], found, None)] == ["epact-ee-dagger", "hybrid-dagger"]
+    # a later round's policy carries its round: round 1's and round 2's rows never share a name
+    (tmp_path / "root" / "epact-ee-dagger" / DAGGER_MARKER).write_text(json.dumps({"round": 2, "dagger": {}}))
+    found = find_checkpoints(tmp_path / "root")
+    assert [m.name for m in resolve_methods(["epact-ee", "hybrid"], found, None)] == ["epact-ee-dagger2", "hybrid-dagger2"]
+    (tmp_path / "root" / "epact-ee-dagger" / DAGGER_MARKER).write_text(json.dumps({"round": 1, "dagger": {}}))
     shutil.copytree(tiny_checkpoints / "epact-ee", tmp_path / "root" / "epact-ee")
     specs = {m.name: m for m in resolve_methods(["epact-ee", "hybrid"], find_checkpoints(tmp_path / "root"), None)}
     assert set(specs) == {"epact-ee", "epact-ee-dagger", "hybrid"}
