@@ -46,7 +46,8 @@ USED_REPORT_BASES: dict[int, str] = {
              "push-down and near-stub changes (classical, EPACT-EE after rounds 1 and 2, hybrid-dagger; three "
              "training seeds)",
     380_000: "2026-12-17 the same methods and rule as base 370000 again, unchanged: a second fresh base for EPACT-EE "
-             "after DAgger round 2 and its hybrid (classical, epact-ee-dagger2, hybrid-dagger2)",
+             "after DAgger round 2 and its hybrid (classical, epact-ee-dagger2, hybrid-dagger2; EPACT-EE after round 1 "
+             "added afterwards for the paired test)",
 }
 # This round (2026-12-16, the strict judge): every table of docs/RESULTS.md's strict-judge section.
 STRICT_JUDGE_BASE = 300_000
