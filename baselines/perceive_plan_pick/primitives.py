@@ -94,10 +94,7 @@ def push_down(grasp: np.ndarray, yaw: float, pregrasp_distance: float, opening: 
     up = np.array([0.0, 0.0, config.push_down_lift])
     h = np.array([math.cos(yaw), math.sin(yaw), 0.0])
     over = g - max(0.0, stub_depth) * h
-    if stub_depth > 0:
-        pts = np.array([over + up - pregrasp_distance * h, over + up, over, g])
-    else:
-        pts = np.array([g + up - pregrasp_distance * h, g + up, g])
+    pts = np.array([over + up - pregrasp_distance * h, over + up, over] + ([g] if stub_depth > 0 else []))
     return ToolPath("push_down", pts, float(yaw), (opening,) * (len(pts) - 1), grasp_index=len(pts) - 1)
 
 
