@@ -200,8 +200,8 @@ def opening_order(cfg: PickConfig, near_stub: bool, missed: Collection[float] = 
 
     The widest first, unless another berry's stub is near (``near_stub_radius``): then those up to
     ``near_stub_opening`` narrowest first, as a finger farther out brushes the neighbour's fruit or
-    stem into the jaws (development base 50000, State 4: twelve episodes, six of them two-berry
-    picks at 22 mm, all twelve picked alone at 14 mm), then the wider ones. Openings whose grasp
+    stem into the jaws (two-berry picks in State 4, traced on development base 50000; the whole
+    development runs before and after: README, "Push-down and near stubs"), then the wider ones. Openings whose grasp
     met nothing in this episode (``missed``) go last: the stub was not where those jaws expected it
     (a leaf blade may have taken its place), and repeating them repeats the miss.
     """
