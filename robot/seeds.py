@@ -48,6 +48,9 @@ USED_REPORT_BASES: dict[int, str] = {
     380_000: "2026-12-17 the same methods and rule as base 370000 again, unchanged: a second fresh base for EPACT-EE "
              "after DAgger round 2 and its hybrid (classical, epact-ee-dagger2, hybrid-dagger2; EPACT-EE after round 1 "
              "added afterwards for the paired test)",
+    390_000: "2026-12-17 (midday) EPACT-EE after a third DAgger round and its hybrid (rule as base 370000's, chosen "
+             "again on development episodes), classical beside them: 40 trials per state per training seed (240 "
+             "scenes), decided before any episode ran",
 }
 # This round (2026-12-16, the strict judge): every table of docs/RESULTS.md's strict-judge section.
 STRICT_JUDGE_BASE = 300_000
