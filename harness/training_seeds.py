@@ -10,6 +10,9 @@ folders and writes one pooled account of them::
 
 * per method and state: successes over all training seeds (20 trials x 3 seeds = 60), Wilson 95%;
   the average over states, and each training seed's own average (the spread between trainings);
+* per method, the pooled rate's interval with whole scenes resampled within their state (every
+  training seed runs the same scenes, so Wilson's interval over all episodes is too narrow when the
+  seeds agree scene by scene; the bootstrap counts a scene once);
 * per pair of methods: an exact McNemar test over matched episodes, the key being
   (training seed, state, episode seed); and the same test within each training seed;
 * methods that do not depend on a training seed (``scripted``, ``classical``) ran once; they are
@@ -35,7 +38,7 @@ from harness.camera_ablation import ablation_markdown, ablation_table, plot_abla
 from harness.report import method_sort_key, trial_record
 from harness.results import ERROR, TrialResult
 from robot.files import write_json_atomic, write_text_atomic
-from robot.stats import SUCCESS, paired_comparison, summarize_by_state, wilson_interval
+from robot.stats import SUCCESS, paired_comparison, scene_bootstrap_interval, summarize_by_state, wilson_interval
 
 log = logging.getLogger(__name__)
 
@@ -84,11 +87,22 @@ def _pooled_rate(results: list[TrialResult]) -> dict[str, Any]:
             "ci95": list(wilson_interval(k, len(results)))}
 
 
+def _scene_interval(results: list[TrialResult]) -> dict[str, Any]:
+    """The pooled rate's 95% interval with whole scenes resampled within their state: the training seeds
+    run the same scenes, so a scene's episodes are one draw, not several (:func:`scene_bootstrap_interval`)."""
+    by_scene: dict[tuple[int, int], list[bool]] = defaultdict(list)
+    for r in results:
+        by_scene[(r.state, r.seed)].append(r.outcome == SUCCESS)
+    return {"scenes": len(by_scene),
+            "ci95": list(scene_bootstrap_interval([(state, v) for (state, _), v in sorted(by_scene.items())]))}
+
+
 def method_summary(records: list[tuple[int, TrialResult]], method: str) -> dict[str, Any]:
     """The pooled per-state table of one method, its pooled Wilson interval and each training seed's average."""
     mine = [(ts, r) for ts, r in records if r.method == method]
     pooled = summarize_by_state([trial_record(r) for _, r in mine])
     pooled["pooled"] = _pooled_rate([r for _, r in mine])
+    pooled["pooled_by_scene"] = _scene_interval([r for _, r in mine])
     pooled["states_1_5"] = _pooled_rate([r for _, r in mine if r.state != 0])
     per_seed, per_seed_state = {}, {}
     for ts in sorted({ts for ts, _ in mine}):
@@ -136,14 +150,19 @@ def _pct(x: float) -> str:
     return f"{100 * x:.0f}%"
 
 
+def _scene_cell(m: dict[str, Any]) -> str:
+    s = m.get("pooled_by_scene")
+    return "–" if not s else f"{s['scenes']} scenes, {_pct(s['ci95'][0])}–{_pct(s['ci95'][1])}"
+
+
 def report_markdown(summary: dict[str, Any]) -> str:
     """The pooled table, each training seed's average and the paired tests, as markdown."""
     ms = summary["methods"]
     states = sorted({int(s) for m in ms.values() for s in m["states"]})
     lines = ["# Pooled over training seeds " + ", ".join(map(str, summary["training_seeds"])), "",
              "| Method | " + " | ".join(f"State {s}" for s in states)
-             + " | Avg. (states) | pooled (95% CI) | States 1-5 (95% CI) | avg. per training seed |",
-             "|---|" + "---|" * (len(states) + 4)]
+             + " | Avg. (states) | pooled (95% CI) | scenes resampled (95%) | States 1-5 (95% CI) | avg. per training seed |",
+             "|---|" + "---|" * (len(states) + 5)]
     for name, m in ms.items():
         cells = [f"{m['states'][str(s)]['successes']}/{m['states'][str(s)]['trials']}" if str(s) in m["states"] else "–"
                  for s in states]
@@ -152,7 +171,7 @@ def report_markdown(summary: dict[str, Any]) -> str:
         if name in summary["seed_independent"]:
             seeds += " (one run; no training seed)"
         lines.append(f"| {name} | " + " | ".join(cells) + f" | {_pct(m['avg_rate'])} | {p['successes']}/{p['trials']}, "
-                     f"{_pct(p['ci95'][0])}–{_pct(p['ci95'][1])} | {h['successes']}/{h['trials']}, "
+                     f"{_pct(p['ci95'][0])}–{_pct(p['ci95'][1])} | {_scene_cell(m)} | {h['successes']}/{h['trials']}, "
                      f"{_pct(h['ci95'][0])}–{_pct(h['ci95'][1])} | {seeds} |")
     lines += ["", "## Paired tests (exact McNemar over matched episodes)", "",
               ("Key: (training seed, state, episode seed). A seed-independent method's episodes are counted once "

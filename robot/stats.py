@@ -1,5 +1,5 @@
-"""Success-rate statistics of the project, in one place: Wilson intervals, the per-state summary of
-episode records, and exact paired tests.
+"""Success-rate statistics of the project, in one place: Wilson intervals, a scene bootstrap for
+episodes that share scenes, the per-state summary of episode records, and exact paired tests.
 
 An *episode record* is a dict with at least ``state`` and ``category`` (the judge's outcome:
 ``success``, ``multi_pick``, ``misidentified``, ``trajectory_error``, or ``error`` for an episode
@@ -58,6 +58,38 @@ def paired_comparison(a: dict[Any, bool], b: dict[Any, bool]) -> dict[str, Any]:
     return {"episodes": len(common), "successes_a": sum(a[k] for k in common),
             "successes_b": sum(b[k] for k in common), "only_a": only_a, "only_b": only_b,
             "p_value": mcnemar_exact(only_a, only_b)}
+
+
+def scene_bootstrap_interval(scenes: Sequence[tuple[Any, Sequence[bool]]], resamples: int = 10_000,
+                             seed: int = 0, level: float = 0.95) -> tuple[float, float]:
+    """Percentile bootstrap interval of a pooled success rate whose episodes share scenes.
+
+    ``scenes``: one ``(stratum, successes)`` pair per scene, ``successes`` the outcome of every
+    episode run on it (e.g. one per training seed); the stratum (e.g. the occlusion state) keeps the
+    design's scenes per stratum fixed. Whole scenes are resampled with replacement within their
+    stratum, so a scene's episodes count as one draw: when the training seeds agree scene by scene
+    (they see the same scenes), this interval is wider than Wilson's over all episodes, which takes
+    every episode as independent. ``seed`` fixes the resampling (the same input gives the same interval).
+    """
+    import numpy as np
+
+    if not scenes:
+        return (0.0, 1.0)
+    if not 0.0 < level < 1.0 or resamples < 1:
+        raise ValueError(f"need 0 < level < 1 and resamples >= 1, got {level}, {resamples}")
+    rng = np.random.default_rng(seed)
+    wins = np.zeros(resamples)
+    counts = np.zeros(resamples)
+    for stratum in sorted({st for st, _ in scenes}, key=str):
+        k = np.array([sum(map(bool, v)) for st, v in scenes if st == stratum], dtype=float)
+        n = np.array([len(v) for st, v in scenes if st == stratum], dtype=float)
+        draw = rng.integers(0, len(k), size=(resamples, len(k)))
+        wins += k[draw].sum(axis=1)
+        counts += n[draw].sum(axis=1)
+    rates = wins / np.maximum(counts, 1.0)
+    tail = 100.0 * (1.0 - level) / 2.0
+    lo, hi = np.percentile(rates, [tail, 100.0 - tail])
+    return (float(lo), float(hi))
 
 
 def rate_entry(records: Sequence[dict[str, Any]]) -> dict[str, Any]:

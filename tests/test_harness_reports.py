@@ -8,7 +8,7 @@ import pytest
 
 from harness.report import summarize, write_reports
 from harness.results import ConfigMismatch, ResultStore, TrialResult, check_or_write_config
-from robot.stats import wilson_interval
+from robot.stats import scene_bootstrap_interval, wilson_interval
 
 
 @pytest.mark.parametrize("k,n,lo,hi", [
@@ -29,6 +29,31 @@ def test_wilson_bad_input():
     with pytest.raises(ValueError):
         wilson_interval(-1, 2)
     assert wilson_interval(0, 0) == (0.0, 1.0)
+
+
+def test_scene_bootstrap_counts_a_scene_once():
+    # 100 scenes, 3 episodes each (one per training seed); the seeds agree scene by scene: 90 all
+    # picked, 10 all missed. Wilson over 300 episodes takes them as independent; the scenes are 100.
+    agree = [(0, [True] * 3)] * 90 + [(0, [False] * 3)] * 10
+    lo, hi = scene_bootstrap_interval(agree, seed=1)
+    w_lo, w_hi = wilson_interval(270, 300)
+    assert lo < 0.9 < hi
+    assert hi - lo > 1.3 * (w_hi - w_lo)  # about Wilson's over 100, not over 300
+    assert scene_bootstrap_interval(agree, seed=1) == (lo, hi)  # seeded: the same interval again
+    # seeds that disagree independently within scenes: close to Wilson over all episodes
+    mixed = [(0, [True, True, True])] * 70 + [(0, [True, True, False])] * 30
+    m_lo, m_hi = scene_bootstrap_interval(mixed, seed=1)
+    assert m_hi - m_lo < hi - lo
+
+
+def test_scene_bootstrap_resamples_within_strata():
+    # every scene of one stratum succeeds, of the other fails: the strata's sizes are fixed by the
+    # design, so the pooled rate cannot move
+    scenes = [(0, [True, True])] * 20 + [(1, [False, False])] * 20
+    assert scene_bootstrap_interval(scenes, seed=3) == pytest.approx((0.5, 0.5))
+    assert scene_bootstrap_interval([]) == (0.0, 1.0)
+    with pytest.raises(ValueError):
+        scene_bootstrap_interval(scenes, level=1.5)
 
 
 def _r(method, state, seed, outcome, **kw):

@@ -49,6 +49,10 @@ def test_pooled_rates_and_spread_between_training_seeds(tmp_path: Path) -> None:
     assert ee["pooled"]["trials"] == 7  # the crashed episode is no trial
     assert ee["states_1_5"] == {"trials": 3, "successes": 3, "rate": 1.0, "ci95": list(wilson_interval(3, 3))}
     assert summary["seed_independent"] == ["classical"]
+    # the scene interval: ACT ran 4 scenes (2 per state), each with both training seeds' episodes
+    assert act["pooled_by_scene"]["scenes"] == 4
+    lo, hi = act["pooled_by_scene"]["ci95"]
+    assert 0.0 <= lo <= 0.5 <= hi <= 1.0
 
 
 def test_paired_tests_match_episodes_within_training_seeds(tmp_path: Path) -> None:
