@@ -98,12 +98,14 @@ def _scene_interval(results: list[TrialResult]) -> dict[str, Any]:
 
 
 def method_summary(records: list[tuple[int, TrialResult]], method: str) -> dict[str, Any]:
-    """The pooled per-state table of one method, its pooled Wilson interval and each training seed's average."""
+    """The pooled per-state table of one method, its pooled Wilson and scene-resampled intervals and each
+    training seed's average."""
     mine = [(ts, r) for ts, r in records if r.method == method]
-    pooled = summarize_by_state([trial_record(r) for _, r in mine])
-    pooled["pooled"] = _pooled_rate([r for _, r in mine])
-    pooled["pooled_by_scene"] = _scene_interval([r for _, r in mine])
-    pooled["states_1_5"] = _pooled_rate([r for _, r in mine if r.state != 0])
+    results = [r for _, r in mine]
+    pooled = summarize_by_state([trial_record(r) for r in results])
+    pooled["pooled"] = _pooled_rate(results)
+    pooled["pooled_by_scene"] = _scene_interval(results)
+    pooled["states_1_5"] = _pooled_rate([r for r in results if r.state != 0])
     per_seed, per_seed_state = {}, {}
     for ts in sorted({ts for ts, _ in mine}):
         own = summarize_by_state([trial_record(r) for t, r in mine if t == ts])

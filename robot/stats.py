@@ -77,12 +77,14 @@ def scene_bootstrap_interval(scenes: Sequence[tuple[Any, Sequence[bool]]], resam
         return (0.0, 1.0)
     if not 0.0 < level < 1.0 or resamples < 1:
         raise ValueError(f"need 0 < level < 1 and resamples >= 1, got {level}, {resamples}")
+    strata: dict[Any, list[tuple[int, int]]] = {}
+    for stratum, outcomes in scenes:
+        strata.setdefault(stratum, []).append((sum(map(bool, outcomes)), len(outcomes)))
     rng = np.random.default_rng(seed)
     wins = np.zeros(resamples)
     counts = np.zeros(resamples)
-    for stratum in sorted({st for st, _ in scenes}, key=str):
-        k = np.array([sum(map(bool, v)) for st, v in scenes if st == stratum], dtype=float)
-        n = np.array([len(v) for st, v in scenes if st == stratum], dtype=float)
+    for stratum in sorted(strata, key=str):
+        k, n = np.array(strata[stratum], dtype=float).T
         draw = rng.integers(0, len(k), size=(resamples, len(k)))
         wins += k[draw].sum(axis=1)
         counts += n[draw].sum(axis=1)
