@@ -41,7 +41,8 @@ from robot.stats import SUCCESS
 
 log = logging.getLogger(__name__)
 
-CUES = ("visible_fraction", "neighbours", "leaf_cover", "clutter_points")
+CUES = ("visible_fraction", "neighbours", "leaf_cover", "clutter_points")  # recorded; the bare-hidden cue is derived
+WEIGHTS = ("w_hidden", "w_neighbours", "w_leaf", "w_clutter", "w_bare_hidden")
 WEIGHT_GRID = (0.0, 0.2, 0.4)
 THRESHOLDS = tuple(round(0.05 * i, 2) for i in range(21))
 
@@ -146,12 +147,12 @@ def sweep(episodes: list[Episode], config: HybridConfig, thresholds: Iterable[fl
 def search(episodes: list[Episode], base: HybridConfig, top: int = 5) -> list[dict[str, Any]]:
     """The ``top`` rules of the weight grid x thresholds by estimated average (ties: fewer episodes to the learned part)."""
     rows = []
-    for w in itertools.product(WEIGHT_GRID, repeat=4):
+    for w in itertools.product(WEIGHT_GRID, repeat=len(WEIGHTS)):
         if sum(w) == 0:
             continue
-        cfg = dataclasses.replace(base, w_hidden=w[0], w_neighbours=w[1], w_leaf=w[2], w_clutter=w[3])
-        for row in sweep(episodes, cfg):
-            rows.append({"weights": dict(zip(("w_hidden", "w_neighbours", "w_leaf", "w_clutter"), w)), **row})
+        weights = dict(zip(WEIGHTS, w))
+        for row in sweep(episodes, dataclasses.replace(base, **weights)):
+            rows.append({"weights": weights, **row})
     rows.sort(key=lambda r: (-r["avg_rate"], r["to_learned"]))
     return rows[:top]
 

@@ -2,7 +2,8 @@
 
 At the first step of an episode the classical perception looks at the target in the wrist-up
 RGB-D frame and scores how occluded it is (:func:`occlusion_score`): the hidden fraction of
-the target, the neighbouring berries near its picking point and the leaf cover there. Below
+the target, the neighbouring berries near its picking point, the leaf cover and the clutter there,
+and the hidden fraction not explained by leaves (:class:`HybridConfig`). Below
 the threshold the classical pipeline picks; above it (or when perception finds no target)
 the learned policy does. If the classical pipeline gives up before it has touched anything
 (no plan, approach blocked), the hybrid falls back to the learned policy once.
@@ -31,13 +32,16 @@ FALLBACK_REASONS = frozenset({"no_plan", "approach_blocked", "no_ik", "start_in_
 
 @dataclass(frozen=True)
 class HybridConfig:
-    """Dispatch rule, a weighted mean of four occlusion cues in [0, 1]:
+    """Dispatch rule, a weighted mean of five occlusion cues in [0, 1]:
 
     hidden fraction of the target, neighbouring berries near its picking point (saturating at
-    ``neighbour_saturation``), leaf cover around the picking point in the image, and clutter:
+    ``neighbour_saturation``), leaf cover around the picking point in the image, clutter:
     scene points within ``clutter_radius`` of the picking point that belong neither to the
     target's fruit nor to its own stub (crossing stems, leaves, other fruit), saturating at
-    ``clutter_saturation`` points.
+    ``clutter_saturation`` points, and the bare-hidden fraction: the hidden fraction times the
+    part of the picking point's window that is not foliage, high when something other than
+    leaves (fruit in front) hides the target. The classical planner brushes through leaves but
+    must steer round fruit, so the two kinds of hiding call for different parts.
     """
 
     threshold: float = 0.25
@@ -50,12 +54,13 @@ class HybridConfig:
     clutter_radius: float = 0.025
     clutter_saturation: float = 20.0
     fallback: bool = True
+    w_bare_hidden: float = 0.0  # last, and 0 by default, so rules written before it read the same
 
     def __post_init__(self) -> None:
         check_fields(self)
         if not (math.isfinite(self.threshold) and 0.0 <= self.threshold <= 1.0):
             raise ValueError(f"threshold must lie in [0, 1], got {self.threshold}")
-        if min(self.w_hidden, self.w_neighbours, self.w_leaf, self.w_clutter) < 0:
+        if min(self.w_hidden, self.w_neighbours, self.w_leaf, self.w_clutter, self.w_bare_hidden) < 0:
             raise ValueError("weights must be >= 0")
         if min(self.neighbour_saturation, self.clutter_saturation, self.clutter_radius, self.neighbour_radius) <= 0:
             raise ValueError("saturations, clutter_radius and neighbour_radius must be positive")
@@ -67,11 +72,13 @@ def occlusion_score(metrics: dict[str, float], config: HybridConfig = HybridConf
     clutter = metrics.get("clutter_points", 0.0)
     if not all(math.isfinite(v) for v in (vis, n, leaf, clutter)):
         return 1.0
-    total = config.w_hidden + config.w_neighbours + config.w_leaf + config.w_clutter
-    raw = (config.w_hidden * (1.0 - min(1.0, max(0.0, vis)))
+    total = config.w_hidden + config.w_neighbours + config.w_leaf + config.w_clutter + config.w_bare_hidden
+    hidden, leaf = 1.0 - min(1.0, max(0.0, vis)), min(1.0, max(0.0, leaf))
+    raw = (config.w_hidden * hidden
            + config.w_neighbours * min(1.0, n / config.neighbour_saturation)
-           + config.w_leaf * min(1.0, max(0.0, leaf))
-           + config.w_clutter * min(1.0, clutter / config.clutter_saturation))
+           + config.w_leaf * leaf
+           + config.w_clutter * min(1.0, clutter / config.clutter_saturation)
+           + config.w_bare_hidden * hidden * (1.0 - leaf))
     return raw / total if total > 0 else 0.0
 
 

@@ -24,6 +24,19 @@ def test_occlusion_score_bounds_and_monotonic():
         HybridConfig(threshold=1.5)
 
 
+def test_the_bare_hidden_cue_tells_fruit_in_front_from_a_leaf_over_the_target():
+    """Hidden behind fruit (no foliage at the picking point) scores high; as hidden behind a leaf it scores 0."""
+    cfg = HybridConfig(w_hidden=0.0, w_neighbours=0.0, w_leaf=0.0, w_clutter=0.0, w_bare_hidden=1.0)
+    behind_fruit = {"visible_fraction": 0.4, "neighbours": 0.0, "leaf_cover": 0.0, "clutter_points": 0.0}
+    behind_leaf = dict(behind_fruit, leaf_cover=1.0)
+    assert occlusion_score(behind_fruit, cfg) == pytest.approx(0.6)
+    assert occlusion_score(behind_leaf, cfg) == 0.0
+    assert occlusion_score(dict(behind_fruit, leaf_cover=0.5), cfg) == pytest.approx(0.3)
+    assert occlusion_score(behind_leaf, HybridConfig()) == occlusion_score(behind_leaf, HybridConfig(w_bare_hidden=0.0))
+    with pytest.raises(ValueError):
+        HybridConfig(w_bare_hidden=-0.1)
+
+
 class _Stub:
     def __init__(self, name: str, done_after: int | None = None, reason: str | None = None) -> None:
         self.name, self.done_after, self.reason = name, done_after, reason

@@ -2,12 +2,22 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 from pathlib import Path
 
 import pytest
 
-from harness.hybrid_tuning import check_development_run, estimate, main, pair_episodes, parts, search
+from harness.hybrid_tuning import (
+    WEIGHT_GRID,
+    check_development_run,
+    estimate,
+    main,
+    pair_episodes,
+    parts,
+    search,
+    sweep,
+)
 from harness.results import TrialResult
 from policies.hybrid import HybridConfig
 
@@ -47,6 +57,28 @@ def test_the_rule_sends_clear_targets_to_classical_and_hidden_ones_to_learned():
     assert ref["best of both per episode"]["avg_rate"] == 1.0 and ref["classical alone"]["avg_rate"] == 0.5
     assert pair_episodes(_records(), "hybrid-epact-l")[-1].cues["visible_fraction"] != 0.0  # NaN: scores 1
     assert search(episodes, HybridConfig(), top=1)[0]["avg_rate"] == 1.0
+
+
+def test_the_search_finds_a_rule_that_needs_the_bare_hidden_cue():
+    """Equally hidden targets: behind fruit the learned part picks, behind a leaf the classical one;
+    no rule of the four recorded cues alone separates them (the leaf cue sends the leaf case away)."""
+    fruit = {"visible_fraction": 0.4, "neighbours": 0.0, "leaf_cover": 0.0, "clutter_points": 0.0}
+    leaf = dict(fruit, leaf_cover=0.9)
+    records = []
+    for state, cues, classical_ok in ((0, CLEAR, True), (1, fruit, False), (4, leaf, True)):
+        for i in range(3):
+            seed = 1000 * state + i
+            records.append((0, TrialResult("classical", state, seed, i, "success" if classical_ok else "trajectory_error")))
+            records.append((0, TrialResult("hybrid-x", state, seed, i, "success" if state == 1 else "trajectory_error",
+                                           dispatch={"chosen": "learned", "score": 1.0, **cues})))
+    episodes = pair_episodes(records, "hybrid-x")
+    best = search(episodes, HybridConfig(), top=1)[0]
+    assert best["avg_rate"] == 1.0 and best["weights"]["w_bare_hidden"] > 0
+    for w in itertools.product(WEIGHT_GRID, repeat=4):  # every rule of the recorded cues misses a case
+        if sum(w) == 0:
+            continue
+        cfg = HybridConfig(w_hidden=w[0], w_neighbours=w[1], w_leaf=w[2], w_clutter=w[3])
+        assert max(r["avg_rate"] for r in sweep(episodes, cfg)) < 1.0
 
 
 def _folder(root: Path, base: int, threshold: float) -> Path:
