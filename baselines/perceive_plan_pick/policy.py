@@ -132,6 +132,11 @@ class PickConfig:
     retreat_distance: float = 0.06
     retreat_time: float = 0.6
     transit_candidates: int = 3  # best approach candidates tried by the transit planner
+    # Other berries' stubs in the transit model: balls along each one's axis from its top, this long and
+    # this thick (a thin stub is barely in the point cloud; a finger sweeping past snags it and drags
+    # the berry off). Tried first; the model without them is the fallback. Length 0 leaves them out.
+    transit_stub_length: float = 0.03
+    transit_stub_radius: float = 0.004
     via_backoffs: tuple[float, ...] = (0.03, 0.06)  # via points behind the pre-grasp tried before OMPL
     replan_distance: float = 0.006  # re-plan the approach if the target moved more than this
     max_replans: int = 2
@@ -155,6 +160,8 @@ class PickConfig:
                 raise ValueError(f"PickConfig.{name} must be positive")
         if self.heading_samples < 1 or self.max_replans < 0:
             raise ValueError("heading_samples must be >= 1 and max_replans >= 0")
+        if self.transit_stub_length < 0 or not self.transit_stub_radius > 0:
+            raise ValueError("transit_stub_length must be >= 0 and transit_stub_radius positive")
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -518,15 +525,38 @@ class PerceivePlanPickPolicy:
                               CollisionChecker(self.arm_fine, PointObstacles(pts), spheres=spheres,
                                                config=cfg.collision))
 
-    def _transit_checker(self, scene: SceneEstimate, exclude_target: bool, hard_only: bool = False) -> CascadeChecker:
+    def _transit_checker(self, scene: SceneEstimate, exclude_target: bool, hard_only: bool = False,
+                         stubs: bool = False) -> CascadeChecker:
         """Coarse voxel model first, the fine exact one where it is in doubt (whole scene, or the
-        fruit and gutter only with ``hard_only``)."""
-        return CascadeChecker(self._checker(scene, exclude_target=exclude_target, hard_only=hard_only),
-                              self._checker(scene, exclude_target=exclude_target, hard_only=hard_only, exact=True))
+        fruit and gutter only with ``hard_only``; with ``stubs``, other berries' stubs too)."""
+        extra = self._stub_spheres(scene) if stubs else ()
+        return CascadeChecker(self._checker(scene, exclude_target=exclude_target, hard_only=hard_only, extra=extra),
+                              self._checker(scene, exclude_target=exclude_target, hard_only=hard_only, exact=True,
+                                            extra=extra))
+
+    def _stub_spheres(self, scene: SceneEstimate) -> tuple[SphereObstacle, ...]:
+        """Balls along every other berry's expected stub, from its top up its axis."""
+        cfg = self.config
+        if cfg.transit_stub_length <= 0:
+            return ()
+        steps = np.linspace(0.0, cfg.transit_stub_length, int(np.ceil(cfg.transit_stub_length / cfg.transit_stub_radius)) + 1)
+        return tuple(SphereObstacle(tuple(b.top + s * b.axis), cfg.transit_stub_radius)
+                     for i, b in enumerate(scene.berries) if i != scene.target for s in steps)
+
+    def _transit_levels(self, scene: SceneEstimate) -> list[dict[str, bool]]:
+        """The transit models in the order tried: the whole scene, then without the target berry, then
+        (a side pre-grasp among leaves) brushing foliage as on the approach; each with other berries'
+        stubs first, then without them."""
+        levels = [{"exclude_target": False}, {"exclude_target": True}]
+        if self.config.soft_obstacles:
+            levels.append({"exclude_target": True, "hard_only": True})
+        if self.config.transit_stub_length <= 0 or len(scene.berries) < 2:
+            return levels
+        return [dict(lv, stubs=True) for lv in levels] + levels
 
     def _checker(self, scene: SceneEstimate, exclude_target: bool, hard_only: bool,
                  margin: float | None = None, exact: bool = False,
-                 exclude_berries: tuple[int, ...] = ()) -> CollisionChecker:
+                 exclude_berries: tuple[int, ...] = (), extra: tuple[SphereObstacle, ...] = ()) -> CollisionChecker:
         """The scene's collision model: voxel ESDF (transit) or exact k-d tree + fine arm (approach)."""
         cfg = self.config
         t = scene.target_berry
@@ -546,7 +576,7 @@ class PerceivePlanPickPolicy:
         for i in exclude_berries:  # a berry a primitive moves on purpose
             keep &= scene.point_labels != i
         spheres = tuple(SphereObstacle(tuple(b.centre), b.radius) for i, b in enumerate(scene.berries)
-                        if not (exclude_target and i == scene.target) and i not in exclude_berries)
+                        if not (exclude_target and i == scene.target) and i not in exclude_berries) + tuple(extra)
         ccfg = cfg.collision if margin is None else CollisionConfig(**{**asdict(cfg.collision), "margin": margin})
         if exact:
             return CollisionChecker(self.arm_fine, PointObstacles(pts[keep]), spheres=spheres, config=ccfg)
@@ -683,7 +713,8 @@ class PerceivePlanPickPolicy:
         t_plan = time.perf_counter()
         chosen = None
         if transit:
-            transit_cc = self._transit_checker(scene, exclude_target=False)
+            levels = self._transit_levels(scene)
+            transit_cc = self._transit_checker(scene, **levels[0])
             q_start = q_now
             if not transit_cc.is_valid(q_now):
                 # The start pose touches the (inflated) perceived scene: back straight out first.
@@ -700,14 +731,13 @@ class PerceivePlanPickPolicy:
                                                                   "escape")))
                 q_start = escape[-1]
             last_error: PlanningError | None = None
-            # The full model first; if the pre-grasp or the path needs it, one without the target
-            # berry itself (the path ends 7 cm in front of it).
+            # The full model first; if the pre-grasp or the path needs it, the lower levels of
+            # _transit_levels (the path ends 7 cm in front of the target).
             checkers = [transit_cc]
             for _, yaw, q_pre, segments, prim in candidates[:cfg.transit_candidates]:
-                # last resort (a side pre-grasp among leaves): brush foliage in transit as on the approach
-                for k in range(3 if cfg.soft_obstacles else 2):
+                for k, level in enumerate(levels):
                     if k == len(checkers):
-                        checkers.append(self._transit_checker(scene, exclude_target=True, hard_only=k == 2))
+                        checkers.append(self._transit_checker(scene, **level))
                     cc = checkers[k]
                     if not cc.is_valid(q_start):
                         continue
