@@ -51,6 +51,11 @@ USED_REPORT_BASES: dict[int, str] = {
     390_000: "2026-12-17 (midday) EPACT-EE after a third DAgger round and its hybrid (rule as base 370000's, chosen "
              "again on development episodes), classical beside them: 40 trials per state per training seed (240 "
              "scenes), decided before any episode ran",
+    400_000: "2026-12-17 (afternoon) the classical pipeline with other berries' stubs in its transit model, and "
+             "hybrid-dagger3 with a rule chosen again on 720 development episodes with the bare-hidden cue "
+             "(docs/results/hybrid-v4-2026-12-17/tuning/rule.json); classical once, the hybrid per training seed "
+             "0, 1, 2; 40 trials per state (240 scenes); the classical pipeline before the stub change on the same "
+             "episodes for the paired test; decided before any episode ran",
 }
 # This round (2026-12-16, the strict judge): every table of docs/RESULTS.md's strict-judge section.
 STRICT_JUDGE_BASE = 300_000
