@@ -56,6 +56,8 @@ USED_REPORT_BASES: dict[int, str] = {
              "(docs/results/hybrid-v4-2026-12-17/tuning/rule.json); classical once, the hybrid per training seed "
              "0, 1, 2; 40 trials per state (240 scenes); the classical pipeline before the stub change on the same "
              "episodes for the paired test; decided before any episode ran",
+    410_000: "2026-12-17 (afternoon) the same methods, rule and checkpoints as base 400000 again, unchanged: a second "
+             "fresh base (decided after base 400000's results, before any episode of this one ran)",
 }
 # This round (2026-12-16, the strict judge): every table of docs/RESULTS.md's strict-judge section.
 STRICT_JUDGE_BASE = 300_000
