@@ -243,7 +243,7 @@ def test_a_killed_driver_resumes_from_its_files(ray_local, tmp_path):
                               stderr=subprocess.DEVNULL)
     results = out / "results.jsonl"
     try:
-        deadline = time.monotonic() + 120
+        deadline = time.monotonic() + 300  # generous: a loaded 2-core machine once took over 120 s to the first trial
         while time.monotonic() < deadline and driver.poll() is None:
             if results.exists() and results.read_text().count("\n") >= 1:
                 break
@@ -254,7 +254,7 @@ def test_a_killed_driver_resumes_from_its_files(ray_local, tmp_path):
         driver.kill()
         driver.wait()
     kept = [line for line in results.read_text().splitlines() if line.strip()]
-    assert 1 <= len(kept) < 6
+    assert 1 <= len(kept) < 6, f"{len(kept)} trials written when the driver was killed (want 1 to 5)"
     assert main(args) == 0  # the rerun runs only what is missing
     lines = results.read_text().splitlines()
     assert lines[:len(kept)] == kept  # what the killed driver wrote is kept as it was
