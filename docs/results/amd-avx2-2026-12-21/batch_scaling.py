@@ -1,4 +1,4 @@
-import sys, time, torch
+import sys, torch
 sys.path.insert(0, "bench")
 from lerobot_speed import Ours
 from learned.epact.config import preset

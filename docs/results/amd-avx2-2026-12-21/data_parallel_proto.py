@@ -1,8 +1,8 @@
 """Feasibility: one cpu-preset training step split over 2 processes (batch 8 each, 1 thread, gloo all-reduce)
-against one process at batch 16 and 2 threads. Synthetic batch, fp32."""
+against one process at batch 16 and 2 threads. Synthetic batch, fp32. Run from the repository root."""
 import os, sys, time
 import torch, torch.distributed as dist, torch.multiprocessing as mp
-sys.path.insert(0, "/work/main/bench"); sys.path.insert(0, "/work/main")
+sys.path.insert(0, "bench"); sys.path.insert(0, ".")
 from lerobot_speed import Ours
 from learned.epact.config import preset
 from learned.epact.train import batch_to_device

@@ -1,4 +1,4 @@
-"""One-thread fp32 rates: a 1024^3 matrix product, and the cpu preset's 3x3 convolution shapes."""
+"""The one-thread fp32 rate of a 1024^3 matrix product (the yardstick for the convolutions' rates in profile.txt)."""
 import time
 
 import torch

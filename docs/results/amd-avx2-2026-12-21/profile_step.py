@@ -1,4 +1,5 @@
-import sys, time, torch
+"""The cpu preset's training step timed, then profiled (argv: threads, variant). Run from the repository root."""
+import sys, torch
 sys.path.insert(0, "bench")
 from lerobot_speed import Ours
 from learned.epact.config import preset
@@ -7,7 +8,7 @@ variant = sys.argv[2] if len(sys.argv) > 2 else "epact-ee"
 mc = preset("cpu", variant).model
 row = Ours(mc, 16, "fp32")
 row.train(5)
-t = time.perf_counter(); ts = row.train(20); print("median step", sorted(ts)[10], "mean", sum(ts)/20)
+ts = row.train(20); print("median step", sorted(ts)[10], "mean", sum(ts)/20)
 from torch.profiler import profile, ProfilerActivity
 with profile(activities=[ProfilerActivity.CPU]) as p:
     row.train(10)
