@@ -4,8 +4,9 @@ Runs under LeRobot's own Python environment (it imports only torch and lerobot, 
 project), started by ``bench/lerobot_speed.py`` with ``--lerobot-python``. It reads one JSON
 command per line on stdin and answers one JSON line on stdout:
 
-* ``{"cmd": "init", "config": {...}}`` -> builds ACTPolicy (random weights, no download), its
-  AdamW with LeRobot's parameter groups, a synthetic training batch and a one-sample observation;
+* ``{"cmd": "init", "config": {...}}`` -> builds ACTPolicy (random weights, no download; with
+  ``"last_stage": "layer3"`` or ``"layer2"`` its ResNet18 ends after that stage, as this project's cpu and
+  tiny presets' backbones do: the one change made to LeRobot's model), its AdamW with LeRobot's parameter groups, a synthetic training batch and a one-sample observation;
   answers the parameter count and versions;
 * ``{"cmd": "train", "steps": n}`` -> n training steps as ``lerobot-train``'s ``update_policy``
   does them (forward, backward, grad-norm clip 10, AdamW step); answers the seconds per step;
@@ -42,6 +43,25 @@ def _import_act() -> tuple[Any, Any, Any, Any]:
     return ACTConfig, ACTPolicy, FeatureType, PolicyFeature
 
 
+STAGE_CHANNELS = {"layer2": 128, "layer3": 256, "layer4": 512}
+
+
+def cut_backbone(model: Any, last_stage: str, dim_model: int) -> None:
+    """ACT's ResNet18 ended after ``last_stage`` (its later stages dropped) and the 1x1 projection of the
+    image features resized to that stage's channels: the truncated backbones of this project's presets
+    (ACT as shipped ends after layer4). Everything else stays LeRobot's own."""
+    import torch
+
+    if last_stage not in STAGE_CHANNELS:
+        raise ValueError(f"unknown ResNet18 stage {last_stage!r}; known: {list(STAGE_CHANNELS)}")
+    getter = model.backbone  # torchvision's IntermediateLayerGetter: an ordered ModuleDict of the stages
+    names = list(getter.keys())
+    for name in names[names.index(last_stage) + 1:]:
+        del getter[name]
+    getter.return_layers = {last_stage: "feature_map"}
+    model.encoder_img_feat_input_proj = torch.nn.Conv2d(STAGE_CHANNELS[last_stage], dim_model, kernel_size=1)
+
+
 class Bench:
     """One ACTPolicy with its optimiser, training batch and observation."""
 
@@ -66,6 +86,9 @@ class Bench:
                            dropout=cfg["dropout"], kl_weight=cfg["beta"])
         self.torch = torch
         self.policy = ACTPolicy(config)
+        last_stage = cfg.get("last_stage", "layer4")
+        if last_stage != "layer4":
+            cut_backbone(self.policy.model, last_stage, cfg["hidden"])
         preset = config.get_optimizer_preset()
         self.opt = torch.optim.AdamW(self.policy.get_optim_params(), lr=preset.lr, betas=preset.betas,
                                      eps=preset.eps, weight_decay=preset.weight_decay)

@@ -3,6 +3,7 @@
     python bench/lerobot_speed.py --lerobot-python /tmp/lerobot-venv/bin/python --threads 2
     python bench/lerobot_speed.py ... --rounds 7 --train-steps 2 --infer-calls 10 --json out.json
     python bench/lerobot_speed.py ... --set image_hw=[48,64] --set hidden=128   # another size (both sides)
+    python bench/lerobot_speed.py ... --preset cpu     # a preset's sizes and batch (also: paper)
 
 LeRobot runs in its own environment (``pip install --no-deps lerobot==0.4.4`` beside torch; see
 ``docs/results/interop.md``), in a subprocess of that environment's Python
@@ -12,12 +13,14 @@ of a shared machine hits both; the table gives medians over all rounds and our/L
 
 The configuration is the issue's (96x128 frames, two cameras, d_model 512, ff 3200, 8 heads, 4
 encoder, 1 decoder and 4 CVAE-encoder layers, latent 32, chunk 100, dropout 0.1, batch 16, fp32,
-the same torch threads); ``--set`` changes a field on both sides. A training step is, on both
+the same torch threads); ``--preset cpu`` or ``paper`` takes that preset's sizes and batch instead
+(its ACT: the cpu preset's ResNet18 ends after layer3, and the worker cuts LeRobot's there too, the one
+change made to LeRobot's model); ``--set`` changes a field on both sides. A training step is, on both
 sides, forward + backward + gradient-norm clip (10) + AdamW on one synthetic batch (ours:
 :func:`learned.epact.train.training_step`, what the trainer runs, from the loader's uint8 frames;
 LeRobot: ``ACTPolicy.forward`` as ``lerobot-train``'s ``update_policy`` calls it, on float images).
 Inference is one call per control step with temporal ensembling (m = 0.01) on both sides: our
-``EpactPolicy.act`` on an observation of uint8 96x128 frames (frame checks, uint8 -> float,
+``EpactPolicy.act`` on an observation of uint8 frames of the network's size (frame checks, uint8 -> float,
 normalisation, network, ensembling), LeRobot's ``select_action`` on float tensors (its
 pre/post-processing pipelines are not timed). Our bf16-autocast row is added (not compared)
 where the CPU has native bf16.
@@ -43,7 +46,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from learned.epact.config import ModelConfig, preset
+from learned.epact.config import PRESETS, ModelConfig, preset
 from learned.epact.model import EpactModel, count_parameters
 from learned.epact.policy import EpactPolicy
 from learned.epact.train import (batch_to_device, make_optimizer, native_bf16, parse_set_items,
@@ -85,12 +88,16 @@ def machine() -> dict[str, Any]:
 
 def lerobot_config(mc: ModelConfig, batch_size: int, threads: int) -> dict[str, Any]:
     """The worker's ACTConfig fields for our model config (the same sizes)."""
-    if mc.backbone != "resnet18":
-        raise ValueError(f"LeRobot's ACT has no truncated backbone: compare with backbone=resnet18, not {mc.backbone}")
-    return {"threads": threads, "image_hw": list(mc.image_hw), "cameras": list(mc.cameras), "state_dim": JOINT_DIM,
+    return {"threads": threads, "last_stage": LAST_STAGE[mc.backbone], "image_hw": list(mc.image_hw),
+            "cameras": list(mc.cameras), "state_dim": JOINT_DIM,
             "action_dim": ACTION_DIM, "chunk": mc.chunk, "hidden": mc.hidden, "heads": mc.heads, "ff": mc.ff,
             "enc_layers": mc.enc_layers, "dec_layers": mc.dec_layers, "cvae_layers": mc.cvae_layers,
             "latent_dim": mc.latent_dim, "dropout": mc.dropout, "beta": mc.beta, "batch_size": batch_size}
+
+
+# The ResNet18 stage our backbone ends after; LeRobot's ACT ends after layer4, and the worker cuts its
+# backbone there too for the truncated ones (its later stages dropped, the input projection resized).
+LAST_STAGE = {"resnet18": "layer4", "resnet18-l3": "layer3", "resnet18-l2": "layer2"}
 
 
 class LeRobotWorker:
@@ -265,7 +272,18 @@ def table(result: dict[str, Any], mc: ModelConfig, args: argparse.Namespace, mac
                      if secs is not None else f"{name}: torch.compile FAILED, the row ran eagerly")
     lines += ["", "What differs between the two:"]
     lines += [f"- {d}" for d in DIFFERENCES]
+    if LAST_STAGE[mc.backbone] != "layer4":
+        lines.append(f"- both backbones end after {LAST_STAGE[mc.backbone]} ({mc.backbone}): LeRobot's ResNet18 cut there by "
+                     "the bench, its image projection resized (ACT as shipped ends after layer4)")
     return "\n".join(lines)
+
+
+def bench_config(name: str, fields: dict[str, Any], batch_size: int | None) -> tuple[ModelConfig, int]:
+    """The model config (ACT, both cameras) and batch size of ``--preset name`` with ``--set`` fields on top."""
+    if name == "issue":
+        return preset("cpu", "act", CAMERA_NAMES, **{**ISSUE_CONFIG, **fields}).model, batch_size or 16
+    run = preset(name, "act", CAMERA_NAMES, **fields)
+    return run.model, batch_size or run.train.batch_size
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -273,7 +291,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--lerobot-python", default="/tmp/lerobot-venv/bin/python",
                     help="the Python of an environment with lerobot==0.4.4 (default: %(default)s)")
     ap.add_argument("--threads", type=positive_int, default=2, help="torch threads on both sides")
-    ap.add_argument("--batch-size", type=positive_int, default=16)
+    ap.add_argument("--preset", choices=("issue",) + PRESETS, default="issue",
+                    help="the model sizes and batch: the issue's configuration (default), or one of this project's "
+                         "presets as its ACT (its truncated backbone: LeRobot's is cut after the same stage)")
+    ap.add_argument("--batch-size", type=positive_int, help="default: 16, or the preset's")
     ap.add_argument("--rounds", type=positive_int, default=5)
     ap.add_argument("--train-steps", type=positive_int, default=2, help="training steps per row and round")
     ap.add_argument("--infer-calls", type=positive_int, default=10, help="inference calls per row and round")
@@ -289,8 +310,7 @@ def main(argv: list[str] | None = None) -> int:
     if not Path(args.lerobot_python).exists():
         ap.error(f"{args.lerobot_python} does not exist: build LeRobot's environment (docs/results/interop.md)")
     try:
-        fields = {**ISSUE_CONFIG, **parse_set_items(args.set)}
-        mc = preset("cpu", "act", CAMERA_NAMES, **fields).model
+        mc, args.batch_size = bench_config(args.preset, parse_set_items(args.set), args.batch_size)
         lerobot_config(mc, args.batch_size, args.threads)
     except ValueError as exc:
         ap.error(str(exc))

@@ -62,3 +62,35 @@ def test_trainer_ab_refuses_unknown_presets_and_precisions_before_building_anyth
     for argv in (["--presets", "cpu,huge"], ["--precision", "fp16"]):
         with pytest.raises(SystemExit):
             bench.main(argv)
+
+
+def test_lerobot_bench_presets_give_their_sizes_batch_and_backbone_stage():
+    bench = _load("lerobot_speed")
+    mc, batch = bench.bench_config("issue", {}, None)
+    assert (mc.image_hw, mc.hidden, mc.backbone, batch) == ((96, 128), 512, "resnet18", 16)
+    mc, batch = bench.bench_config("cpu", {"chunk": 20}, None)
+    assert (mc.variant, mc.image_hw, mc.backbone, mc.chunk, batch) == ("act", (48, 64), "resnet18-l3", 20, 16)
+    assert bench.lerobot_config(mc, batch, 2)["last_stage"] == "layer3"
+    mc, batch = bench.bench_config("paper", {}, 4)
+    assert (mc.image_hw, mc.dec_layers, batch) == ((480, 640), 7, 4)
+    assert bench.lerobot_config(mc, batch, 2)["last_stage"] == "layer4"
+
+
+def test_lerobot_worker_cuts_an_act_backbone_after_the_named_stage():
+    """The worker's cut on ACT's own structure (torchvision's IntermediateLayerGetter over a ResNet18 and a
+    1x1 input projection), built here without LeRobot."""
+    import torch
+    import torchvision
+    from torchvision.models._utils import IntermediateLayerGetter
+
+    worker = _load("lerobot_act_worker")
+    model = torch.nn.Module()
+    model.backbone = IntermediateLayerGetter(torchvision.models.resnet18(weights=None), {"layer4": "feature_map"})
+    model.encoder_img_feat_input_proj = torch.nn.Conv2d(512, 64, kernel_size=1)
+    worker.cut_backbone(model, "layer3", 64)
+    assert "layer4" not in model.backbone and "layer3" in model.backbone
+    features = model.backbone(torch.zeros(1, 3, 48, 64))["feature_map"]
+    assert features.shape == (1, 256, 3, 4)
+    assert model.encoder_img_feat_input_proj(features).shape == (1, 64, 3, 4)
+    with pytest.raises(ValueError, match="unknown ResNet18 stage"):
+        worker.cut_backbone(model, "layer5", 64)
