@@ -1,0 +1,20 @@
+"""LeRobot's ACT training step at the cpu preset's sizes under torch.profiler (run in LeRobot's environment).
+
+    python docs/results/lerobot-presets-avx2-2026-12-22/profile_ours.py --lerobot-config > cfg.json
+    /tmp/lerobot-venv/bin/python docs/results/lerobot-presets-avx2-2026-12-22/profile_lerobot.py "$(cat cfg.json)"
+"""
+import json
+import statistics
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[3] / "bench"))
+from lerobot_act_worker import Bench
+from torch.profiler import ProfilerActivity, profile
+
+bench = Bench(json.loads(sys.argv[1]))
+bench.train(5)
+print("median", statistics.median(bench.train(15)))
+with profile(activities=[ProfilerActivity.CPU]) as prof:
+    bench.train(10)
+print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=22))
