@@ -5,9 +5,10 @@ project), started by ``bench/lerobot_speed.py`` with ``--lerobot-python``. It re
 command per line on stdin and answers one JSON line on stdout:
 
 * ``{"cmd": "init", "config": {...}}`` -> builds ACTPolicy (random weights, no download; with
-  ``"last_stage": "layer3"`` or ``"layer2"`` its ResNet18 ends after that stage, as this project's cpu and
-  tiny presets' backbones do: the one change made to LeRobot's model), its AdamW with LeRobot's parameter groups, a synthetic training batch and a one-sample observation;
-  answers the parameter count and versions;
+  ``"last_stage": "layer3"`` or ``"layer2"`` its ResNet18 ends after that stage, as this project's
+  cpu and tiny presets' backbones do: the one change made to LeRobot's model), its AdamW with
+  LeRobot's parameter groups, a synthetic training batch and a one-sample observation; answers
+  the parameter count and versions;
 * ``{"cmd": "train", "steps": n}`` -> n training steps as ``lerobot-train``'s ``update_policy``
   does them (forward, backward, grad-norm clip 10, AdamW step); answers the seconds per step;
 * ``{"cmd": "infer", "calls": n}`` -> n ``select_action`` calls (temporal ensembling, so each

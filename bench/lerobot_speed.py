@@ -49,8 +49,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from learned.epact.config import PRESETS, ModelConfig, preset
 from learned.epact.model import EpactModel, count_parameters
 from learned.epact.policy import EpactPolicy
-from learned.epact.train import (batch_to_device, make_optimizer, native_bf16, parse_set_items,
-                                 training_step)
+from learned.epact.train import batch_to_device, make_optimizer, native_bf16, parse_set_items, training_step
 from robot.interface import CameraFrame, Observation
 from robot.model import ACTION_DIM, CAMERA_NAMES, JOINT_DIM
 from robot.validate import positive_int

@@ -14,7 +14,7 @@ SCRIPT = ROOT / "scripts" / "gpu_check.sh"
 
 
 def _run(args: list[str], **env: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(["bash", str(SCRIPT), *args], capture_output=True, text=True, timeout=900,
+    return subprocess.run(["bash", str(SCRIPT), *args], capture_output=True, text=True, timeout=900, check=False,
                           env={**os.environ, "PYTHON": sys.executable, **env})
 
 
