@@ -85,6 +85,11 @@ def machine() -> dict[str, Any]:
             "torch": torch.__version__}
 
 
+# The ResNet18 stage our backbone ends after; LeRobot's ACT ends after layer4, and the worker cuts its
+# backbone there too for the truncated ones (its later stages dropped, the input projection resized).
+LAST_STAGE = {"resnet18": "layer4", "resnet18-l3": "layer3", "resnet18-l2": "layer2"}
+
+
 def lerobot_config(mc: ModelConfig, batch_size: int, threads: int) -> dict[str, Any]:
     """The worker's ACTConfig fields for our model config (the same sizes)."""
     return {"threads": threads, "last_stage": LAST_STAGE[mc.backbone], "image_hw": list(mc.image_hw),
@@ -92,11 +97,6 @@ def lerobot_config(mc: ModelConfig, batch_size: int, threads: int) -> dict[str, 
             "action_dim": ACTION_DIM, "chunk": mc.chunk, "hidden": mc.hidden, "heads": mc.heads, "ff": mc.ff,
             "enc_layers": mc.enc_layers, "dec_layers": mc.dec_layers, "cvae_layers": mc.cvae_layers,
             "latent_dim": mc.latent_dim, "dropout": mc.dropout, "beta": mc.beta, "batch_size": batch_size}
-
-
-# The ResNet18 stage our backbone ends after; LeRobot's ACT ends after layer4, and the worker cuts its
-# backbone there too for the truncated ones (its later stages dropped, the input projection resized).
-LAST_STAGE = {"resnet18": "layer4", "resnet18-l3": "layer3", "resnet18-l2": "layer2"}
 
 
 class LeRobotWorker:

@@ -28,8 +28,8 @@ run)
     DEVICE=${GPU_CHECK_DEVICE:-cuda}
     STEPS=${GPU_CHECK_STEPS:-1000}
     export PYTHONUNBUFFERED=1
-    mkdir -p "$OUT"
     [ -d "$DATA" ] || { echo "no $DATA: run 'bash scripts/gpu_check.sh prepare' here and carry data/gpu-check" >&2; exit 2; }
+    mkdir -p "$OUT"
     { date -u '+%Y-%m-%d %H:%M UTC'; nvidia-smi -L 2>/dev/null || echo "nvidia-smi: none";
       "$PY" -c "import torch, sys; print('python', sys.version.split()[0], '| torch', torch.__version__,
 '| cuda', torch.cuda.is_available(), torch.cuda.get_device_name() if torch.cuda.is_available() else '')"; } \
