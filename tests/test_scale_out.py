@@ -271,8 +271,12 @@ def test_collection_on_ray_writes_the_episodes_of_the_process_pool(ray_local, tm
                               image_height=24, backend=backend), progress=False)
     a, b = (sorted(list_episodes(tmp_path / k)) for k in ("process", "ray"))
     assert len(a) == len(b) == 2 and not (tmp_path / "ray" / ".pending").exists()
-    for pa, pb in zip(a, b):
-        ea, eb = read_episode(pa), read_episode(pb)
+    # episode_{n} is numbered in the order attempts finish, which differs between runs of two workers:
+    # each attempt is paired with its twin by (state, attempt)
+    by_attempt = [{(e.attrs["state"], e.attrs["attempt"]): e for e in map(read_episode, files)} for files in (a, b)]
+    assert by_attempt[0].keys() == by_attempt[1].keys()
+    for key, ea in by_attempt[0].items():
+        eb = by_attempt[1][key]
         assert ea.attrs == eb.attrs and ea.sidecar == eb.sidecar
         np.testing.assert_array_equal(ea.action, eb.action)
         np.testing.assert_array_equal(ea.qpos, eb.qpos)
