@@ -21,8 +21,9 @@ class SimConfig:
     Fruit: each berry detaches when the force in its breakable stem joint stays above its
     threshold (``detach_force_n`` ± ``detach_force_jitter`` relative, drawn per berry) for
     ``detach_hold_substeps`` physics steps. Contact on the target above ``bruise_force_n``
-    flags a bruise. Judging: ``retention_s``, ``grasp_margin_m``, ``multi_pick_window_s``
-    (see :mod:`sim.judge`); ``drop_grace_s`` feeds only the old judge's verdict kept for audits.
+    flags a bruise. Judging: ``retention_s``, ``grasp_margin_m``, ``multi_pick_window_s``,
+    ``withdraw_clearance_m``, ``withdraw_cap_s`` (see :mod:`sim.judge`); ``drop_grace_s`` feeds only
+    the old judge's verdict kept for audits.
     """
 
     control_hz: float = 30.0
@@ -49,11 +50,15 @@ class SimConfig:
     retention_s: float = 1.0
     grasp_margin_m: float = 0.002
     drop_grace_s: float = 1.0  # the old judge only (legacy verdicts): unheld this long counted as dropped
+    # The whole pick cycle (sim/judge.py): after the retention the arm must be withdrawn this far from
+    # every berry on its stem and every stem, within withdraw_cap_s, for a success.
+    withdraw_clearance_m: float = 0.02
+    withdraw_cap_s: float = 3.0
 
     def __post_init__(self) -> None:
         check_fields(self)
         for name in ("control_hz", "physics_hz", "timeout_s", "detach_force_n", "bruise_force_n",
-                     "drop_grace_s", "multi_pick_window_s", "retention_s"):
+                     "drop_grace_s", "multi_pick_window_s", "retention_s", "withdraw_clearance_m", "withdraw_cap_s"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"SimConfig.{name} must be a positive finite number, got {v!r}")
@@ -88,7 +93,8 @@ class SimConfig:
 
         return JudgeConfig(timeout_s=self.timeout_s, retention_s=self.retention_s,
                            multi_pick_window_s=self.multi_pick_window_s, bruise_force_n=self.bruise_force_n,
-                           legacy_drop_grace_s=self.drop_grace_s)
+                           legacy_drop_grace_s=self.drop_grace_s, withdraw_clearance_m=self.withdraw_clearance_m,
+                           withdraw_cap_s=self.withdraw_cap_s)
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)

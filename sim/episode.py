@@ -2,7 +2,8 @@
 
 Every sim job runs :func:`robot.rollout.rollout` with these rules:
 
-* :class:`Judged`: stop at the judge's verdict (after its retention phase);
+* :class:`Judged`: stop at the judge's verdict (at the end of the pick cycle: the retention, then
+  the arm withdrawn clear of the plant);
 * :class:`FollowThrough`: go on for a while after the verdict (demonstrations record the
   retreat; the judge keeps watching, so a late drop or detachment is seen);
 * :class:`robot.rollout.WhenPolicyDone` with the give-up grace :data:`GRACE_S`, paused while the
@@ -71,8 +72,9 @@ def run_judged_episode(world: Any, policy: Any, state: int, seed: int, hooks: Se
 
     The record: ``state``, ``seed``, ``category`` (the judge's; ``trajectory_error`` if the episode
     stopped before any verdict), ``reason``, ``outcome`` (the judge's full outcome), ``steps``,
-    ``stop`` (which rule ended it), ``gave_up``, ``policy_reason``, ``cycle_time_s`` (the pick's time
-    for a success, else the episode's), ``wall_s``, ``policy_ms_per_step`` and ``grasp`` (grasp
+    ``stop`` (which rule ended it), ``gave_up``, ``policy_reason``, ``cycle_time_s`` (the time to the
+    verdict: for a success, the end of the pick cycle, the arm withdrawn), ``pick_time_s`` (when the
+    target came off, or None), ``wall_s``, ``policy_ms_per_step`` and ``grasp`` (grasp
     diagnostics, unless ``diagnostics`` is False).
     """
     if reset:
@@ -96,11 +98,12 @@ def episode_record(world: Any, episode: Episode, state: int, seed: int,
         reason = f"policy stopped ({policy_reason or 'done'}); target not picked"
     else:
         reason = f"stopped ({episode.stop_reason}) before any verdict"
-    cycle = out.pick_time_s if category == "success" and out.pick_time_s is not None else out.time_s
+    cycle = out.time_s  # a success's cycle ends with the arm withdrawn; the pick time is in the outcome
     record: dict[str, Any] = {
         "state": int(state), "seed": int(seed), "category": category, "reason": reason, "outcome": out.to_dict(),
         "steps": episode.steps, "stop": episode.stop_reason, "gave_up": episode.stop_reason == "policy done",
-        "policy_reason": policy_reason, "cycle_time_s": float(cycle), "wall_s": episode.wall_s,
+        "policy_reason": policy_reason, "cycle_time_s": float(cycle), "pick_time_s": out.pick_time_s,
+        "wall_s": episode.wall_s,
         "policy_ms_per_step": episode.policy_ms_per_step}
     if grasp is not None:
         record["grasp"] = grasp.to_dict()

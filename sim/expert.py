@@ -65,6 +65,11 @@ class ExpertConfig:
     pull_drop: float = 0.05  # down: the stem's tension line, away from berries in front
     pull_time: tuple[float, float] = (0.5, 0.8)
     retreat_distance: float = 0.06
+    # The withdrawal after the pull (the whole pick cycle, sim/judge.py): the straight retreat above when its
+    # swept gripper keeps this clear of the plants, else the clearest of a few directions and lengths; then
+    # the true gap is checked and the withdrawal planned again from there, up to withdraw_tries times.
+    withdraw_clearance: float = 0.03
+    withdraw_tries: int = 3
     waypoint_noise: float = 0.003
     choice_temperature: float = 0.002  # softmax temperature over heading clearance (m)
     push_penalty: float = 8.0  # a negative clearance (pushing through a stem) counts this many times over
@@ -87,11 +92,13 @@ class ExpertConfig:
             lo, hi = getattr(self, name)
             if not 0 <= lo <= hi or (name != "miss_dwell" and lo <= 0):
                 raise ValueError(f"ExpertConfig.{name} must be a range 0 < lo <= hi, got {getattr(self, name)}")
-        for name in ("track_freeze_distance", "leaf_drag_radius", "retreat_distance", "choice_temperature"):
+        for name in ("track_freeze_distance", "leaf_drag_radius", "retreat_distance", "choice_temperature",
+                     "withdraw_clearance"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"ExpertConfig.{name} must be positive, got {getattr(self, name)}")
         for name in ("approach_overshoot", "heading_span_deg", "max_reaims", "max_regrasps", "leaf_weight",
-                     "leaf_push_weight", "pull_distance", "pull_drop", "waypoint_noise", "push_penalty", "turn_cost"):
+                     "leaf_push_weight", "pull_distance", "pull_drop", "waypoint_noise", "push_penalty", "turn_cost",
+                     "withdraw_tries"):
             if getattr(self, name) < 0:
                 raise ValueError(f"ExpertConfig.{name} must be >= 0, got {getattr(self, name)}")
         if not self.approach_openings or min(self.approach_openings) <= 0:
@@ -122,7 +129,7 @@ class Segment:
     """One piece of the expert's motion: a tool move (to ``end``, tracking ``track`` or by
     ``offset`` from where it starts) or a gripper change to ``grip``, then ``dwell`` seconds still."""
 
-    kind: str  # "move" | "grip"; markers of one step: "check", "verify", "replan", "miss", "recover"
+    kind: str  # "move" | "grip"; markers: "check", "verify", "replan", "miss", "recover", "withdraw", "clear"
     duration: float
     yaw: float = 0.0
     end: np.ndarray | None = None
@@ -170,6 +177,7 @@ class ScriptedExpert:
         self._qpos_seen: np.ndarray | None = None
         self._grasp_dz = 0.0
         self._grip = self.spec.gripper_max_opening
+        self._withdrawals = 0
 
     def act(self, obs: Observation) -> np.ndarray:
         if self._q_cmd is None:
@@ -216,9 +224,14 @@ class ScriptedExpert:
         ref = self._q_cmd if self._q_cmd is not None else self.spec.home()
         return min(sols, key=lambda q: float(np.sum(np.abs(wrap_angle(q - ref)) * np.array([1, 1, 5, 0.3]))))
 
-    def _obstacles(self) -> list[tuple[np.ndarray, np.ndarray, float]]:
-        """Capsules (a, b, radius) to keep clear of: the other berries' fruit, stubs and stems."""
+    def _obstacles(self, target_stem: bool = False) -> list[tuple[np.ndarray, np.ndarray, float]]:
+        """Capsules (a, b, radius) to keep clear of: the other berries' fruit, stubs and stems (and the
+        detached target's own stem with ``target_stem``)."""
         caps = []
+        if target_stem:
+            t = self.priv.target()
+            stem = self._stem_polyline(t.index, np.asarray(t.stub_top, dtype=float), np.asarray(t.stem_top, dtype=float))
+            caps += [(a0, a1, 0.0025) for a0, a1 in zip(stem[:-1], stem[1:])]
         for b in self.priv.berries():
             if b.index == self.priv.target_index or not b.attached:
                 continue
@@ -429,8 +442,63 @@ class ScriptedExpert:
         return [Segment("grip", grip=0.0, duration=float(self.rng.uniform(*cfg.close_time)), dwell=0.15),
                 Segment("move", offset=-cfg.pull_distance * h - np.array([0.0, 0.0, cfg.pull_drop]), yaw=yaw,
                         duration=float(self.rng.uniform(*cfg.pull_time))),
-                Segment("move", offset=-cfg.retreat_distance * h, yaw=yaw, duration=0.6),
+                Segment("withdraw", duration=self.dt, yaw=yaw),  # out of the plant (the straight retreat if clear)
                 Segment("verify", duration=self.dt, yaw=yaw, grip=opening)]  # still on the plant? again
+
+    def _withdrawal(self, yaw: float) -> list[Segment]:
+        """Tool moves out of the plant from where the tool is, the jaws closed on the berry.
+
+        The straight retreat along the heading when the target is still on its plant (the regrasp follows)
+        or when its swept gripper stays ``withdraw_clearance`` clear of the plants (the target's own stem
+        included); else the clearest of back, back-down, down and back-sideways at a few lengths. A "clear"
+        check follows: the arm's true gap to the plants, and another withdrawal from there if short of it.
+        """
+        cfg = self.config
+        h = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+        straight = Segment("move", offset=-cfg.retreat_distance * h, yaw=yaw, duration=0.6)
+        if self.priv.target().attached:
+            return [straight]
+        p0 = self._current_tcp()
+        caps = self._obstacles(target_stem=True)
+        best: tuple[float, np.ndarray] | None = None
+        for k, off in enumerate(self._withdraw_offsets(h)):
+            path = self._line(p0, yaw, p0 + off, yaw, 8)
+            if any(self._ik(p, yaw) is None for p, _ in path[1::2]):
+                continue
+            path_clear = self._sweep_clearance(path, 0.0, caps)
+            end_clear = self._sweep_clearance(path[-1:], 0.0, caps)
+            if k == 0 and path_clear >= cfg.withdraw_clearance:
+                return [straight, Segment("clear", duration=self.dt, yaw=yaw)]
+            score = min(path_clear, cfg.withdraw_clearance) + 0.3 * min(end_clear, 2 * cfg.withdraw_clearance) \
+                - 0.05 * float(np.linalg.norm(off))
+            if best is None or score > best[0]:
+                best = (score, off)
+        if best is None:
+            return [straight]
+        dist = float(np.linalg.norm(best[1]))
+        return [Segment("move", offset=best[1], yaw=yaw, duration=max(0.6, dist / 0.1)),
+                Segment("clear", duration=self.dt, yaw=yaw)]
+
+    def _expand_withdrawal(self, seg: Segment) -> None:
+        """Replace a "withdraw" marker by its moves; at a "clear" marker, withdraw again if the arm's true
+        gap to the plants is still short of ``withdraw_clearance`` (``withdraw_tries`` times at most)."""
+        self._segments.pop(0)
+        if seg.kind == "withdraw":
+            self._segments[:0] = self._withdrawal(seg.yaw)
+            return
+        gap = getattr(self.priv, "tool_clearance", None)
+        if callable(gap) and gap() < self.config.withdraw_clearance and self._withdrawals < self.config.withdraw_tries:
+            self._withdrawals += 1
+            self.info["withdrawals"] = self._withdrawals
+            self._segments[:0] = self._withdrawal(seg.yaw)
+
+    def _withdraw_offsets(self, h: np.ndarray) -> list[np.ndarray]:
+        """Candidate withdrawal moves: the straight retreat first, then other directions and lengths."""
+        down, side = np.array([0.0, 0.0, -1.0]), np.array([-h[1], h[0], 0.0])
+        dirs = [-h, (-h + down) / math.sqrt(2), down, (-h + side) / math.sqrt(2), (-h - side) / math.sqrt(2)]
+        out = [-self.config.retreat_distance * h]
+        out += [d * length for length in (0.06, 0.09, 0.12) for d in dirs]
+        return out
 
     def close_here(self) -> None:
         """Begin, at the next ``act``, by closing the jaws where they are, then pull and retreat along
@@ -465,6 +533,12 @@ class ScriptedExpert:
 
     def _start_segment(self) -> None:
         seg = self._segments[0]
+        if seg.kind in ("withdraw", "clear"):
+            self._expand_withdrawal(seg)
+            if not self._segments:
+                self.phase = "hold"
+                return
+            seg = self._segments[0]
         if seg.kind == "verify":
             self._segments.pop(0)
             # Pulled and retreated, yet the berry is still on the plant (the jaws closed on nothing,

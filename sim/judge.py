@@ -15,8 +15,21 @@ The strict rules (documented in docs/states.md, with the paper's failure taxonom
   picked); ``dropped on retreat`` (grasped, then lost before the retention ended or on the
   table or gutter); ``target detached but the jaws never closed on it``.
 
-The verdict comes at the end of the retention (a drop onto the table or gutter ends it early);
-the timeout does not cut a retention short. After its verdict the judge keeps observing until
+**The whole pick cycle.** A success at the end of the retention is the *retention verdict*; the
+cycle goes on until the arm is **withdrawn** clear of the plant: every moving link of the arm at
+least ``withdraw_clearance_m`` from every berry still on its plant and every stem (the world
+measures it; leaves are not counted). Only then is the episode a ``success``; until then a
+neighbour knocked off is ``trajectory_error`` with ``collateral on the retreat: berry k knocked
+off`` (``multi_pick`` if it came off in the gripper), the target lost (on the table or gutter, or
+not in the closed jaws when the arm is clear) ``dropped on the withdrawal``, and an arm still
+within the clearance ``withdraw_cap_s`` after the retention verdict ``not withdrawn``. The
+retention verdict (what the judge said when episodes stopped there) stays in every outcome
+(``retention_category``, ``retention_reason``, ``retention_time_s``) for the audit. A back-end
+that does not measure the clearance (``StepFacts.tool_clearance_m`` None) ends the cycle at the
+retention verdict.
+
+The verdict comes at the end of the cycle (a drop onto the table or gutter ends it early);
+the timeout does not cut a retention or a withdrawal short. After its verdict the judge keeps observing until
 the episode ends: detachments, the target leaving the jaws or dropping are listed in
 ``after_verdict``, so a follow-through (collection) or a longer run is never unseen. Peak
 contact force (bruising) is recorded over the whole episode.
@@ -47,8 +60,13 @@ class JudgeConfig:
     multi_pick_window_s: float = 0.5
     bruise_force_n: float = 4.0
     legacy_drop_grace_s: float = 1.0  # the old judge's "unheld this long counts as dropped"
+    withdraw_clearance_m: float = 0.02  # the arm is withdrawn when this far from every berry and stem
+    withdraw_cap_s: float = 3.0  # after the retention verdict; an arm still in the plant then fails
 
     def __post_init__(self) -> None:
+        if not (self.withdraw_clearance_m > 0 and self.withdraw_cap_s > 0):
+            raise ValueError(f"withdraw_clearance_m and withdraw_cap_s must be positive, got "
+                             f"{self.withdraw_clearance_m} and {self.withdraw_cap_s}")
         if self.retention_s < self.multi_pick_window_s:
             raise ValueError(f"retention_s ({self.retention_s}) must be at least multi_pick_window_s "
                              f"({self.multi_pick_window_s}): a multi-pick is decided within the retention")
@@ -61,20 +79,23 @@ class StepFacts:
     ``grasped``: detached berries both fingers touch with the jaws closed (no wider than the
     stub plus the margin). ``in_gripper``: detached berries touching both fingers, or one finger
     with the stub between the jaws (the old judge's "held"; loose). ``target_dropped``: the
-    detached target touches the table or gutter.
+    detached target touches the table or gutter. ``tool_clearance_m``: the smallest gap between the
+    arm and the plants (berries on their stems, every stem), measured once the target is off; None
+    where the back-end does not measure it.
     """
 
     time_s: float
     grasped: frozenset[int] = frozenset()
     in_gripper: frozenset[int] = frozenset()
     target_dropped: bool = False
+    tool_clearance_m: float | None = None
 
 
 @dataclass(frozen=True)
 class EpisodeOutcome:
     category: str
     done: bool
-    time_s: float  # sim seconds until the verdict (or so far)
+    time_s: float  # sim seconds until the verdict: the end of the pick cycle (or so far)
     detached: tuple[int, ...]
     peak_target_force_n: float
     bruised: bool
@@ -87,9 +108,15 @@ class EpisodeOutcome:
     after_verdict: tuple[str, ...] = ()  # what happened after the verdict (late drop, late detachment)
     legacy_category: str = "trajectory_error"  # the old judge's verdict on the same episode
     legacy_reason: str = ""
+    # The verdict at the end of the retention, where episodes used to stop (the whole cycle's audit).
+    retention_category: str = "trajectory_error"
+    retention_reason: str = ""
+    retention_time_s: float | None = None
+    withdrawn_time_s: float | None = None  # when the arm was clear of the plant, the target held
+    clearance_m: float | None = None  # the arm's gap to the plants at the last measured step
 
     def __post_init__(self) -> None:
-        for c in (self.category, self.legacy_category):
+        for c in (self.category, self.legacy_category, self.retention_category):
             if c not in OUTCOMES:
                 raise ValueError(f"unknown outcome category {c!r}; known: {OUTCOMES}")
 
@@ -104,7 +131,10 @@ class EpisodeOutcome:
                 "bruised": self.bruised, "collisions": dict(self.collisions), "reason": self.reason,
                 "target_index": self.target_index, "pick_time_s": self.pick_time_s, "grasped": self.grasped,
                 "collateral": list(self.collateral), "after_verdict": list(self.after_verdict),
-                "legacy_category": self.legacy_category, "legacy_reason": self.legacy_reason}
+                "legacy_category": self.legacy_category, "legacy_reason": self.legacy_reason,
+                "retention_category": self.retention_category, "retention_reason": self.retention_reason,
+                "retention_time_s": self.retention_time_s, "withdrawn_time_s": self.withdrawn_time_s,
+                "clearance_m": self.clearance_m}
 
 
 class LegacyJudge:
@@ -163,11 +193,19 @@ class Judge:
         self._ever_in_gripper: set[int] = set()
         self._last_in_gripper: frozenset[int] = frozenset()
         self._after: list[str] = []
+        self.retention: tuple[str, str, float] | None = None  # (category, reason, time) at the retention's end
+        self._withdrawn_time: float | None = None
+        self._clearance: float | None = None
 
     @property
     def pending(self) -> bool:
-        """A detachment awaits its verdict (the retention is running)."""
+        """A detachment awaits its verdict (the retention or the withdrawal is running)."""
         return not self.done and bool(self.detach_times)
+
+    @property
+    def withdrawing(self) -> bool:
+        """The retention ended in a success and the arm is not yet clear of the plant."""
+        return not self.done and self.retention is not None
 
     def record_force(self, force_n: float) -> None:
         self.peak_force = max(self.peak_force, float(force_n))
@@ -192,6 +230,8 @@ class Judge:
 
     def _finish(self, category: str, reason: str) -> None:
         self.category, self.reason, self.done, self.done_time = category, reason, True, self.time
+        if self.retention is None:  # decided within the retention: the retention verdict is the same
+            self.retention = (category, reason, self.time)
 
     def update(self, facts: StepFacts) -> None:
         """Judge the state at the end of a control step."""
@@ -202,8 +242,13 @@ class Judge:
             self._last_in_gripper = facts.in_gripper
         if self.target in facts.grasped:
             self._target_grasped = True
+        if facts.tool_clearance_m is not None:
+            self._clearance = float(facts.tool_clearance_m)
         if self.done:
             self._observe_after_verdict(facts)
+            return
+        if self.withdrawing:
+            self._judge_withdrawal(facts)
             return
         det, cfg = self.detach_times, self.config
         others = sorted(k for k in det if k != self.target)
@@ -230,11 +275,38 @@ class Judge:
         elif knocked:
             self._finish("trajectory_error", f"collateral: {_berries(knocked)} knocked off")
         elif self.target in facts.grasped:
-            self._finish("success", "target picked and held through the retention")
+            self.retention = ("success", "target picked and held through the retention", self.time)
+            if facts.tool_clearance_m is None:  # a back-end without the measurement: the cycle ends here
+                self._finish("success", "target picked and held through the retention")
+            else:
+                self._judge_withdrawal(facts)
         elif self._target_grasped:
             self._finish("trajectory_error", "dropped on retreat")
         else:
             self._finish("trajectory_error", "target detached but the jaws never closed on it")
+
+    def _judge_withdrawal(self, facts: StepFacts) -> None:
+        """After a retention success: wait for the arm to clear the plant, the target still held."""
+        assert self.retention is not None
+        cfg, t_ret = self.config, self.retention[2]
+        late = sorted(k for k, t in self.detach_times.items() if k != self.target and t > t_ret + _EPS)
+        along = [k for k in late if k in facts.in_gripper]
+        if along:
+            self._finish("multi_pick", f"target and {_berries(along)} picked together on the retreat")
+        elif late:
+            self._finish("trajectory_error", f"collateral on the retreat: {_berries(late)} knocked off")
+        elif facts.target_dropped:
+            self._finish("trajectory_error", "dropped on the withdrawal")
+        elif facts.tool_clearance_m is not None and facts.tool_clearance_m >= cfg.withdraw_clearance_m - _EPS:
+            if self.target in facts.grasped:
+                self._withdrawn_time = self.time
+                self._finish("success", "target picked, held and the arm withdrawn clear of the plant")
+            else:
+                self._finish("trajectory_error", "dropped on the withdrawal")
+        elif self.time - t_ret >= cfg.withdraw_cap_s - _EPS:
+            gap = "unmeasured" if facts.tool_clearance_m is None else f"{100 * facts.tool_clearance_m:.1f} cm"
+            self._finish("trajectory_error", f"not withdrawn: the arm still in the plant {cfg.withdraw_cap_s:g} s "
+                                             f"after the retention (gap {gap})")
 
     def _observe_after_verdict(self, facts: StepFacts) -> None:
         if self.category != "success":
@@ -266,7 +338,11 @@ class Judge:
             bruised=self.peak_force > self.config.bruise_force_n, collisions=dict(self.collisions),
             reason=self.reason, target_index=self.target, pick_time_s=self.detach_times.get(self.target),
             grasped=self._target_grasped, collateral=self.collateral(), after_verdict=tuple(self._after),
-            legacy_category=self.legacy.category, legacy_reason=self.legacy.reason)
+            legacy_category=self.legacy.category, legacy_reason=self.legacy.reason,
+            retention_category=self.retention[0] if self.retention else "trajectory_error",
+            retention_reason=self.retention[1] if self.retention else "",
+            retention_time_s=self.retention[2] if self.retention else None,
+            withdrawn_time_s=self._withdrawn_time, clearance_m=self._clearance)
 
 
 def _berries(indices: list[int]) -> str:

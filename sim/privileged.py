@@ -120,6 +120,11 @@ class PrivilegedView:
             return 0.0
         return float(np.linalg.norm(self._p.getConstraintState(bb.constraint)[:3]))
 
+    def tool_clearance(self) -> float:
+        """The arm's smallest gap (m) to the berries on their stems (but the target) and every stem: what
+        the judge measures to call the arm withdrawn (:meth:`sim.world.StrawberryWorld.tool_clearance`)."""
+        return self._w.tool_clearance()
+
     def push_berry(self, index: int, force: np.ndarray | None) -> None:
         """Apply a constant world-frame force (N) to a berry's fruit every physics step (None: release)."""
         self._w.set_external_force(self._berry(index).berry, -1, force)

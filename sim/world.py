@@ -255,8 +255,24 @@ class StrawberryWorld(Robot):
                 in_gripper.add(bb.index)
         dropped = target.constraint is None and bool(
             p.getContactPoints(target.berry, bodies.table) or p.getContactPoints(target.berry, bodies.gutter))
+        judge = self._judge
+        measure = judge is not None and not judge.done and self.scene.target_index in judge.detach_times
         return StepFacts(time_s=self._time, grasped=frozenset(grasped), in_gripper=frozenset(in_gripper),
-                         target_dropped=dropped)
+                         target_dropped=dropped, tool_clearance_m=self.tool_clearance() if measure else None)
+
+    def tool_clearance(self, limit: float = 0.05) -> float:
+        """The smallest gap (m; ``limit`` when nothing is nearer) between any moving link of the arm and
+        the plants: every berry still on its stem but the target, and every stem (leaves not counted).
+        Negative when they overlap."""
+        p, bodies, target = self._p, self.bodies, self.scene.target_index
+        plants = [bb.berry for bb in bodies.berries if bb.index != target and bb.constraint is not None]
+        plants += [bb.stem for bb in bodies.berries]
+        gap = float(limit)
+        for body in plants:
+            for c in p.getClosestPoints(self._robot, body, float(limit)):
+                if c[3] >= 0:
+                    gap = min(gap, float(c[8]))
+        return gap
 
     def _arm_touches(self, body: int) -> bool:
         """Contact of any moving arm link (not the base column standing on the table) with ``body``."""

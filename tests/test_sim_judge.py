@@ -135,10 +135,72 @@ def _judge(**kw):
     return Judge(target=0, config=JudgeConfig(timeout_s=5.0, retention_s=1.0, multi_pick_window_s=0.5, **kw))
 
 
-def _facts(t, grasped=(), in_gripper=None, dropped=False):
+def _facts(t, grasped=(), in_gripper=None, dropped=False, gap=None):
     g = frozenset(grasped)
     return StepFacts(time_s=t, grasped=g, in_gripper=g if in_gripper is None else frozenset(in_gripper),
-                     target_dropped=dropped)
+                     target_dropped=dropped, tool_clearance_m=gap)
+
+
+def test_judge_whole_cycle_waits_for_the_withdrawal():
+    j = _judge()
+    j.record_detach(0, 1.0)
+    j.update(_facts(1.0, {0}, gap=0.0))
+    j.update(_facts(2.0, {0}, gap=0.005))  # held through the retention, the arm still in the plant
+    assert not j.done and j.pending and j.withdrawing
+    j.update(_facts(2.5, {0}, gap=0.019))
+    assert not j.done
+    j.update(_facts(2.8, {0}, gap=0.021))
+    out = j.outcome()
+    assert out.category == "success" and out.time_s == 2.8 and out.withdrawn_time_s == 2.8 and out.pick_time_s == 1.0
+    assert (out.retention_category, out.retention_time_s) == ("success", 2.0) and "withdrawn" in out.reason
+    j = _judge()  # clear at the retention's end: the verdict comes then, as before the whole cycle
+    j.record_detach(0, 1.0)
+    j.update(_facts(2.0, {0}, gap=0.03))
+    assert j.done and j.outcome().category == "success" and j.outcome().time_s == 2.0
+
+
+@pytest.mark.parametrize("event", ["collateral", "along", "dropped", "left the jaws", "cap"])
+def test_judge_whole_cycle_failures_after_the_retention(event):
+    j = _judge(withdraw_cap_s=2.0)
+    j.record_detach(0, 1.0)
+    j.update(_facts(2.0, {0}, gap=0.0))
+    assert j.outcome().retention_category == "success" and not j.done
+    if event == "collateral":
+        j.record_detach(2, 2.4)
+        j.update(_facts(2.4, {0}, gap=0.0))
+        want = ("trajectory_error", "collateral on the retreat: berry 2 knocked off")
+    elif event == "along":
+        j.record_detach(2, 2.4)
+        j.update(_facts(2.4, {0}, in_gripper={0, 2}, gap=0.0))
+        want = ("multi_pick", "target and berry 2 picked together on the retreat")
+    elif event == "dropped":
+        j.update(_facts(2.4, (), dropped=True, gap=0.01))
+        want = ("trajectory_error", "dropped on the withdrawal")
+    elif event == "left the jaws":
+        j.update(_facts(2.4, (), gap=0.05))  # clear, but the berry is no longer in the closed jaws
+        want = ("trajectory_error", "dropped on the withdrawal")
+    else:
+        j.update(_facts(3.9, {0}, gap=0.01))
+        assert not j.done
+        j.update(_facts(4.0, {0}, gap=0.01))  # timeout_s (5 s) would not end it either: the cap does
+        want = ("trajectory_error", j.outcome().reason)
+        assert j.outcome().reason.startswith("not withdrawn") and "1.0 cm" in j.outcome().reason
+    out = j.outcome()
+    assert j.done and (out.category, out.reason) == want, out
+    assert out.retention_category == "success" and out.legacy_category == "success"
+
+
+def test_judge_without_a_clearance_measurement_ends_the_cycle_at_the_retention():
+    j = _judge()
+    j.record_detach(0, 1.0)
+    j.update(_facts(2.0, {0}))
+    out = j.outcome()
+    assert j.done and out.category == "success" and out.withdrawn_time_s is None and out.clearance_m is None
+    j = _judge()  # a failure within the retention is also the retention verdict
+    j.record_detach(0, 1.0)
+    j.update(_facts(1.0, {0}))
+    j.update(_facts(1.2, (), dropped=True))
+    assert (j.outcome().retention_category, j.outcome().retention_reason) == ("trajectory_error", "dropped on retreat")
 
 
 def test_judge_success_needs_the_retention():
@@ -353,3 +415,58 @@ def test_neighbour_knocked_off_before_the_pick_is_collateral(world):
     rec = _expert_episode(world, 5, 1, hooks=[KnockFirst()])
     assert rec["category"] == "trajectory_error" and rec["outcome"]["collateral"], rec
     assert rec["category"] != "multi_pick"
+
+
+# ---- the whole pick cycle in the simulated world (State 3: the arm ends its pull among crossed stems) ----
+
+CYCLE_SEED = 3000  # the expert's retention verdict at 5.57 s, the arm clear of the stems 1.1 s later
+
+
+class _FrozenAfterRetention(_Adjusted):
+    """The scripted expert, holding its last action from the retention verdict on (it never withdraws)."""
+
+    def __init__(self, world, seed):
+        super().__init__(world, seed, grip=lambda w, a: a[4])
+        self.frozen = None
+
+    def act(self, obs):
+        if self.frozen is None and self.world.outcome().retention_time_s is not None:
+            self.frozen = np.array(super().act(obs), dtype=float)
+        return self.frozen if self.frozen is not None else super().act(obs)
+
+
+def test_clean_withdrawal_is_a_success_with_the_cycle_time_to_the_withdrawal(world):
+    rec = _expert_episode(world, 3, CYCLE_SEED)
+    out = rec["outcome"]
+    assert rec["category"] == "success" and out["retention_category"] == "success", rec
+    assert out["withdrawn_time_s"] > out["retention_time_s"] + 0.1  # the arm needed the withdrawal
+    assert out["clearance_m"] >= world.config.withdraw_clearance_m
+    assert rec["cycle_time_s"] == out["time_s"] == out["withdrawn_time_s"] and rec["pick_time_s"] == out["pick_time_s"]
+
+
+def test_an_arm_that_never_withdraws_ends_at_the_cap(world):
+    from sim.episode import run_judged_episode
+
+    world.reset(seed=CYCLE_SEED, state=3)
+    rec, _ = run_judged_episode(world, _FrozenAfterRetention(world, CYCLE_SEED), 3, CYCLE_SEED, reset=False,
+                                diagnostics=False)
+    out = rec["outcome"]
+    assert rec["category"] == "trajectory_error" and rec["reason"].startswith("not withdrawn"), rec
+    assert out["retention_category"] == "success" and out["legacy_category"] == "success"
+    assert out["time_s"] == pytest.approx(out["retention_time_s"] + world.config.withdraw_cap_s, abs=1e-6)
+
+
+def test_retreat_knocking_a_neighbour_off_after_the_retention_is_collateral_on_the_retreat(world):
+    from robot.rollout import Hook
+
+    class KnockOnRetreat(Hook):
+        def on_step(self, episode, obs, action):
+            out = world.outcome()
+            other = next(b.index for b in world.privileged.berries() if b.index != world.privileged.target_index)
+            withdrawing = out.retention_time_s is not None and not world.done
+            world.privileged.push_berry(other, np.array([0.0, 0.0, -12.0]) if withdrawing else None)
+
+    rec = _expert_episode(world, 3, CYCLE_SEED, hooks=[KnockOnRetreat()])
+    out = rec["outcome"]
+    assert rec["category"] == "trajectory_error" and rec["reason"].startswith("collateral on the retreat"), rec
+    assert out["retention_category"] == "success" and out["collateral"]
