@@ -34,8 +34,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from robot.seeds import DEV_BASE  # noqa: E402
-from robot.validate import image_size, nonneg_int, positive_float, positive_int  # noqa: E402
+from robot.seeds import DEV_BASE, episode_base_arg  # noqa: E402
+from robot.validate import image_size, positive_float, positive_int  # noqa: E402
 
 MODES = ("process", "ray", "ray-cluster")
 BOUND = 1.15  # the bound on Ray's wall-clock over the pool's
@@ -136,7 +136,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--methods", default="scripted,classical")
     p.add_argument("--states", default="all")
     p.add_argument("--trials", type=positive_int, default=5, help="per method and state (default 5: 60 episodes)")
-    p.add_argument("--seed", type=nonneg_int, default=DEV_BASE, help="episode seed base (default: the development one)")
+    p.add_argument("--seed", type=episode_base_arg, default=DEV_BASE, help="episode seed base (default: the development one)")
     p.add_argument("--timeout", type=positive_float, default=12.0, help="episode timeout in sim seconds")
     p.add_argument("--image-size", type=image_size, default=None, help="WxH (default: the sim's)")
     p.add_argument("--checkpoints", default=None, help="folder of learned checkpoints (default: none)")

@@ -22,7 +22,8 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from robot.files import writable_dir  # noqa: E402
-from robot.validate import fraction, nonneg_float, nonneg_int, positive_int  # noqa: E402
+from robot.seeds import episode_base_arg  # noqa: E402
+from robot.validate import fraction, nonneg_float, positive_int  # noqa: E402
 
 
 def run_one(args: tuple[int, int, dict]) -> dict[str, Any]:
@@ -80,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--states", default="0-5")
     p.add_argument("--seeds", type=positive_int, default=100)
-    p.add_argument("--seed-base", type=nonneg_int, default=0)
+    p.add_argument("--seed-base", type=episode_base_arg, default=0)
     p.add_argument("--workers", type=positive_int, default=2)
     p.add_argument("--out", type=Path, help="folder for results.jsonl and summary.json")
     p.add_argument("--push-penalty", type=nonneg_float, help="ExpertConfig.push_penalty (default: the expert's own)")

@@ -18,7 +18,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from robot.validate import nonneg_int, positive_int  # noqa: E402
+from robot.seeds import TRIALS_PER_BASE, episode_base_arg, episode_seed  # noqa: E402
+from robot.validate import fraction, positive_int, split_numbers  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -29,10 +30,15 @@ def main(argv: list[str] | None = None) -> int:
 
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--seeds", type=positive_int, default=20)
-    p.add_argument("--seed-base", type=nonneg_int, default=2000)
+    p.add_argument("--seed-base", type=episode_base_arg, default=2000)
     p.add_argument("--thresholds", default="0.2,0.25,0.3,0.35,0.4,0.45")
     args = p.parse_args(argv)
-    thresholds = [float(t) for t in args.thresholds.split(",")]
+    try:
+        thresholds = list(split_numbers(args.thresholds, "--thresholds", fraction))
+    except ValueError as exc:
+        p.error(str(exc))
+    if args.seeds > TRIALS_PER_BASE:
+        p.error(f"--seeds must be at most {TRIALS_PER_BASE} (episode seeds base + 1000*state + i)")
 
     class _Unused:  # the learned side is not needed to score occlusion
         def reset(self) -> None:
@@ -45,7 +51,7 @@ def main(argv: list[str] | None = None) -> int:
         hybrid = HybridPolicy(classical, _Unused(), HybridConfig())
         for state in range(6):
             for i in range(args.seeds):
-                obs = world.reset(seed=args.seed_base + 1000 * state + i, state=state)
+                obs = world.reset(seed=episode_seed(args.seed_base, state, i), state=state)
                 hybrid.reset()
                 d = hybrid.decide(obs)
                 scores.setdefault(state, []).append(float(d["score"]))

@@ -16,6 +16,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from robot.seeds import check_seed  # noqa: E402
 from robot.validate import nonneg_int, positive_int  # noqa: E402
 
 
@@ -32,11 +33,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seeds", type=positive_int, default=60)
     p.add_argument("--seed-base", type=nonneg_int, default=5000, help="scenes seed_base + 10000*state + i")
     args = p.parse_args(argv)
+    try:
+        states = parse_states(args.states)
+        check_seed(args.seed_base + 10000 * max(states) + args.seeds - 1, "the last scene seed (--seed-base, --seeds)")
+    except ValueError as exc:
+        p.error(str(exc))
     radius = ExpertConfig().leaf_drag_radius
     print(f"| state | scenes | nearest blade min | median | scenes within {100 * radius:.0f} cm |")
     print("|---|---|---|---|---|")
     with StrawberryWorld(SimConfig(cameras=())) as world:
-        for state in parse_states(args.states):
+        for state in states:
             nearest = []
             for i in range(args.seeds):
                 world.reset(seed=args.seed_base + 10000 * state + i, state=state)

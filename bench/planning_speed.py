@@ -166,12 +166,16 @@ def main() -> int:
     sys.path.insert(0, str(root))
     import logging
 
-    from robot.seeds import DEV_BASE, STRICT_JUDGE_BASE, USED_REPORT_BASES
+    from robot.seeds import DEV_BASE, STRICT_JUDGE_BASE, TRIALS_PER_BASE, USED_REPORT_BASES, check_episode_base
     from sim.states import parse_states
 
     base = DEV_BASE if args.seed_base is None else args.seed_base
-    if base < 0:
-        ap.error("--seed-base must be >= 0")
+    try:
+        check_episode_base(base, "--seed-base")
+    except ValueError as exc:
+        ap.error(str(exc))
+    if args.seeds > TRIALS_PER_BASE:
+        ap.error(f"--seeds must be at most {TRIALS_PER_BASE} (episode seeds base + 1000*state + k)")
     if base in USED_REPORT_BASES or base == STRICT_JUDGE_BASE:
         print(f"note: seed base {base} is a reported base; develop on DEV_BASE ({DEV_BASE})", file=sys.stderr)
     logging.basicConfig(level=logging.ERROR)

@@ -27,7 +27,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import numpy as np  # noqa: E402
 
 from robot.rollout import MaxSteps, rollout  # noqa: E402
+from robot.seeds import seed_arg  # noqa: E402
+from robot.validate import positive_int  # noqa: E402
 from sim.config import SimConfig  # noqa: E402
+from sim.states import state_arg  # noqa: E402
 from sim.world import StrawberryWorld  # noqa: E402
 
 
@@ -87,9 +90,9 @@ def profile(cfg: SimConfig, state: int, seed: int, steps: int) -> list[tuple[str
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--steps", type=int, default=150)
-    ap.add_argument("--state", type=int, default=3)
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--steps", type=positive_int, default=150)
+    ap.add_argument("--state", type=state_arg, default=3)
+    ap.add_argument("--seed", type=seed_arg, default=0)
     ap.add_argument("--profile", action="store_true", help="also print where one two-camera episode's time goes")
     args = ap.parse_args(argv)
     default = SimConfig()

@@ -57,7 +57,8 @@ from robot.files import writable_dir
 from robot.interface import Observation, Policy
 from robot.model import DEFAULT_SPEC, ScaraSpec
 from robot.rollout import Hook, MaxSteps, SkipStep, When, WhenPolicyDone, rollout
-from robot.validate import fraction, nonneg_int, positive_float
+from robot.seeds import seed_arg
+from robot.validate import fraction, positive_float
 
 log = logging.getLogger(__name__)
 
@@ -309,7 +310,7 @@ def _main(argv: list[str] | None = None) -> int:
     p.add_argument("--checkpoint", default=None,
                    help="the learned policy of act, epact-l, epact-ee and hybrid: a training folder, a replicates "
                         "folder, a,b or an .onnx export")
-    p.add_argument("--seed", type=nonneg_int, default=0, help="seed of the classical pipeline's planner")
+    p.add_argument("--seed", type=seed_arg, default=0, help="seed of the classical pipeline's planner")
     p.add_argument("--hybrid-threshold", type=fraction, default=None,
                    help="occlusion score above which the hybrid picker uses the learned policy")
     p.add_argument("--compile", action="store_true",

@@ -12,8 +12,8 @@ import logging
 import sys
 
 from robot.parallel import add_backend_arguments
-from robot.seeds import STRICT_JUDGE_BASE
-from robot.validate import fraction, image_size, nonneg_int, positive_float, positive_int
+from robot.seeds import STRICT_JUDGE_BASE, episode_base_arg
+from robot.validate import fraction, image_size, positive_float, positive_int, split_names
 
 DEFAULT_CHECKPOINTS = "checkpoints"
 
@@ -25,7 +25,7 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
                    help="comma-separated subset of scripted,classical,act,epact-l,epact-ee,hybrid,hybrid-epact-l,hybrid-act (default: all "
                         "available), and onnx:FILE for an ONNX export of learned.epact.export")
     p.add_argument("--trials", type=positive_int, default=10, help="trials per method and state (default 10, as in the paper)")
-    p.add_argument("--seed", type=nonneg_int, default=STRICT_JUDGE_BASE,
+    p.add_argument("--seed", type=episode_base_arg, default=STRICT_JUDGE_BASE,
                    help="base of the episode seeds base + 1000*state + trial (default: the current round's "
                         "reported base, robot.seeds.STRICT_JUDGE_BASE; develop on another)")
     p.add_argument("--cameras", choices=("wrist_up", "wrist_down", "both"), default=None,
@@ -64,7 +64,7 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> int:
             require_av()
             extra["videos"] = True
         states = tuple(parse_states(args.states))
-        methods = tuple(m.strip() for m in args.methods.split(",") if m.strip()) if args.methods else None
+        methods = split_names(args.methods, "--methods") if args.methods is not None else None
         checkpoints = args.checkpoints
         if checkpoints is None:  # the default folder may be absent: then no learned methods, said aloud
             from pathlib import Path

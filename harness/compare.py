@@ -15,8 +15,8 @@ from harness.report import write_reports
 from harness.results import ResultStore, TrialResult, check_or_write_config
 from harness.runner import TrialTask, run_tasks
 from harness.videos import VIDEO_FOLDER
-from robot.seeds import STRICT_JUDGE_BASE, episode_seed
-from robot.validate import check_fields
+from robot.seeds import STRICT_JUDGE_BASE, check_episode_base, episode_seed
+from robot.validate import check_fields, check_unique
 
 log = logging.getLogger(__name__)
 
@@ -51,8 +51,12 @@ class CompareConfig:
             raise ValueError(f"trials must be at least 1, got {self.trials}")
         if self.workers < 1:
             raise ValueError(f"workers must be at least 1, got {self.workers}")
-        if self.seed < 0:  # a negative episode seed would fail in every trial, not here
-            raise ValueError(f"seed must be non-negative, got {self.seed}")
+        check_episode_base(self.seed, "seed")  # every base + 1000*state + trial a distinct scene (robot.seeds)
+        if self.methods is not None:
+            if not self.methods or any(not m.strip() for m in self.methods):
+                raise ValueError("methods: an empty name (give at least one method, or None for every method)")
+            check_unique(self.methods, "methods")
+        check_unique(self.states, "states")
         self.backend_config()
 
     def backend_config(self) -> Any:
@@ -107,6 +111,32 @@ def _fingerprint(path: str | None) -> str | None:
     return h.hexdigest()[:16]
 
 
+def check_request(cfg: CompareConfig) -> None:
+    """Every check that needs nothing loaded, started or written, run first (in well under a
+    second): known states and method names (none twice), the camera choice, a ``--checkpoints``
+    folder that exists, an ``--out`` that can be written and lies neither on nor inside the
+    checkpoints folder (its config.json would be read as a training folder), a readable hybrid rule."""
+    from harness.methods import check_method_names
+    from robot.files import check_output_dir
+    from sim.states import STATES
+
+    for s in cfg.states:
+        if s not in STATES:
+            raise ValueError(f"unknown state {s}; states are {sorted(STATES)}")
+    check_method_names(list(cfg.methods) if cfg.methods else [], cfg.cameras)
+    out = check_output_dir(cfg.out, "--out folder")
+    if cfg.checkpoints:
+        root = Path(cfg.checkpoints)
+        if not root.is_dir():
+            raise ValueError(f"checkpoints folder {root} does not exist" if not root.exists()
+                             else f"checkpoints path {root} is not a folder")
+        if out.resolve() == root.resolve() or out.resolve().is_relative_to(root.resolve()):
+            raise ValueError(f"--out {out} lies in the --checkpoints folder {root}: its config.json would be read "
+                             "as a training folder; write the comparison elsewhere")
+    if cfg.hybrid_rule:
+        _hybrid_config(cfg)
+
+
 def plan_comparison(cfg: CompareConfig) -> tuple[list[MethodSpec], list[TrialTask], dict[str, Any]]:
     """Resolve methods and build the task list; raises ``ValueError`` on bad input before running.
 
@@ -159,8 +189,9 @@ def run_comparison(cfg: CompareConfig, progress: bool = True) -> dict[str, Path]
     from robot.files import writable_dir
     from robot.parallel import open_session
 
-    methods, tasks, identity = plan_comparison(cfg)
-    with open_session(cfg.backend_config()) as session:  # Ray is reached (or refused) before any file is written
+    check_request(cfg)  # names, paths, ranges: before any checkpoint is read
+    with open_session(cfg.backend_config()) as session:  # Ray is reached (or refused) before any checkpoint or file
+        methods, tasks, identity = plan_comparison(cfg)
         out = writable_dir(cfg.out, "--out folder")
         full = {**dataclasses.asdict(cfg), "resolved_methods": [m.to_dict() for m in methods]}
         method_entries = check_or_write_config(out, identity["fixed"], identity["extendable"], full)

@@ -27,6 +27,7 @@ import dataclasses
 import itertools
 import logging
 import math
+import sys
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,9 +36,10 @@ from typing import Any
 from harness.results import TrialResult
 from harness.training_seeds import parse_run, read_runs
 from policies.hybrid import FALLBACK_REASONS, HybridConfig, occlusion_score
-from robot.files import read_json_object, write_json_atomic
+from robot.files import check_output_dir, read_json_object, write_json_atomic
 from robot.seeds import is_reported_base
 from robot.stats import SUCCESS
+from robot.validate import check_unique
 
 log = logging.getLogger(__name__)
 
@@ -63,12 +65,18 @@ class Episode:
 def check_development_run(folder: Path, hybrid: str) -> bool:
     """Refuse a folder on a reported base, or one whose hybrid did not run at threshold 0; whether
     the folder holds the hybrid (a folder may hold only the classical rows)."""
+    if not (folder / "config.json").is_file():
+        raise ValueError(f"{folder}: no config.json (not a compare.py output folder)")
     config = read_json_object(folder / "config.json", "comparison config")
-    base = int(config["fixed"]["seed"])
+    try:
+        base = int(config["fixed"]["seed"])
+        extendable = dict(config["extendable"])
+    except (KeyError, TypeError, ValueError):
+        raise ValueError(f"{folder}/config.json: not a comparison config (no fixed.seed or extendable)") from None
     if is_reported_base(base):
         raise ValueError(f"{folder}: seed base {base} is a reported range; tune on development seeds "
                          "(robot.seeds.DEV_BASE) and measure the rule on a fresh base")
-    entry = config["extendable"].get(hybrid)
+    entry = extendable.get(hybrid)
     if entry is None:
         return False
     if entry.get("hybrid", {}).get("threshold") != 0.0:
@@ -194,12 +202,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, help="write tuning.json here")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    holds_hybrid = [check_development_run(folder, args.hybrid) for _, folder in args.run]  # checks every folder
-    if not any(holds_hybrid):
-        raise SystemExit(f"no folder holds {args.hybrid}")
-    episodes = pair_episodes(read_runs(args.run), args.hybrid)
-    if not episodes:
-        raise SystemExit("no episode has both a classical and a hybrid record")
+    try:
+        if args.out is not None:
+            check_output_dir(args.out, "--out folder")
+        check_unique([folder for _, folder in args.run], "--run folders", key=lambda f: Path(f).resolve())
+        holds_hybrid = [check_development_run(folder, args.hybrid) for _, folder in args.run]  # checks every folder
+        if not any(holds_hybrid):
+            raise ValueError(f"no folder holds {args.hybrid}")
+        episodes = pair_episodes(read_runs(args.run), args.hybrid)
+        if not episodes:
+            raise ValueError("no episode has both a classical and a hybrid record")
+    except (ValueError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     base = HybridConfig()
     searched = search(episodes, base) if args.search else None
     print(report(episodes, base, searched))

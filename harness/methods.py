@@ -206,6 +206,21 @@ def find_checkpoints(root: Path | None) -> list[CheckpointInfo]:
     return scan_checkpoints(root)[0]
 
 
+def check_method_names(names: list[str] | tuple[str, ...], cameras: str | None = None) -> None:
+    """The cheap part of :func:`resolve_methods`, before any checkpoint is read: every name known
+    (or ``onnx:FILE`` of an existing file), none twice, and a known ``cameras`` choice."""
+    from robot.validate import check_unique
+
+    for n in names:
+        if n not in ALL_METHODS and not n.startswith(ONNX_PREFIX):
+            raise ValueError(f"unknown method {n!r}; choose from {', '.join(ALL_METHODS)} or onnx:FILE")
+        if n.startswith(ONNX_PREFIX) and not Path(n[len(ONNX_PREFIX):]).is_file():
+            raise ValueError(f"method {n!r}: no such ONNX file {n[len(ONNX_PREFIX):]!r}")
+    check_unique(names, "methods")
+    if cameras is not None and cameras not in CAMERA_CHOICES:
+        raise ValueError(f"unknown --cameras {cameras!r}; choose from {', '.join(CAMERA_CHOICES)}")
+
+
 def resolve_methods(requested: list[str] | None, checkpoints: list[CheckpointInfo],
                     cameras: str | None, skipped: list[SkippedCheckpoint] | None = None) -> list[MethodSpec]:
     """The methods to run: requested ones (or the default ones available), with their checkpoints.
@@ -216,11 +231,7 @@ def resolve_methods(requested: list[str] | None, checkpoints: list[CheckpointInf
     """
     why_skipped = ("; skipped folders: " + "; ".join(f"{s.path}: {s.reason}" for s in skipped)) if skipped else ""
     names = list(DEFAULT_METHODS) if not requested else requested
-    for n in names:
-        if n not in ALL_METHODS and not n.startswith(ONNX_PREFIX):
-            raise ValueError(f"unknown method {n!r}; choose from {', '.join(ALL_METHODS)} or onnx:FILE")
-    if cameras is not None and cameras not in CAMERA_CHOICES:
-        raise ValueError(f"unknown --cameras {cameras!r}; choose from {', '.join(CAMERA_CHOICES)}")
+    check_method_names(names, cameras)
     wanted_cams = CAMERA_CHOICES.get(cameras) if cameras else None
     usable = [c for c in checkpoints if wanted_cams is None or c.cameras == wanted_cams]
     specs: list[MethodSpec] = []

@@ -14,11 +14,20 @@ One ``episode_{i}.hdf5`` per episode::
 and beside it ``episode_{i}.json``, a sidecar with everything needed to rebuild the scene.
 Files are written to a temporary name and renamed, so an interrupted write leaves nothing
 that looks finished.
+
+Every episode passes :meth:`Episode.validate` on write and on read (the array layout, finite
+values). Every reader that learns from episodes, whatever their source (our files through
+``learned.epact.dataset``, an ACT HDF5 or LeRobot import through ``learned.epact.importer``),
+also checks :meth:`Episode.check_arm`: the SCARA's joint and gripper limits (with
+:data:`LIMIT_TOLERANCE` of slack for measured overshoot) and a control rate in
+``(0, MAX_CONTROL_HZ]`` (:func:`check_control_hz`).
 """
 
 from __future__ import annotations
 
 import json
+import math
+import numbers
 import os
 import re
 from dataclasses import dataclass, field
@@ -28,13 +37,48 @@ from typing import Any
 import numpy as np
 
 from robot.files import write_json_atomic
-from robot.model import ACTION_DIM, END_POSE_DIM, JOINT_DIM
+from robot.model import ACTION_DIM, DEFAULT_SPEC, END_POSE_DIM, JOINT_DIM, ScaraSpec
 
 EPISODE_RE = re.compile(r"^episode_(\d+)\.hdf5$")
 
 
+MAX_CONTROL_HZ = 1000.0  # the fastest control rate an episode may record (the arm's servos run at tens of Hz)
+LIMIT_TOLERANCE = 0.05  # rad or m an episode's joints, targets and gripper may lie outside the SCARA's limits
+
+
 class EpisodeError(ValueError):
     """A malformed, truncated or inconsistent episode file; the message names the file."""
+
+
+def check_control_hz(value: Any, where: str) -> float:
+    """A recorded or given control rate as a float in ``(0, MAX_CONTROL_HZ]``, or :class:`EpisodeError`
+    naming ``where`` (``-1``, ``nan``, ``inf``, text: refused, never written or trained on)."""
+    ok = (not isinstance(value, (bool, np.bool_)) and isinstance(value, numbers.Real) and math.isfinite(float(value))
+          and 0 < float(value) <= MAX_CONTROL_HZ)
+    if not ok:
+        raise EpisodeError(f"{where}: the control rate must be a finite number of Hz in (0, {MAX_CONTROL_HZ:g}], "
+                           f"got {value!r}")
+    return float(value)
+
+
+def limit_problems(qpos: np.ndarray, action: np.ndarray, gripper: np.ndarray, tolerance: float = LIMIT_TOLERANCE,
+                   spec: ScaraSpec = DEFAULT_SPEC) -> list[str]:
+    """Where recorded joints, joint targets or gripper values leave the SCARA's limits by more than
+    ``tolerance`` (one line each; empty when none does)."""
+    if not (math.isfinite(tolerance) and tolerance >= 0):
+        raise ValueError(f"the limit tolerance must be a finite number >= 0, got {tolerance!r}")
+    checks = []
+    for j, js in enumerate(spec.joints):
+        checks += [(f"joint {js.name}", qpos[:, j], js.lower, js.upper),
+                   (f"the {js.name} target", action[:, j], js.lower, js.upper)]
+    checks += [("the gripper opening", gripper, 0.0, spec.gripper_max_opening),
+               ("the gripper command", action[:, JOINT_DIM], 0.0, spec.gripper_max_opening)]
+    out = []
+    for name, values, lower, upper in checks:
+        lo, hi = float(np.min(values)), float(np.max(values))
+        if lo < lower - tolerance or hi > upper + tolerance:
+            out.append(f"{name} spans [{lo:.4g}, {hi:.4g}], outside the SCARA's [{lower:.4g}, {upper:.4g}]")
+    return out
 
 
 @dataclass
@@ -77,6 +121,16 @@ class Episode:
         for cam, d in self.depth.items():
             if cam not in self.images or d.shape != self.images[cam].shape[:3]:
                 raise EpisodeError(f"{name}: depth/{cam} has shape {d.shape}, expected its images' (T, H, W)")
+
+    def check_arm(self, name: str = "episode", spec: ScaraSpec = DEFAULT_SPEC) -> None:
+        """Raise :class:`EpisodeError` unless the episode is this arm's: joints, targets and gripper
+        within the SCARA's limits (:data:`LIMIT_TOLERANCE`) and, where recorded, a control rate in
+        ``(0, MAX_CONTROL_HZ]``. Every reader that learns from or exports episodes calls it."""
+        problems = limit_problems(self.qpos, self.action, self.gripper, LIMIT_TOLERANCE, spec)
+        if problems:
+            raise EpisodeError(f"{name}: {problems[0]} (more than {LIMIT_TOLERANCE} outside the arm's limits)")
+        if "control_hz" in self.attrs:
+            check_control_hz(self.attrs["control_hz"], f"{name}: attrs.control_hz")
 
 
 def episode_path(directory: Path | str, index: int) -> Path:

@@ -32,6 +32,25 @@ def writable_dir(path: Path | str, what: str = "output folder") -> Path:
     return p
 
 
+def check_output_dir(path: Path | str, what: str = "output folder") -> Path:
+    """A cheap check, writing nothing: ``path`` is a folder that can be written in, or a folder
+    that can be created (its nearest existing parent is a writable folder); ``ValueError`` if not.
+    :func:`writable_dir` makes it and test-writes it later, once the cheap checks have passed."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise ValueError(f"{what} {p} exists and is not a folder")
+    probe = p
+    while not probe.exists():
+        if probe.parent == probe:
+            break
+        probe = probe.parent
+    if probe.exists() and not probe.is_dir():
+        raise ValueError(f"cannot write the {what} {p}: {probe} is a file, not a folder")
+    if probe.exists() and not os.access(probe, os.W_OK | os.X_OK):
+        raise ValueError(f"cannot write the {what} {p}: {probe} is not writable")
+    return p
+
+
 def writable_file(path: Path | str, what: str = "output file") -> Path:
     """Check ``path`` can be written (its folder is created and test-written; an existing file must
     be writable and not a folder) without touching its content; ``ValueError`` if not."""

@@ -15,13 +15,27 @@ that no reported number is measured on an episode used to collect, develop or tu
 
 :data:`USED_REPORT_BASES` lists the bases already reported on; a new round takes a base that
 is not in it (and adds it here with its date).
+
+**No silent aliasing.** The scene generator (:mod:`sim.layouts`) and the camera noise
+(:mod:`sim.world`) draw from ``seed & 0xFFFFFFFF``, so a seed must lie in ``[0, 2**32)``
+(:data:`SEED_LIMIT`): a larger or negative one would replay another seed's scene. Every seed and
+base is checked here (:func:`check_seed`, :func:`check_episode_base`, :func:`check_collection_base`)
+and every command-line seed goes through the argparse types :func:`seed_arg` and
+:func:`episode_base_arg`: an episode base must leave room for every state's 1000 trials,
+``base <= MAX_EPISODE_BASE`` (``2**32 - 6000``).
 """
 
 from __future__ import annotations
 
+import argparse
+import numbers
+
 TRIALS_PER_BASE = 1000  # trial < 1000: state blocks of one base never overlap
 COLLECTION_LIMIT = 100_000  # collection seeds stay below this
 DEV_BASE = 50_000  # learned-policy development episodes (never reported)
+SEED_LIMIT = 2**32  # the scene generator draws from seed & 0xFFFFFFFF: seeds at or above this alias
+N_STATES = 6  # states 0..5 (sim.states.STATES; not imported here to keep this module free of the simulator)
+MAX_EPISODE_BASE = SEED_LIMIT - TRIALS_PER_BASE * N_STATES  # every base + 1000*state + trial stays below SEED_LIMIT
 
 # Reported seed bases, with the round that used them (never report on them again).
 USED_REPORT_BASES: dict[int, str] = {
@@ -73,26 +87,77 @@ CAMERA_ABLATION_ROUND_BASE = 350_000
 HYBRID_V2_ROUND_BASE = 360_000
 
 
+def _integer(value: object, what: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise ValueError(f"{what} must be an integer, got {value!r}")  # noqa: TRY004 (one error kind for bad input)
+    return int(value)
+
+
+def check_seed(seed: object, what: str = "seed") -> int:
+    """``seed`` as an int in ``[0, 2**32)``, or ``ValueError``: the scene generator cannot tell
+    larger (or negative) seeds from smaller ones (it draws from ``seed & 0xFFFFFFFF``)."""
+    s = _integer(seed, what)
+    if not 0 <= s < SEED_LIMIT:
+        raise ValueError(f"{what} must lie in [0, 2**32) (scenes draw from seed & 0xFFFFFFFF, so {s} would replay "
+                         f"seed {s & 0xFFFFFFFF}'s scene), got {s}")
+    return s
+
+
+def check_episode_base(base: object, what: str = "seed base") -> int:
+    """An episode base as an int in ``[0, MAX_EPISODE_BASE]`` (every ``base + 1000*state + trial`` a
+    distinct scene), or ``ValueError``."""
+    b = _integer(base, what)
+    if not 0 <= b <= MAX_EPISODE_BASE:
+        raise ValueError(f"{what} must lie in [0, {MAX_EPISODE_BASE}] so that every seed base + 1000*state + trial "
+                         f"stays below 2**32 (scenes draw from seed & 0xFFFFFFFF), got {b}")
+    return b
+
+
 def episode_seed(base: int, state: int, trial: int) -> int:
     """Seed of trial ``trial`` of ``state`` in a set of episodes starting at ``base``."""
     if not 0 <= int(trial) < TRIALS_PER_BASE:
         raise ValueError(f"trial must lie in [0, {TRIALS_PER_BASE}), got {trial}")
-    return int(base) + TRIALS_PER_BASE * int(state) + int(trial)
+    if not 0 <= int(state) < N_STATES:
+        raise ValueError(f"state must lie in [0, {N_STATES}), got {state}")
+    return check_episode_base(base) + TRIALS_PER_BASE * int(state) + int(trial)
 
 
 def collection_seed(base: int, state: int, attempt: int) -> int:
     """Seed of demonstration attempt ``attempt`` of ``state``."""
     seed = int(base) + 10_000 * int(state) + int(attempt)
-    if seed >= COLLECTION_LIMIT or not 0 <= attempt < 10_000:
-        raise ValueError(f"collection seed {seed} (base {base}, state {state}, attempt {attempt}) must stay "
-                         f"below {COLLECTION_LIMIT}, with attempts below 10000")
+    if int(base) < 0 or seed >= COLLECTION_LIMIT or not 0 <= attempt < 10_000:
+        raise ValueError(f"collection seed {seed} (base {base}, state {state}, attempt {attempt}) must lie "
+                         f"in [0, {COLLECTION_LIMIT}), with attempts below 10000")
     return seed
 
 
 def check_collection_base(base: int, states: tuple[int, ...]) -> None:
-    """Refuse a collection base whose seeds would reach the reported range."""
+    """Refuse a collection base whose seeds would reach the reported range (or are negative)."""
+    _integer(base, "collection seed base")
     if base < 0 or base + 10_000 * max(states) + 10_000 > COLLECTION_LIMIT:
-        raise ValueError(f"collection seeds must stay in [0, {COLLECTION_LIMIT}) (reserved above for evaluation)")
+        raise ValueError(f"collection seeds must stay in [0, {COLLECTION_LIMIT}) (reserved above for evaluation), "
+                         f"got base {base} for states {list(states)}")
+
+
+# ---- argparse types: every command-line seed goes through one of these -----------------------------------------
+
+def _arg_type(check: object, name: str) -> object:
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
+        try:
+            return check(value)  # type: ignore[operator]
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+
+    parse.__name__ = name
+    return parse
+
+
+seed_arg = _arg_type(check_seed, "seed")  # one world or planner seed: [0, 2**32)
+episode_base_arg = _arg_type(check_episode_base, "seed base")  # base + 1000*state + trial: [0, MAX_EPISODE_BASE]
 
 
 def is_reported_base(base: int) -> bool:

@@ -20,7 +20,7 @@ import dataclasses
 import math
 import numbers
 import re
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from typing import Any
 
 import numpy as np
@@ -170,6 +170,13 @@ positive_float = _number_type(float, "a positive finite number", lambda v: v > 0
 nonneg_float = _number_type(float, "a finite number >= 0", lambda v: v >= 0)
 finite_float = _number_type(float, "a finite number", lambda v: True)
 fraction = _number_type(float, "a number in [0, 1]", lambda v: 0 <= v <= 1)
+
+
+def int_range(lo: int, hi: int) -> Callable[[str], int]:
+    """argparse type of an integer in ``[lo, hi]`` (``--crf``: ``int_range(0, 51)``)."""
+    return _number_type(int, f"an integer in [{lo}, {hi}]", lambda v: lo <= v <= hi)
+
+
 image_side = _number_type(int, f"an image side in [{IMAGE_SIDE[0]}, {IMAGE_SIDE[1]}] pixels",
                           lambda v: IMAGE_SIDE[0] <= v <= IMAGE_SIDE[1])
 
@@ -187,6 +194,18 @@ def parse_image_size(text: str) -> tuple[int, int]:
     return w, h
 
 
+def check_image_size(value: Any, what: str = "image_size") -> tuple[int, int]:
+    """A ``(width, height)`` pair given in code as two integers in [8, 4096], or ``ValueError``
+    (``(64.9, 48.2)`` is refused, not cut to 64x48)."""
+    if not isinstance(value, (tuple, list)) or len(value) != 2:
+        raise ValueError(f"{what} must be a (width, height) pair, got {value!r}")
+    lo, hi = IMAGE_SIDE
+    for v in value:
+        if isinstance(v, (bool, np.bool_)) or not isinstance(v, numbers.Integral) or not lo <= int(v) <= hi:
+            raise ValueError(f"{what} must be two integers in [{lo}, {hi}], got {value!r}")
+    return int(value[0]), int(value[1])
+
+
 def image_size(text: str) -> tuple[int, int]:
     """argparse type of ``--image-size WxH`` (see :func:`parse_image_size`)."""
     try:
@@ -196,3 +215,43 @@ def image_size(text: str) -> tuple[int, int]:
 
 
 image_size.__name__ = "WxH"
+
+
+# ---- list options: one rule everywhere --------------------------------------------------------------------------
+
+def check_unique(items: Iterable[Any], what: str, key: Callable[[Any], Any] | None = None) -> None:
+    """``ValueError`` naming ``what`` and the first item given twice (``key``: what makes two items the same)."""
+    seen: set[Any] = set()
+    for item in items:
+        k = key(item) if key is not None else item
+        if k in seen:
+            raise ValueError(f"{what}: {item!s} given twice (every list option refuses duplicates)")
+        seen.add(k)
+
+
+def split_names(text: Any, what: str) -> tuple[str, ...]:
+    """A comma-separated list option (``--methods a,b``) as a tuple of its items.
+
+    The one rule of every list option: an empty list, an empty item (``a,,b``, ``,``) or an item
+    given twice is refused with one line naming the option; an empty list never means "everything".
+    """
+    if not isinstance(text, str) or not text.strip():
+        raise ValueError(f"{what}: an empty list (give at least one item)")
+    items = tuple(t.strip() for t in text.split(","))
+    if any(not t for t in items):
+        raise ValueError(f"{what}: an empty item in {text!r}")
+    check_unique(items, what)
+    return items
+
+
+def split_numbers(text: Any, what: str, item: Callable[[str], Any]) -> tuple[Any, ...]:
+    """A comma-separated list of numbers (``--thresholds 0.2,0.3``), each through the typed parser
+    ``item`` (:func:`fraction`, :func:`positive_int`, ...), under :func:`split_names`' rule."""
+    values = []
+    for name in split_names(text, what):
+        try:
+            values.append(item(name))
+        except argparse.ArgumentTypeError as exc:
+            raise ValueError(f"{what}: {exc}") from None
+    check_unique(values, what)
+    return tuple(values)

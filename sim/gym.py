@@ -35,9 +35,11 @@ from gymnasium import spaces
 
 from robot.interface import Observation
 from robot.model import JOINT_DIM
+from robot.seeds import check_seed
+from robot.validate import check_image_size, check_unique, finite_number, split_names
 from sim.config import SimConfig
 from sim.grasp_diagnostics import GraspDiagnostics
-from sim.states import STATES
+from sim.states import check_state
 from sim.world import StrawberryWorld
 
 ENV_ID = "StrawberryPick-v0"
@@ -50,7 +52,8 @@ def _parse_cameras(cameras: str | tuple[str, ...] | list[str] | None) -> tuple[s
     if cameras is None:
         return None
     if isinstance(cameras, str):
-        cameras = [c.strip() for c in cameras.split(",") if c.strip()]
+        return split_names(cameras, "cameras")
+    check_unique(cameras, "cameras")
     return tuple(cameras)
 
 
@@ -64,10 +67,9 @@ def make_sim_config(sim_config: SimConfig | dict[str, Any] | None = None,
     if cams is not None:
         changes["cameras"] = cams
     if image_size is not None:
-        w, h = (int(v) for v in image_size)
-        changes["image_width"], changes["image_height"] = w, h
+        changes["image_width"], changes["image_height"] = check_image_size(image_size, "image_size")
     if timeout_s is not None:
-        changes["timeout_s"] = float(timeout_s)
+        changes["timeout_s"] = finite_number("timeout_s", timeout_s, positive=True)
     return dataclasses.replace(base, **changes)
 
 
@@ -79,8 +81,7 @@ class StrawberryPickEnv(gymnasium.Env):
     def __init__(self, state: int = 0, cameras: str | tuple[str, ...] | None = None,
                  image_size: tuple[int, int] | None = None, timeout_s: float | None = None,
                  sim_config: SimConfig | dict[str, Any] | None = None, render_mode: str | None = None) -> None:
-        if state not in STATES:
-            raise ValueError(f"unknown state {state!r}; known states: {sorted(STATES)}")
+        state = check_state(state)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         config = make_sim_config(sim_config, cameras, image_size, timeout_s)
@@ -113,13 +114,13 @@ class StrawberryPickEnv(gymnasium.Env):
               ) -> tuple[dict[str, Any], dict[str, Any]]:
         """Start the episode (state, seed): ``seed`` is the world's; without one it is drawn from
         the env's generator. ``options={"state": k}`` picks another state for this episode."""
+        if seed is not None:
+            check_seed(seed)  # one seed per scene: 2**32 + k would replay scene k
         super().reset(seed=seed)
         options = dict(options or {})
-        state = options.pop("state", self.state)
+        state = check_state(options.pop("state", self.state))
         if options:
             raise ValueError(f"unknown reset options {sorted(options)}; known: ['state']")
-        if state not in STATES:
-            raise ValueError(f"unknown state {state!r}; known states: {sorted(STATES)}")
         episode_seed = int(seed) if seed is not None else int(self.np_random.integers(0, 2**31 - 1))
         self.world.reset(seed=episode_seed, state=int(state))
         self._seed, self._episode_state = episode_seed, int(state)

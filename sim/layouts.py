@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from robot.kinematics import ScaraKinematics
+from robot.seeds import check_seed
 from sim.config import SimConfig
 from sim.scene import (
     GUTTER_FRONT_X,
@@ -297,6 +298,7 @@ def build_scene(state: int, seed: int, cfg: SimConfig, kin: ScaraKinematics) -> 
     """The scene of ``state`` drawn with ``seed`` (same inputs -> identical scene)."""
     if state not in LAYOUTS:
         raise ValueError(f"unknown state {state!r}; known states: {sorted(LAYOUTS)}")
+    check_seed(seed, "scene seed")  # a seed outside [0, 2**32) would silently replay another seed's scene
     rng = np.random.default_rng([int(state), int(seed) & 0xFFFFFFFF, 0x5EED])
     r = float(rng.uniform(0.535, 0.565))
     bearing = float(rng.uniform(-0.1, 0.1))

@@ -14,10 +14,11 @@ import numpy as np
 
 from robot.files import writable_dir
 from robot.model import CameraSpec
+from robot.seeds import seed_arg
 from robot.validate import image_side
 from sim import camera as cam_mod
 from sim.config import SimConfig
-from sim.states import STATES
+from sim.states import STATES, state_arg
 from sim.world import StrawberryWorld
 
 OVERVIEW_CAMERA = CameraSpec("overview", xyz=(0.0, 0.0, 0.0), pitch=0.0, fov_v_deg=45.0, has_depth=False,
@@ -79,8 +80,8 @@ def render_state(state: int, seed: int, out: Path, width: int = 320, height: int
 
 def _main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m sim.render", description=__doc__.split("\n")[0])
-    ap.add_argument("--state", type=int, required=True, choices=sorted(STATES))
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--state", type=state_arg, required=True, help=f"one of {sorted(STATES)}")
+    ap.add_argument("--seed", type=seed_arg, default=0)
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--width", type=image_side, default=320)
     ap.add_argument("--height", type=image_side, default=240)

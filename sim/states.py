@@ -6,7 +6,10 @@
 from __future__ import annotations
 
 import argparse
+import numbers
 from dataclasses import dataclass
+
+import numpy as np
 
 
 @dataclass(frozen=True)
@@ -31,8 +34,27 @@ STATES: dict[int, StateDef] = {s.id: s for s in (
 )}
 
 
+def check_state(state: object, what: str = "state") -> int:
+    """``state`` as one of :data:`STATES` (an integer, never ``True`` or ``1.0``), or ``ValueError``."""
+    if isinstance(state, (bool, np.bool_)) or not isinstance(state, numbers.Integral) or int(state) not in STATES:
+        raise ValueError(f"unknown {what} {state!r}; known states: {sorted(STATES)}")
+    return int(state)
+
+
+def state_arg(text: str) -> int:
+    """argparse type of a one-state option (``--state 3``): one of :data:`STATES`."""
+    try:
+        return check_state(int(text))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a state in {sorted(STATES)}, got {text!r}") from None
+
+
+state_arg.__name__ = "state"
+
+
 def parse_states(text: str) -> list[int]:
-    """Parse ``"all"``, ``"0,2,5"``, ``"1-5"`` or mixes like ``"0,2-4"``; ValueError on unknown states."""
+    """Parse ``"all"``, ``"0,2,5"``, ``"1-5"`` or mixes like ``"0,2-4"``; ValueError on unknown states,
+    an empty item and a state given twice (``"1,1"``, ``"1-3,2"``)."""
     if not isinstance(text, str) or not text.strip():
         raise ValueError("state list must be a non-empty string such as 'all', '0,2,5' or '1-5'")
     t = text.strip().lower()
@@ -54,8 +76,9 @@ def parse_states(text: str) -> list[int]:
         for i in ids:
             if i not in STATES:
                 raise ValueError(f"unknown state {i}; known states: {sorted(STATES)}")
-            if i not in out:
-                out.append(i)
+            if i in out:
+                raise ValueError(f"state {i} given twice in {text!r} (every list option refuses duplicates)")
+            out.append(i)
     return out
 
 

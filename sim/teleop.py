@@ -31,7 +31,8 @@ from robot.episodes import list_episodes, write_episode
 from robot.files import writable_dir
 from robot.interface import make_action
 from robot.kinematics import ScaraKinematics, wrap_angle
-from robot.validate import check_fields, image_size, nonneg_float, nonneg_int
+from robot.seeds import seed_arg
+from robot.validate import check_fields, image_size, nonneg_float
 
 log = logging.getLogger(__name__)
 
@@ -166,7 +167,7 @@ def main(argv: list[str] | None = None) -> int:
 
     p = argparse.ArgumentParser(prog="python -m sim.teleop", description=__doc__.split("\n")[0])
     p.add_argument("--state", type=int, default=1, choices=range(6), metavar="{0..5}")
-    p.add_argument("--seed", type=nonneg_int, default=0)
+    p.add_argument("--seed", type=seed_arg, default=0)
     p.add_argument("--out", default="data/teleop")
     p.add_argument("--image-size", type=image_size, default=None, help="WxH of the recorded camera images")
     p.add_argument("--follow-through", type=nonneg_float, default=0.5,

@@ -138,7 +138,7 @@ def test_the_harness_builds_its_methods_through_the_factory(ckpts, onnx_file):
     assert onnx_spec.kind == "onnx" and onnx_spec.checkpoint == str(onnx_file)
     assert type(method_policy(onnx_spec)).__name__ == "OnnxPolicy"
     assert isinstance(method_policy(MethodSpec("hybrid", "hybrid", str(onnx_file))), HybridPolicy)
-    with pytest.raises(ValueError, match="the name of another method"):
+    with pytest.raises(ValueError, match="given twice"):  # the one rule of every list option (docs/reliability.md)
         resolve_methods([f"onnx:{onnx_file}", f"onnx:{onnx_file}"], found, None)
     with pytest.raises(ValueError, match="unknown method 'magic'.*or onnx:FILE"):
         resolve_methods(["magic"], found, None)

@@ -24,9 +24,9 @@ from pathlib import Path
 from typing import Any
 
 from robot.files import read_json_object, writable_dir
-from robot.seeds import episode_seed
+from robot.seeds import check_episode_base, episode_base_arg, episode_seed
 from robot.stats import summarize_by_state
-from robot.validate import check_fields, nonneg_int, positive_float, positive_int
+from robot.validate import check_fields, check_unique, positive_float, positive_int
 
 log = logging.getLogger(__name__)
 
@@ -45,8 +45,10 @@ class EvalConfig:
 
     def __post_init__(self) -> None:
         check_fields(self)
-        if self.trials < 1 or self.seed_base < 0:
-            raise ValueError("trials must be >= 1 and seed_base >= 0")
+        if self.trials < 1:
+            raise ValueError("trials must be >= 1")
+        check_episode_base(self.seed_base, "seed_base")  # every base + 1000*state + trial a distinct scene
+        check_unique(self.states, "states")
         if not (self.timeout_s > 0 and self.timeout_s < float("inf")):
             raise ValueError(f"timeout_s must be positive and finite, got {self.timeout_s}")
 
@@ -146,7 +148,7 @@ def main(argv: list[str] | None = None) -> int:
                                      description="Evaluate the classical perceive-plan-pick baseline in the sim.")
     parser.add_argument("--states", default="all")
     parser.add_argument("--trials", type=positive_int, default=20)
-    parser.add_argument("--seed-base", type=nonneg_int, default=0, help="episode seeds base + 1000*state + trial "
+    parser.add_argument("--seed-base", type=episode_base_arg, default=0, help="episode seeds base + 1000*state + trial "
                         "(default 0: development seeds; report on a fresh base, robot.seeds)")
     parser.add_argument("--timeout", type=positive_float, default=EvalConfig.timeout_s, help="episode timeout, sim seconds")
     parser.add_argument("--out", type=Path, default=Path("results/classical"))

@@ -24,6 +24,29 @@ FORMAT = "epact-checkpoint/1"
 LAST, BEST = "last.pt", "best.pt"
 
 
+def resolve_device(device: torch.device | str | None, what: str = "--device") -> torch.device:
+    """The torch device a command runs on (``None``: CUDA where there is a GPU, else the CPU), or a
+    one-line ``ValueError`` naming ``what`` for a device that does not exist or is absent here
+    (``--device bogus``, ``--device cuda`` without a GPU)."""
+    if device is None:
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    try:
+        d = torch.device(device)
+    except (RuntimeError, TypeError, ValueError):
+        raise ValueError(f"{what}: unknown device {str(device)!r} (cpu, cuda, cuda:N)") from None
+    if d.type == "cuda":
+        if not torch.cuda.is_available():
+            raise ValueError(f"{what} {device}: no CUDA GPU is available on this machine; use --device cpu")
+        if d.index is not None and d.index >= torch.cuda.device_count():
+            raise ValueError(f"{what} {device}: this machine has {torch.cuda.device_count()} CUDA GPU(s)")
+    elif d.type == "mps":
+        if not torch.backends.mps.is_available():
+            raise ValueError(f"{what} {device}: MPS is not available on this machine; use --device cpu")
+    elif d.type != "cpu":
+        raise ValueError(f"{what}: unsupported device {str(device)!r} (cpu, cuda, cuda:N)")
+    return d
+
+
 def save_checkpoint(path: Path | str, payload: dict[str, Any]) -> Path:
     """Write ``payload`` to ``path`` via a temporary file and ``os.replace``."""
     path = Path(path)

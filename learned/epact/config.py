@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from robot.model import CAMERA_NAMES
-from robot.validate import check_fields
+from robot.validate import check_fields, check_unique, split_names
 
 VARIANTS: tuple[str, ...] = ("act", "epact-l", "epact-ee")
 BACKBONES: tuple[str, ...] = ("resnet18", "resnet18-l3", "resnet18-l2")
@@ -49,7 +49,7 @@ def parse_cameras(text: str | tuple[str, ...] | list[str]) -> tuple[str, ...]:
     """``"wrist_up,wrist_down"`` (or ``both``/``up``/``down``) -> a validated camera tuple."""
     if isinstance(text, str):
         aliases = {"both": CAMERA_NAMES, "up": ("wrist_up",), "down": ("wrist_down",)}
-        names = aliases.get(text.strip(), tuple(t.strip() for t in text.split(",") if t.strip()))
+        names = aliases.get(text.strip()) or split_names(text, "cameras")
     else:
         names = tuple(text)
     if not names:
@@ -57,8 +57,7 @@ def parse_cameras(text: str | tuple[str, ...] | list[str]) -> tuple[str, ...]:
     for n in names:
         if n not in CAMERA_NAMES:
             raise ValueError(f"unknown camera {n!r}; known: {list(CAMERA_NAMES)}")
-    if len(set(names)) != len(names):
-        raise ValueError(f"camera listed twice: {list(names)}")
+    check_unique(names, "cameras")
     return tuple(names)
 
 

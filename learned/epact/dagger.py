@@ -52,7 +52,7 @@ from typing import Any
 import numpy as np
 
 from robot.files import writable_dir, write_json_atomic
-from robot.validate import check_fields, nonneg_int, positive_int
+from robot.validate import check_fields, nonneg_float, nonneg_int, positive_float, positive_int
 
 log = logging.getLogger(__name__)
 
@@ -485,10 +485,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed-base", type=nonneg_int, default=8000, help="collection base of the roll-in seeds")
     ap.add_argument("--switch-s", type=_range, default=(1.0, 6.0), metavar="LO,HI",
                     help="latest take-over time, drawn per roll-in (sim seconds)")
-    ap.add_argument("--close-below", type=float, default=0.008, help="gripper target (m) that counts as closing")
+    ap.add_argument("--close-below", type=positive_float, default=0.008, help="gripper target (m) that counts as closing")
     ap.add_argument("--no-label-closes", action="store_true",
                     help="leave a close with the stub between the jaws to the policy (no take-over there)")
-    ap.add_argument("--turn-cost", type=float, default=20.0,
+    ap.add_argument("--turn-cost", type=nonneg_float, default=20.0,
                     help="the taking-over expert's heading-choice cost per radian of tool turn (from home: 0.8)")
     ap.add_argument("--steps", type=nonneg_int, default=0, help="training steps per round (0: the checkpoint's)")
     ap.add_argument("--warm-start", action="store_true",
@@ -497,7 +497,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--eval-states", default="all")
     ap.add_argument("--eval-trials", type=nonneg_int, default=5, help="development trials per state and round")
     ap.add_argument("--eval-seed", type=nonneg_int, default=50_000, help="development seed base (never a reported one)")
-    ap.add_argument("--timeout", type=float, help="episode timeout in sim seconds (default: the sim's)")
+    ap.add_argument("--timeout", type=positive_float, help="episode timeout in sim seconds (default: the sim's)")
     ap.add_argument("--device")
     ap.add_argument("--threads", type=positive_int, help="torch CPU threads")
     ap.add_argument("-q", "--quiet", action="store_true")

@@ -48,7 +48,8 @@ from tqdm import tqdm
 
 from learned.epact.frames import network_frame, resize_frame  # noqa: F401  (re-exported)
 from robot.episodes import EpisodeError, list_episodes, read_episode
-from robot.validate import nonneg_int, positive_int
+from robot.seeds import seed_arg
+from robot.validate import int_range, nonneg_float, nonneg_int, positive_float, positive_int
 
 log = logging.getLogger(__name__)
 
@@ -139,6 +140,7 @@ class DatasetIndex:
         for p in tqdm(paths, desc="index", disable=not progress, leave=False):
             try:
                 ep = read_episode(p, load_images=False)
+                ep.check_arm(str(p))  # actions of 1e6 rad or a control rate of -1 Hz: skipped with the name
                 with h5py.File(p, "r") as f:
                     hw = {cam: tuple(int(v) for v in ds.shape[1:3]) for cam, ds in f["observations/images"].items()}
             except EpisodeError as exc:
@@ -231,6 +233,14 @@ class _FileCache:
         return {"limit": self.limit, "files": {}}
 
 
+def _frame(ds: Any, t: int, path: Path, cam: str) -> np.ndarray:
+    """Frame ``t`` of an HDF5 image dataset, or :class:`EpisodeError` naming the file for corrupt data."""
+    try:
+        return ds[t]
+    except (OSError, RuntimeError, ValueError) as exc:
+        raise EpisodeError(f"{path}: corrupt image data in images/{cam} at frame {t} ({exc})") from None
+
+
 class ChunkDataset(Dataset):
     """(episode, t) samples of selected episodes as uint8 frames plus float32 arrays."""
 
@@ -256,7 +266,17 @@ class ChunkDataset(Dataset):
             self.cache = {}
             for e in tqdm(self.episodes, desc=f"cache frames ({self.frames_mb:.0f} MB)", disable=not progress,
                           leave=False):
-                self.cache[e] = self._read_episode_frames(e)
+                try:
+                    self.cache[e] = self._read_episode_frames(e)
+                except EpisodeError as exc:  # corrupt image data: the file is skipped with its name
+                    log.warning("skipping %s", exc)
+                    index.skipped.append(str(exc))
+            bad = [e for e in self.episodes if e not in self.cache]
+            if bad:
+                self.episodes = [e for e in self.episodes if e in self.cache]
+                if not self.episodes:
+                    raise ValueError(f"no episode with readable frames left ({len(bad)} skipped)")
+                self.items = self.items[np.isin(self.items[:, 0], self.episodes)]
         else:
             log.info("frames need %.0f MB > cache budget %d MB: reading lazily from HDF5", self.frames_mb, cache_mb)
 
@@ -264,18 +284,22 @@ class ChunkDataset(Dataset):
         rec = self.index.records[e]
         f = self._files.get(rec.path)
         frames = np.empty((rec.length, len(self.cameras), *self.image_hw, 3), np.uint8)
-        for c, cam in enumerate(self.cameras):
-            ds = f["observations/images"][cam]
-            for t in range(rec.length):
-                frames[t, c] = network_frame(ds[t], self.image_hw, self.fovea[c])
-        self._files.files.pop(rec.path).close()
+        try:
+            for c, cam in enumerate(self.cameras):
+                ds = f["observations/images"][cam]
+                for t in range(rec.length):
+                    frames[t, c] = network_frame(_frame(ds, t, rec.path, cam), self.image_hw, self.fovea[c])
+        finally:
+            self._files.files.pop(rec.path).close()
         return frames
 
     def frames(self, e: int, t: int) -> np.ndarray:
         if self.cache is not None:
             return self.cache[e][t]
-        f = self._files.get(self.index.records[e].path)
-        return np.stack([network_frame(f["observations/images"][cam][t], self.image_hw, fov)
+        path = self.index.records[e].path
+        f = self._files.get(path)
+        # read lazily, a corrupt frame is a one-line error naming the file (EpisodeError, a ValueError)
+        return np.stack([network_frame(_frame(f["observations/images"][cam], t, path, cam), self.image_hw, fov)
                          for cam, fov in zip(self.cameras, self.fovea)])
 
     def __len__(self) -> int:
@@ -418,7 +442,7 @@ def main(argv: list[str] | None = None) -> int:
     p_split = sub.add_parser("split", help="the validation split fixed by a seed")
     p_split.add_argument("dir")
     p_split.add_argument("--val", type=nonneg_int, default=6)
-    p_split.add_argument("--seed", type=int, default=0)
+    p_split.add_argument("--seed", type=seed_arg, default=0)
     p_exp = sub.add_parser("export", help="one episode as a contact sheet (png/jpg) or video (mp4/avi)")
     p_exp.add_argument("dir")
     p_exp.add_argument("--episode", type=nonneg_int, required=True)
@@ -429,19 +453,19 @@ def main(argv: list[str] | None = None) -> int:
     p_lr.add_argument("--out", required=True, help="the dataset folder to write")
     p_lr.add_argument("--task", default=None, help="the task string of every episode")
     p_lr.add_argument("--cameras", default=None, help="comma-separated cameras (default: all)")
-    p_lr.add_argument("--fps", type=float, default=None, help="frame rate (default: the episodes' control rate)")
+    p_lr.add_argument("--fps", type=positive_float, default=None, help="frame rate (default: the episodes' control rate)")
     p_lr.add_argument("--dtype", choices=("float32", "float64"), default="float32",
                       help="vector dtype (float64 keeps values bit-exact)")
-    p_lr.add_argument("--crf", type=int, default=18, help="H.264 quality: 0 lossless .. 51 (default 18)")
+    p_lr.add_argument("--crf", type=int_range(0, 51), default=18, help="H.264 quality: 0 lossless .. 51 (default 18)")
     p_lr.add_argument("--overwrite", action="store_true", help="replace a non-empty --out")
     p_im = sub.add_parser("import", help="ACT / act-plus-plus HDF5 or LeRobot v3 episodes into our episode format")
     p_im.add_argument("src", help="an .hdf5 file, a folder of them, or a LeRobot v3 dataset folder")
     p_im.add_argument("--out", required=True, help="empty folder for episode_<i>.hdf5 files")
     p_im.add_argument("--camera-map", default=None, help="SOURCE=OURS pairs, e.g. top=wrist_up,wrist=wrist_down")
-    p_im.add_argument("--fps", type=float, default=None, help="control rate of sources that record none")
-    p_im.add_argument("--gripper-scale", type=float, default=1.0,
+    p_im.add_argument("--fps", type=positive_float, default=None, help="control rate of sources that record none")
+    p_im.add_argument("--gripper-scale", type=positive_float, default=1.0,
                       help="multiplies gripper values into metres (e.g. 0.04 for a source in [0, 1])")
-    p_im.add_argument("--tolerance", type=float, default=0.02, help="rad or m joints may lie outside the limits")
+    p_im.add_argument("--tolerance", type=nonneg_float, default=0.02, help="rad or m joints may lie outside the limits")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     try:

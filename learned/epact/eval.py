@@ -29,9 +29,9 @@ from tqdm import tqdm
 from robot.files import writable_file
 from robot.interface import Policy, Robot
 from robot.parallel import add_backend_arguments, backend_config, open_session
-from robot.seeds import DEV_BASE, episode_seed
+from robot.seeds import DEV_BASE, episode_base_arg, episode_seed
 from robot.stats import summarize_by_state
-from robot.validate import finite_float, nonneg_int, positive_float, positive_int
+from robot.validate import finite_float, positive_float, positive_int
 
 log = logging.getLogger(__name__)
 
@@ -208,7 +208,7 @@ def main(argv: list[str] | None = None) -> int:
                     "separated by commas (training replicates of one config), make one policy averaging their chunks")
     ap.add_argument("--states", default="all", help='"all", "0,2,5" or "1-5"')
     ap.add_argument("--trials", type=positive_int, default=10)
-    ap.add_argument("--seed", type=nonneg_int, default=DEFAULT_SEED)
+    ap.add_argument("--seed", type=episode_base_arg, default=DEFAULT_SEED)
     ap.add_argument("--variant", help="refuse a checkpoint of another variant")
     ap.add_argument("--cameras", help="refuse a checkpoint trained on other cameras")
     ap.add_argument("--no-ensemble", action="store_true", help="plain chunk execution instead of temporal ensembling")
@@ -230,12 +230,15 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     session = None
     try:
-        from learned.epact.policy import EpactPolicy
+        from learned.epact.checkpoint import resolve_device
+        from learned.epact.policy import EpactPolicy, split_checkpoint_paths
         from sim.config import SimConfig
         from sim.states import parse_states
         from sim.world import StrawberryWorld
 
         states = parse_states(args.states)
+        split_checkpoint_paths(args.checkpoint)  # an empty item or a checkpoint given twice: refused now
+        resolve_device(args.device)  # --device bogus, or cuda without a GPU: refused before the checkpoint loads
         if args.out:  # test-written now: an evaluation is never lost because its JSON cannot be saved
             writable_file(args.out, "--out file")
         if args.workers < 1:

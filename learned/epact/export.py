@@ -33,11 +33,16 @@ from torch import nn
 
 from learned.epact.model import EpactModel
 from learned.epact.onnx_policy import FORMAT, METADATA_KEY
-from robot.validate import positive_float, positive_int
+from robot.validate import int_range, positive_float
 
 log = logging.getLogger(__name__)
 
 OPSET = 17
+MIN_OPSET = 14  # scaled-dot-product attention and layer norm need at least this
+try:  # the TorchScript exporter (dynamo=False) writes opsets up to this
+    from torch.onnx._constants import ONNX_TORCHSCRIPT_EXPORTER_MAX_OPSET as MAX_OPSET
+except ImportError:  # another torch: the version this was written against
+    MAX_OPSET = 20
 INPUTS = ("qpos", "images")
 OUTPUTS = ("action", "end_pose")
 
@@ -110,10 +115,16 @@ def export_models(models: list[EpactModel], meta: dict[str, Any], out: str | Pat
     qpos = torch.zeros(1, 4, dtype=torch.float32)
     images = torch.zeros(1, len(c.cameras), *c.image_hw, 3, dtype=torch.uint8)
     tmp = out.with_name(f".{out.name}.tmp")
-    with warnings.catch_warnings(), torch.no_grad():
-        warnings.simplefilter("ignore")  # tracer and deprecation notes: the graph is checked against torch below
-        torch.onnx.export(net, (qpos, images), str(tmp), input_names=list(INPUTS), output_names=list(OUTPUTS),
-                          opset_version=opset, dynamo=False, do_constant_folding=True)
+    if not MIN_OPSET <= int(opset) <= MAX_OPSET:
+        raise ValueError(f"--opset must lie in [{MIN_OPSET}, {MAX_OPSET}] (what this torch exports), got {opset}")
+    try:
+        with warnings.catch_warnings(), torch.no_grad():
+            warnings.simplefilter("ignore")  # tracer and deprecation notes: the graph is checked against torch below
+            torch.onnx.export(net, (qpos, images), str(tmp), input_names=list(INPUTS), output_names=list(OUTPUTS),
+                              opset_version=opset, dynamo=False, do_constant_folding=True)
+    except (RuntimeError, ValueError, torch.onnx.errors.OnnxExporterError) as exc:
+        tmp.unlink(missing_ok=True)
+        raise ValueError(f"the ONNX export at opset {opset} failed: {str(exc).splitlines()[0]}") from None
     proto = onnx.load(str(tmp))
     entry = proto.metadata_props.add()
     entry.key, entry.value = METADATA_KEY, json.dumps(meta)
@@ -182,7 +193,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--checkpoint", required=True, help="checkpoint file, run folder, replicates folder or a,b")
     p.add_argument("--out", required=True, help="the .onnx file to write")
     p.add_argument("--raw-weights", action="store_true", help="the optimiser's weights, not the weight average")
-    p.add_argument("--opset", type=positive_int, default=OPSET)
+    p.add_argument("--opset", type=int_range(MIN_OPSET, MAX_OPSET), default=OPSET)
     p.add_argument("--tolerance", type=positive_float, default=1e-4, help="largest chunk difference to torch accepted")
     p.add_argument("--no-verify", action="store_true", help="skip the onnxruntime-against-torch check")
     args = p.parse_args(argv)

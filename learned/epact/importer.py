@@ -19,8 +19,9 @@ from typing import Any
 
 import numpy as np
 
-from robot.episodes import Episode, episode_path, list_episodes, write_episode
+from robot.episodes import Episode, check_control_hz, episode_path, limit_problems, list_episodes, write_episode
 from robot.model import CAMERA_NAMES, DEFAULT_SPEC, JOINT_DIM, JOINT_NAMES, ScaraSpec
+from robot.validate import check_fields
 
 log = logging.getLogger(__name__)
 
@@ -67,8 +68,11 @@ class ImportConfig:
             raise ValueError(f"camera map targets {unknown} are not the SCARA's cameras {list(CAMERA_NAMES)}")
         if len(set(targets)) != len(targets):
             raise ValueError(f"two source cameras map onto one of ours: {list(self.camera_map)}")
-        if self.fps is not None and not self.fps > 0:
-            raise ValueError(f"fps must be positive, got {self.fps}")
+        check_fields(self, "import")  # finite real numbers: --tolerance nan would switch the limit check off
+        if self.fps is not None:
+            check_control_hz(self.fps, "--fps")
+        if self.tolerance < 0:
+            raise ValueError(f"--tolerance must be a finite number >= 0, got {self.tolerance}")
         if not self.gripper_scale > 0:
             raise ValueError(f"gripper_scale must be positive, got {self.gripper_scale}")
 
@@ -86,14 +90,6 @@ def parse_camera_map(text: str | None) -> tuple[tuple[str, str], ...]:
         src, ours = (s.strip() for s in item.split("=", 1))
         pairs.append((src, ours))
     return tuple(pairs)
-
-
-def _check_range(name: str, values: np.ndarray, lower: float, upper: float, tol: float, where: str,
-                 hint: str) -> None:
-    lo, hi = float(np.min(values)), float(np.max(values))
-    if lo < lower - tol or hi > upper + tol:
-        raise SourceMismatch(f"{where}: {name} spans [{lo:.4g}, {hi:.4g}], outside the SCARA's [{lower:.4g}, "
-                             f"{upper:.4g}]: {hint}")
 
 
 def to_episode(src: SourceEpisode, config: ImportConfig, spec: ScaraSpec = DEFAULT_SPEC,
@@ -127,20 +123,17 @@ def to_episode(src: SourceEpisode, config: ImportConfig, spec: ScaraSpec = DEFAU
     action[:, JOINT_DIM] *= scale
     if gripper.shape != (T,):
         raise SourceMismatch(f"{where}: the gripper record has {gripper.shape[0]} steps, qpos {T}")
-    tol = config.tolerance
-    for j, js in enumerate(spec.joints):
-        hint = "not this SCARA's joints (another robot, or other units)"
-        _check_range(f"joint {js.name}", joints[:, j], js.lower, js.upper, tol, where, hint)
-        _check_range(f"the {js.name} target", action[:, j], js.lower, js.upper, tol, where, hint)
-    grip_hint = "set --gripper-scale (e.g. the stroke in metres for a source in [0, 1])"
-    _check_range("the gripper opening", gripper, 0.0, spec.gripper_max_opening, tol, where, grip_hint)
-    _check_range("the gripper command", action[:, JOINT_DIM], 0.0, spec.gripper_max_opening, tol, where, grip_hint)
-    if not (np.all(np.isfinite(joints)) and np.all(np.isfinite(action))):
+    if not (np.all(np.isfinite(joints)) and np.all(np.isfinite(action)) and np.all(np.isfinite(gripper))):
         raise SourceMismatch(f"{where}: qpos or action holds NaN or inf")
-    fps = src.fps or config.fps
+    for problem in limit_problems(joints, action, gripper, config.tolerance, spec):  # the episode reader's check
+        hint = ("set --gripper-scale (e.g. the stroke in metres for a source in [0, 1])" if "gripper" in problem
+                else "not this SCARA's joints (another robot, or other units)")
+        raise SourceMismatch(f"{where}: {problem}: {hint}")
+    fps = src.fps if src.fps is not None else config.fps
     if fps is None:
         fps = 30.0
         log.warning("%s records no control rate; assuming %.0f Hz (set --fps)", where, fps)
+    fps = check_control_hz(fps, where)
     if src.qvel is not None and np.asarray(src.qvel).shape[:1] == (T,) and np.asarray(src.qvel).shape[1] >= JOINT_DIM:
         qvel = np.asarray(src.qvel, dtype=np.float64)[:, :JOINT_DIM]
     else:

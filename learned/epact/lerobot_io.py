@@ -387,6 +387,9 @@ def read_info(root: Path | str) -> dict[str, Any]:
     if not version.startswith("v3."):
         raise ValueError(f"{root}: LeRobot dataset version {version or '?'}; only v3.x is read "
                          "(convert older ones with LeRobot's convert_dataset_v21_to_v30)")
+    from robot.episodes import check_control_hz
+
+    check_control_hz(info.get("fps"), f"{path}: fps")  # "fps": -1 or "inf" would be imported as a control rate
     return info
 
 

@@ -55,9 +55,9 @@ class EpactPolicy(ChunkedPolicy):
                  temporal_ensemble: bool = True, m: float = 0.01, query_every: int | None = None,
                  allow_resize: bool = False, device: torch.device | str | None = None, run: RunConfig | None = None,
                  control_hz: float | None = None, precision: str = "auto", compile_network: bool = False) -> None:
-        from learned.epact.train import default_device
+        from learned.epact.checkpoint import resolve_device
 
-        self.device = torch.device(device) if device is not None else default_device()
+        self.device = resolve_device(device, "device")
         self.precision = inference_precision(precision, self.device)
         models = [model] if isinstance(model, EpactModel) else list(model)
         if not models:
@@ -191,13 +191,17 @@ def split_checkpoint_paths(path: Path | str | Sequence[Path | str]) -> list[Path
     A replicates folder (``train --replicates N``) stands for its members.
     """
     from learned.epact.replicates import replicate_members
+    from robot.validate import check_unique, split_names
 
-    items = path.split(",") if isinstance(path, str) else [path] if isinstance(path, Path) else list(path)
+    items = split_names(path, "--checkpoint") if isinstance(path, str) else [path] if isinstance(path, Path) \
+        else list(path)
     paths: list[Path] = []
     for item in (Path(str(p).strip()) for p in items if str(p).strip()):
         paths.extend(replicate_members(item) or [item])
     if not paths:
         raise ValueError("no checkpoint given")
+    # the same checkpoint twice would be averaged with itself as a "replicate"
+    check_unique(paths, "--checkpoint", key=lambda p: p.resolve())
     return paths
 
 

@@ -48,13 +48,14 @@ import torch
 from torch.utils.data import DataLoader, RandomSampler
 from tqdm import tqdm
 
-from learned.epact.checkpoint import BEST, LAST, load_checkpoint, save_checkpoint
+from learned.epact.checkpoint import BEST, LAST, load_checkpoint, resolve_device, save_checkpoint
 from learned.epact.config import PRESETS, VARIANTS, RunConfig, preset
 from learned.epact.dataset import ChunkDataset, DatasetIndex, images_to_float
 from learned.epact.dedupe import split_by_scene
 from learned.epact.fused_adamw import DenseViewAdamW
 from learned.epact.model import EpactModel, count_parameters
 from robot.files import writable_dir
+from robot.seeds import seed_arg
 from robot.validate import nonneg_int, positive_float, positive_int
 
 log = logging.getLogger(__name__)
@@ -310,7 +311,7 @@ def train(run: RunConfig, data: Path | str, out: Path | str, resume: bool = True
           device: torch.device | str | None = None, progress: bool = True) -> dict[str, Any]:
     """Train (or resume) a run; returns a summary (step, best validation loss, paths, timing)."""
     out = Path(out)
-    device = torch.device(device) if device is not None else default_device()
+    device = resolve_device(device)
     run = replace(run, train=replace(run.train, precision=resolve_precision(run.train.precision, device)))
     mc, tc = run.model, run.train
     last_path = out / LAST
@@ -332,6 +333,10 @@ def train(run: RunConfig, data: Path | str, out: Path | str, resume: bool = True
     index = DatasetIndex.scan(data, cameras=mc.cameras, progress=progress)
     if index.skipped:
         log.warning("%d episode file(s) skipped (unreadable or duplicates, listed above)", len(index.skipped))
+    longest = max(r.length for r in index.records)
+    if mc.chunk > longest:  # --set chunk=100000: every target would be padding past the episode's end
+        raise ValueError(f"ModelConfig.chunk {mc.chunk} is longer than the longest episode ({longest} steps) of "
+                         f"{index.label}: choose a chunk of at most {longest} (--set chunk=N)")
     frame_hw = {cam: list(index.frame_hw(cam)) for cam in mc.cameras}
     if ckpt is not None and ckpt["data"]["frame_hw"] != frame_hw:
         raise ValueError(f"{out} was trained on frames {ckpt['data']['frame_hw']}, the data has {frame_hw}")
@@ -510,7 +515,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--batch-size", type=positive_int)
     ap.add_argument("--lr", type=positive_float)
     ap.add_argument("--val-episodes", type=nonneg_int)
-    ap.add_argument("--seed", type=int)
+    ap.add_argument("--seed", type=seed_arg)
     ap.add_argument("--num-workers", type=nonneg_int)
     ap.add_argument("--pretrained-backbone", help="local torchvision resnet18 weights file (never downloaded)")
     ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
@@ -546,6 +551,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.pretrained_backbone:
         overrides.setdefault("backbone_norm", "frozen_bn")
     try:
+        resolve_device(args.device)  # --device bogus, or cuda without a GPU: refused before any data is read
         run = preset(args.preset, args.variant, args.cameras, **overrides)
         if args.replicates < 1:
             raise ValueError(f"--replicates must be at least 1, got {args.replicates}")
