@@ -84,6 +84,11 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> int:
     except (ValueError, ImportError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # a full disk (here or on a worker): one line, the finished trials kept
+        from robot.files import write_failure
+
+        print(write_failure(exc, f"every finished trial is in {args.out}/results.jsonl"), file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print(f"interrupted: every finished trial is in {args.out}/results.jsonl; rerun the same command to resume",
               file=sys.stderr)

@@ -87,8 +87,12 @@ class TrialOutput:
             dest = Path(path)
             dest.parent.mkdir(parents=True, exist_ok=True)
             tmp = dest.with_name(f".{dest.name}.tmp{os.getpid()}")
-            tmp.write_bytes(data)
-            os.replace(tmp, dest)
+            try:
+                tmp.write_bytes(data)
+                os.replace(tmp, dest)
+            except OSError:  # a full disk: no torn temporary file is left behind
+                tmp.unlink(missing_ok=True)
+                raise
 
 
 class TrialWorker:

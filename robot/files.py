@@ -32,6 +32,13 @@ def writable_dir(path: Path | str, what: str = "output folder") -> Path:
     return p
 
 
+def write_failure(exc: OSError, kept: str) -> str:
+    """The one line of a command whose write failed (a full disk, a lost mount): what failed and
+    what is kept (``kept``: e.g. "every finished trial is in OUT/results.jsonl")."""
+    where = f" {exc.filename}" if getattr(exc, "filename", None) else ""
+    return f"error: cannot write{where}: {exc.strerror or exc}; {kept}; free space and rerun the same command to resume"
+
+
 def check_output_dir(path: Path | str, what: str = "output folder") -> Path:
     """A cheap check, writing nothing: ``path`` is a folder that can be written in, or a folder
     that can be created (its nearest existing parent is a writable folder); ``ValueError`` if not.

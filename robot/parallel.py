@@ -22,6 +22,7 @@ its own job is.
 from __future__ import annotations
 
 import argparse
+import errno
 import logging
 import multiprocessing as mp
 import os
@@ -46,6 +47,13 @@ _ADDRESS = re.compile(r"^(?:ray://)?(?P<host>\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+)
 
 class BackendUnavailable(ValueError):
     """The chosen back-end cannot be used (Ray not installed, no cluster at the address)."""
+
+
+DISK_FULL_ERRNOS = (errno.ENOSPC, errno.EDQUOT)
+
+
+class DiskFull(OSError):
+    """A worker's disk is full: every later job would fail alike, so the run stops (finished work is kept)."""
 
 
 class WorkerSetupError(RuntimeError):
@@ -146,6 +154,11 @@ class WorkerState:
             return "setup", self.setup_error
         try:
             return "ok", self.worker.run(job)
+        except OSError as exc:
+            if exc.errno in DISK_FULL_ERRNOS:  # not this job's fault: the driver stops the run with one line
+                return "disk", f"{exc.strerror or exc} ({exc.filename or 'a worker file'})"
+            log.exception("job failed")
+            return "error", f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=6)}"
         except Exception as exc:  # noqa: BLE001 - one job's failure is its own
             log.exception("job failed")
             return "error", f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=6)}"
@@ -155,6 +168,8 @@ def settle(item: _Job, status: str, value: Any) -> Done:
     """The :class:`Done` of a job whose worker answered ``(status, value)`` (see :meth:`WorkerState.call`)."""
     if status == "setup":
         raise WorkerSetupError(f"a worker could not start: {value}")
+    if status == "disk":
+        raise DiskFull(errno.ENOSPC, f"a worker's disk is full: {value}")
     if status == "error":
         return Done(item.key, error=str(value), attempts=item.attempts)
     return Done(item.key, result=value, attempts=item.attempts)

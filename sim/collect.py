@@ -383,6 +383,11 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # a full disk (here or on a worker): one line, the finished episodes kept
+        from robot.files import write_failure
+
+        print(write_failure(exc, f"every finished episode in {args.out} is kept"), file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print(f"interrupted: every finished episode in {args.out} is kept; rerun the same command to resume",
               file=sys.stderr)

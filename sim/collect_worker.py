@@ -29,10 +29,15 @@ class AttemptOutput:
         """Write the files to ``pending`` (the sidecar first, the episode last and atomically) and return
         the summary naming it."""
         pending.parent.mkdir(parents=True, exist_ok=True)
-        pending.with_suffix(".json").write_bytes(self.sidecar)
         tmp = pending.with_name(f".{pending.name}.tmp")
-        tmp.write_bytes(self.episode)
-        os.replace(tmp, pending)
+        try:
+            pending.with_suffix(".json").write_bytes(self.sidecar)
+            tmp.write_bytes(self.episode)
+            os.replace(tmp, pending)
+        except OSError:  # a full disk: no partial file is left (the attempt runs again on resume)
+            tmp.unlink(missing_ok=True)
+            pending.with_suffix(".json").unlink(missing_ok=True)
+            raise
         return {**self.summary, "pending": str(pending)}
 
 

@@ -554,3 +554,291 @@ def test_killed_evaluation_resumes_and_a_crashed_episode_is_no_failure(tmp_path)
     assert res["avg_rate"] == 1.0 and len(res["episodes"]) == 4
     with pytest.raises(ValueError, match="another evaluation"):
         EpisodeJournal(path, {**identity, "seed": 1})
+
+
+# ---- issue 43: the classes of the second probe -------------------------------------------------------------------
+
+def _error_lines(err: str) -> list[str]:
+    """The lines of stderr that are errors (progress bars left out), each as printed."""
+    import re
+
+    return re.findall(r"(?:error: |Traceback)[^\r\n]*", err)
+
+
+def _argparse_refuses(main, argv: list[str], capsys, *words: str) -> None:
+    """``main(argv)`` stops in argparse (exit 2) with a message holding ``words``."""
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    for w in words:
+        assert w in err, (argv, err)
+
+
+def test_no_silent_aliasing_of_seeds_or_list_items(ckpts, tmp_path, capsys):
+    """Seeds the scene generator cannot tell apart (>= 2**32, negative) and duplicate or empty list
+    items are refused at every entry, one way: a one-line error naming the option."""
+    import bench.sim_speed as sim_speed
+    from baselines.perceive_plan_pick.evaluate import EvalConfig
+    from harness.cli import main as compare_main
+    from harness.compare import CompareConfig
+    from learned.epact.config import parse_cameras
+    from learned.epact.eval import main as eval_main
+    from learned.epact.policy import split_checkpoint_paths
+    from robot.seeds import MAX_EPISODE_BASE, check_collection_base, check_seed, episode_seed
+    from sim.gym import StrawberryPickEnv
+    from sim.states import parse_states
+
+    # the seed module: the largest seed of a base stays below 2**32; larger bases and negatives are refused
+    assert episode_seed(MAX_EPISODE_BASE, 5, 999) == 2**32 - 1
+    assert check_seed(2**32 - 1) == 2**32 - 1
+    for bad in (2**32, -1, 2**32 + 5, True):
+        with pytest.raises(ValueError):
+            check_seed(bad)
+    with pytest.raises(ValueError, match="2\\*\\*32"):
+        episode_seed(MAX_EPISODE_BASE + 1, 0, 0)
+    with pytest.raises(ValueError, match="collection seeds"):
+        check_collection_base(-10_000, (1,))
+    # every entry point goes through it
+    for argv in (["--seed", "99999999999999999999999"], ["--seed", str(2**32)], ["--seed", "-1"]):
+        _argparse_refuses(compare_main, argv, capsys, "--seed")
+    _argparse_refuses(eval_main, ["--checkpoint", "x", "--seed", str(2**32)], capsys, "--seed")
+    _argparse_refuses(sim_speed.main, ["--seed", str(2**32)], capsys, "--seed")
+    with pytest.raises(ValueError, match="seed"):
+        CompareConfig(states=(0,), seed=MAX_EPISODE_BASE + 1)
+    with pytest.raises(ValueError, match="seed_base"):
+        EvalConfig(states=(0,), trials=1, seed_base=2**40)
+    env = StrawberryPickEnv(state=0, cameras="wrist_up", image_size=(32, 24))
+    try:
+        with pytest.raises(ValueError, match="2\\*\\*32"):
+            env.reset(seed=2**32 + 7)  # would replay scene 7
+        with pytest.raises(ValueError, match="scene seed"):
+            env.world.reset(seed=-3, state=0)  # the scene generator's own backstop
+    finally:
+        env.close()
+    # duplicate and empty list items: refused, never de-duplicated or read as "everything"
+    out = str(tmp_path / "cmp")
+    for methods, word in (("scripted,scripted", "given twice"), (",", "empty item"), ("scripted,,classical", "empty")):
+        assert compare_main(["--methods", methods, "--states", "0", "--out", out, "--checkpoints", str(ckpts)]) == 2
+        assert "--methods" in (err := capsys.readouterr().err) and word in err
+    assert compare_main(["--methods", "scripted", "--states", "1,1", "--out", out]) == 2
+    assert "given twice" in capsys.readouterr().err
+    for text in ("1,1", "1-3,2", "0,,2"):
+        with pytest.raises(ValueError):
+            parse_states(text)
+    for cams in ("wrist_up,wrist_up", "wrist_up,", ","):
+        with pytest.raises(ValueError, match="cameras"):
+            parse_cameras(cams)
+    ck = str(ckpts / "epact-ee")
+    with pytest.raises(ValueError, match="given twice"):
+        split_checkpoint_paths(f"{ck},{ck}")
+    with pytest.raises(ValueError, match="given twice"):
+        split_checkpoint_paths(f"{ck},{ckpts}/../{ckpts.name}/epact-ee")  # the same folder by another path
+    assert eval_main(["--checkpoint", f"{ck},{ck}", "--states", "0", "--trials", "1", "-q"]) == 2
+    assert "--checkpoint" in (err := capsys.readouterr().err) and "given twice" in err
+    assert not (tmp_path / "cmp").exists()  # nothing was written by any refusal
+
+
+def test_every_number_is_range_checked_at_every_entry(demos, tmp_path, capsys):
+    """Benches, the Gymnasium constructor, imports (--fps, --tolerance, a LeRobot info.json), our own
+    episode files (the arm's limits) and --set chunk all refuse numbers out of range."""
+    import h5py
+
+    import bench.sim_speed as sim_speed
+    from learned.epact.dataset import DatasetIndex
+    from learned.epact.dataset import main as dataset_main
+    from learned.epact.importer import ImportConfig
+    from learned.epact.lerobot_io import read_info
+    from learned.epact.train import main as train_main
+    from sim.gym import StrawberryPickEnv
+
+    for argv, word in ((["--steps", "0"], "--steps"), (["--steps", "-5"], "--steps"), (["--state", "9"], "--state"),
+                       (["--state", "1.5"], "--state")):
+        _argparse_refuses(sim_speed.main, argv, capsys, word)
+    for kwargs, word in (({"state": True}, "state"), ({"state": 1.0}, "state"), ({"image_size": (64.9, 48.2)}, "image_size"),
+                         ({"image_size": (0, 0)}, "image_size"), ({"timeout_s": float("nan")}, "timeout_s")):
+        with pytest.raises(ValueError, match=word):
+            StrawberryPickEnv(**kwargs)
+    for kwargs, word in (({"tolerance": float("nan")}, "tolerance"), ({"fps": float("inf")}, "fps"),
+                         ({"fps": -1.0}, "fps"), ({"tolerance": -0.1}, "tolerance")):
+        with pytest.raises(ValueError, match=word):
+            ImportConfig(**kwargs)
+    src = str(demos / "episode_0.hdf5")
+    for argv, word in ((["import", src, "--out", str(tmp_path / "i"), "--fps", "inf"], "--fps"),
+                       (["import", src, "--out", str(tmp_path / "i"), "--tolerance", "nan"], "--tolerance"),
+                       (["export-lerobot", str(demos), "--out", str(tmp_path / "l"), "--fps", "nan"], "--fps"),
+                       (["export-lerobot", str(demos), "--out", str(tmp_path / "l"), "--crf", "99"], "--crf")):
+        _argparse_refuses(dataset_main, argv, capsys, word)
+    info = tmp_path / "lerobot" / "meta" / "info.json"
+    info.parent.mkdir(parents=True)
+    for fps in (-1, "inf", None, 0):
+        info.write_text(json.dumps({"codebase_version": "v3.0", "fps": fps, "features": {}}))
+        with pytest.raises(ValueError, match="info.json: fps"):
+            read_info(info.parents[1])
+    # our own episode files: an action of 1e6 rad, or a control rate of -1 Hz, is skipped with the file named
+    data = tmp_path / "demos"
+    shutil.copytree(demos, data)
+    with h5py.File(data / "episode_1.hdf5", "r+") as f:
+        f["action"][3, 0] = 1e6
+    with h5py.File(data / "episode_2.hdf5", "r+") as f:
+        f.attrs["control_hz"] = -1.0
+    index = DatasetIndex.scan(data)
+    assert len(index.records) == 1
+    assert any("episode_1.hdf5" in s and "outside the SCARA's" in s for s in index.skipped)
+    assert any("episode_2.hdf5" in s and "control rate" in s for s in index.skipped)
+    # a chunk far beyond every episode's length is refused, with a word
+    assert train_main(_train_cli(demos, tmp_path / "run", "--steps", "2", "--set", "chunk=100000")) == 2
+    assert "longer than the longest episode" in capsys.readouterr().err
+
+
+def test_expected_errors_are_one_line_naming_the_option_or_file(ckpts, demos, tmp_path, capsys, caplog):
+    """Bad devices, an opset out of range, a training file corrupt in the middle of its images, bad
+    dataset options, hybrid tuning on a folder that is no development run: one line, exit 2."""
+    import h5py
+
+    from harness.hybrid_tuning import main as tuning_main
+    from learned.epact.dataset import ChunkDataset, DatasetIndex
+    from learned.epact.dataset import main as dataset_main
+    from learned.epact.eval import main as eval_main
+    from learned.epact.export import main as export_main
+    from learned.epact.train import main as train_main
+    from robot.episodes import EpisodeError
+    from robot.model import CAMERA_NAMES
+
+    devices = ["bogus", "cuda:99"] + ([] if torch.cuda.is_available() else ["cuda"])
+    for device in devices:
+        assert train_main(_train_cli(demos, tmp_path / "run", "--steps", "2", "--device", device)) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("error: --device") and err.count("\n") == 1, err
+        assert eval_main(["--checkpoint", str(ckpts / "epact-ee"), "--device", device, "--trials", "1", "-q"]) == 2
+        assert capsys.readouterr().err.startswith("error: --device")
+    assert not (tmp_path / "run").exists()
+    _argparse_refuses(export_main, ["--checkpoint", str(ckpts / "epact-ee"), "--out", str(tmp_path / "m.onnx"),
+                                    "--opset", "999"], capsys, "--opset")
+    _argparse_refuses(dataset_main, ["split", str(demos), "--seed", "-5"], capsys, "--seed")
+    # a file corrupt in the middle of its image data: skipped with its name (cached), named (read lazily)
+    data = tmp_path / "demos"
+    shutil.copytree(demos, data)
+    with h5py.File(data / "episode_1.hdf5", "r") as f:
+        info = f["observations/images/wrist_up"].id.get_chunk_info(5)
+    with open(data / "episode_1.hdf5", "r+b") as fh:
+        fh.seek(info.byte_offset + info.size // 3)
+        fh.write(b"\x00garbage\xff" * 8)
+    index = DatasetIndex.scan(data)
+    assert len(index.records) == 3  # the arrays are fine: the damage is found when the frames are read
+    caplog.clear()
+    ds = ChunkDataset(index, [0, 1, 2], CAMERA_NAMES, chunk=4, image_hw=HW, cache_mb=1000)
+    assert ds.episodes == [0, 2] and all(index.records[int(e)].name != "episode_1.hdf5" for e, _ in ds.items)
+    assert any("episode_1.hdf5" in s and "corrupt image data" in s for s in index.skipped)
+    assert "episode_1.hdf5" in caplog.text
+    lazy = ChunkDataset(index, [1], CAMERA_NAMES, chunk=4, image_hw=HW, cache_mb=0)
+    with pytest.raises(EpisodeError, match="episode_1.hdf5: corrupt image data in images/wrist_up at frame 5"):
+        lazy[5]
+    # hybrid tuning on a folder without a config, or on a reported seed base
+    empty = tmp_path / "no-config"
+    empty.mkdir()
+    (empty / "results.jsonl").write_text("")
+    assert tuning_main(["--run", f"0={empty}"]) == 2
+    assert "no config.json" in (err := capsys.readouterr().err) and err.count("\n") == 1
+    reported = tmp_path / "reported"
+    reported.mkdir()
+    (reported / "results.jsonl").write_text("")
+    (reported / "config.json").write_text(json.dumps({"fixed": {"seed": 300000}, "extendable": {}}))
+    assert tuning_main(["--run", f"0={reported}"]) == 2
+    assert "reported range" in (err := capsys.readouterr().err) and err.count("\n") == 1
+    (reported / "config.json").write_text(json.dumps({"fixed": {}}))
+    assert tuning_main(["--run", f"0={reported}"]) == 2
+    assert "not a comparison config" in capsys.readouterr().err
+
+
+def test_a_full_disk_is_one_line_and_keeps_finished_work(tmp_path, monkeypatch, capsys):
+    """ENOSPC while writing (the driver's record, a worker's files, an attempt's files): one line,
+    exit 2, every finished record kept, no temporary file left behind."""
+    import errno
+    import tempfile
+
+    import harness.results
+    from harness.cli import main as compare_main
+    from harness.trial_worker import TrialOutput
+    from sim.collect import main as collect_main
+    from sim.collect_worker import AttemptOutput
+
+    def full(*a, **k):
+        raise OSError(errno.ENOSPC, "No space left on device", "somewhere")
+
+    # the comparison: the second record cannot be written; the first stays, one line says what happened
+    real_append = harness.results.ResultStore.append
+    calls = []
+
+    def append_once(self, r):
+        calls.append(r)
+        if len(calls) > 1:
+            full()
+        real_append(self, r)
+
+    monkeypatch.setattr(harness.results.ResultStore, "append", append_once)
+    out = tmp_path / "cmp"
+    argv = ["--methods", "scripted", "--states", "0", "--trials", "2", "--workers", "1", "--timeout", "0.5",
+            "--no-pictures", "--seed", "60000", "--out", str(out)]
+    assert compare_main(argv) == 2
+    errors = _error_lines(capsys.readouterr().err)
+    assert len(errors) == 1 and errors[0].startswith("error: cannot write somewhere: No space left on device")
+    assert "every finished trial is in" in errors[0]
+    assert len((out / "results.jsonl").read_text().splitlines()) == 1
+    monkeypatch.setattr(harness.results.ResultStore, "append", real_append)
+    # a worker whose disk is full: the run stops at once (no error record per trial), one line
+    monkeypatch.setattr("harness.runner.run_trial", full)
+    assert compare_main([*argv[:5], "3", *argv[6:]]) == 2
+    errors = _error_lines(capsys.readouterr().err)
+    assert len(errors) == 1 and "a worker's disk is full" in errors[0]
+    assert len((out / "results.jsonl").read_text().splitlines()) == 1  # nothing recorded as a picking failure
+    # the collection: a worker's full disk stops it with one line
+    monkeypatch.setattr("sim.collect_worker.CollectWorker.__init__", lambda self, cfg: None)
+    monkeypatch.setattr("sim.collect_worker.CollectWorker.run", full)
+    assert collect_main(["--states", "1", "--episodes", "1", "--workers", "1", "--out", str(tmp_path / "demos")]) == 2
+    errors = _error_lines(capsys.readouterr().err)
+    assert len(errors) == 1 and "disk is full" in errors[0] and "every finished episode" in errors[0]
+    # the driver's writes of an attempt's and a trial's files leave no partial file
+    before = set(Path(tempfile.gettempdir()).iterdir())
+    real_write = Path.write_bytes
+    monkeypatch.setattr(Path, "write_bytes", lambda self, data: full() if len(data) > 3 else real_write(self, data))
+    pending = tmp_path / "collect" / ".pending" / "attempt_s1_0.hdf5"
+    with pytest.raises(OSError):
+        AttemptOutput({"state": 1}, b"episode-bytes", b"{}").write(pending)
+    assert list(pending.parent.iterdir()) == []
+    picture = tmp_path / "pics" / "p.png"
+    with pytest.raises(OSError):
+        TrialOutput(None, [(str(picture), b"png-bytes")]).write_files()
+    assert list(picture.parent.iterdir()) == []
+    assert set(Path(tempfile.gettempdir()).iterdir()) <= before | set()  # nothing new in the temporary folder
+
+
+def test_cheap_checks_come_before_any_loading(ckpts, tmp_path, monkeypatch, capsys):
+    """An unknown method, a file or unwritable --out, --out inside --checkpoints and an unreachable
+    Ray address are refused before any checkpoint is read (and fast)."""
+    import time
+
+    import harness.compare
+    import harness.methods
+    from harness.cli import main as compare_main
+
+    monkeypatch.setattr(harness.methods, "read_checkpoint_info", lambda *a: pytest.fail("a checkpoint was read"))
+    monkeypatch.setattr(harness.compare, "plan_comparison", lambda *a: pytest.fail("the comparison was planned"))
+    a_file = tmp_path / "a_file"
+    a_file.write_text("x")
+    common = ["--states", "0", "--checkpoints", str(ckpts)]
+    cases = [(["--methods", "scripted,bogus", "--out", str(tmp_path / "o")], "unknown method 'bogus'"),
+             (["--methods", "scripted", "--out", str(a_file)], "not a folder"),
+             (["--methods", "scripted", "--out", str(a_file / "sub")], "cannot write"),
+             (["--methods", "scripted", "--out", str(ckpts)], "lies in the --checkpoints folder"),
+             (["--methods", "scripted", "--out", str(ckpts / "cmp")], "lies in the --checkpoints folder"),
+             (["--methods", "scripted", "--out", str(tmp_path / "o"), "--hybrid-rule", str(tmp_path / "none.json")],
+              "none.json"),
+             (["--methods", "scripted", "--out", str(tmp_path / "o"), "--backend", "ray", "--ray-address",
+               "127.0.0.1:1"], "127.0.0.1:1")]
+    for extra, word in cases:
+        t0 = time.perf_counter()
+        assert compare_main([*common, *extra]) == 2, extra
+        assert word in capsys.readouterr().err, extra
+        assert time.perf_counter() - t0 < 10, extra
+    assert not (tmp_path / "o").exists() and not (ckpts / "cmp").exists()

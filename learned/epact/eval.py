@@ -272,6 +272,12 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # a full disk (here or on a worker): one line, the finished episodes kept
+        from robot.files import write_failure
+
+        print(write_failure(exc, f"the finished episodes are in {journal_path(args.out)}" if args.out
+                            else "nothing is kept without --out"), file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("interrupted" + (f"; the finished episodes are in {journal_path(args.out)}: rerun the same command to "
                                "resume" if args.out else " (without --out nothing is kept)"), file=sys.stderr)
