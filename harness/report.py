@@ -132,6 +132,7 @@ def report_markdown(summary: dict[str, Any]) -> str:
     lines += ["", "Cells: rate (successes/trials; 95% interval). Avg. is the mean of the per-state rates.", ""]
 
     lines += _judge_table(methods)
+    lines += _cycle_table(methods, states)
     lines += ["## Failures by category", "", "| Method | State | trials | successes | failures | the judge's reasons |",
               "|---|---|---|---|---|---|"]
     for name, m in methods.items():
@@ -228,6 +229,31 @@ def _judge_table(methods: dict[str, Any]) -> list[str]:
     return lines + ["", "Strict judge: the jaws closed on the target and it is still held 1 s after it came "
                         "off, nothing else detached (docs/states.md). The old judge counted a success the "
                         "moment the target was off and loosely held.", ""]
+
+
+def _cycle_table(methods: dict[str, Any], states: list[int]) -> list[str]:
+    """Successes at the retention verdict (where episodes used to stop) against the whole pick cycle."""
+    rows = [(name, m) for name, m in methods.items()
+            if any("retention_successes" in e for e in m["states"].values())]
+    if not rows:
+        return []
+    lines = ["## The whole pick cycle: successes at the retention verdict and at the withdrawal", "",
+             "| Method | " + " | ".join(f"State{s}" for s in states) + " | all | inflation (points) |",
+             "|---|" + "---|" * (len(states) + 2)]
+    for name, m in rows:
+        cells, ret, whole, n = [], 0, 0, 0
+        for s in states:
+            e = m["states"].get(str(s)) or {}
+            if "retention_successes" not in e:
+                cells.append("–")
+                continue
+            cells.append(f"{e['retention_successes']} → {e['successes']}")
+            ret, whole, n = ret + e["retention_successes"], whole + e["successes"], n + e["trials"]
+        gap = f"{100 * (ret - whole) / n:.1f}" if n else "–"
+        lines.append(f"| {name} | " + " | ".join(cells) + f" | {ret} → {whole} | {gap} |")
+    return lines + ["", "Cells: successes when the episode is judged at the end of the retention (the stopping rule "
+                        "before the whole-cycle judge) → successes with the arm withdrawn clear of the plant "
+                        "(docs/states.md). Inflation: the difference over all trials, in points.", ""]
 
 
 def _paired_table(paired: dict[str, Any]) -> list[str]:

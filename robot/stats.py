@@ -111,6 +111,8 @@ def rate_entry(records: Sequence[dict[str, Any]]) -> dict[str, Any]:
         legacy = [(o.get("legacy_category") == SUCCESS, o.get("category") == SUCCESS) for o in outcomes]
         entry["legacy_successes"] = sum(old for old, _ in legacy)
         entry["legacy_successes_kept"] = sum(old and new for old, new in legacy)
+        if all("retention_category" in o for o in outcomes):  # judged over the whole pick cycle
+            entry["retention_successes"] = sum(o["retention_category"] == SUCCESS for o in outcomes)
     times = [r["cycle_time_s"] for r in records if r["category"] == SUCCESS and r.get("cycle_time_s") is not None]
     if times:
         entry["mean_cycle_time_s"] = sum(times) / len(times)
@@ -134,7 +136,7 @@ def failure_reason(record: dict[str, Any]) -> str:
             return "policy completed its pick, target still on its plant"
         return f"policy stopped ({why}) before any verdict" if why else "stopped before any verdict"
     reason = str(outcome.get("reason") or record["category"])
-    return reason.split(":")[0] if reason.startswith(("collateral", "timeout")) else reason
+    return reason.split(":")[0] if reason.startswith(("collateral", "timeout", "not withdrawn")) else reason
 
 
 def summarize_by_state(records: Iterable[dict[str, Any]], states: Sequence[int] | None = None) -> dict[str, Any]:

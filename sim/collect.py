@@ -48,10 +48,11 @@ class CollectConfig:
     record_depth: bool = False
     max_attempts_factor: float = 3.0  # give a state up after this many attempts per wanted episode
     miss_probability: float = 0.0  # recovery demonstrations: share of episodes that start with a near-miss
-    # Keep recording the expert's retreat this long after the judge's verdict (which itself comes
-    # retention_s after the berry detaches: the record always holds the pull), as a teleoperated
-    # demonstration goes on past the moment the stem breaks. The judge watches the follow-through:
-    # a drop or another detachment in it makes the attempt a failure.
+    # Keep recording this long after the judge's verdict, which comes at the end of the whole pick cycle
+    # (retention_s after the berry detaches, then the arm withdrawn clear of the plant: the record always
+    # holds the pull and the whole withdrawal), as a teleoperated demonstration goes on past the moment
+    # the arm is out. The judge watches the follow-through: a drop or another detachment in it makes the
+    # attempt a failure.
     follow_through_s: float = 0.5
     backend: str = "process"  # where attempts run (robot.parallel): process | ray; the files are the same
     ray_address: str | None = None  # ray: "auto" or HOST:PORT; None starts a local instance for the run

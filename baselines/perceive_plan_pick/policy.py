@@ -131,6 +131,10 @@ class PickConfig:
     lift_pull_back: float = 0.05  # ... and this far back, over the pressed stems
     retreat_distance: float = 0.06
     retreat_time: float = 0.6
+    # The withdrawal out of the plant after the pull (the whole pick cycle, sim/judge.py): the straight
+    # retreat above when the perceived scene (the target left out, other stubs in) stays this clear of the
+    # arm along it and at its end; else the clearest of back, back-down, down and back-sideways moves.
+    withdraw_clearance: float = 0.025
     transit_candidates: int = 3  # best approach candidates tried by the transit planner
     # Other berries' stubs in the transit model: balls along each one's axis from its top, this long and
     # this thick (a thin stub is barely in the point cloud; a finger sweeping past snags it and drags
@@ -780,7 +784,7 @@ class PerceivePlanPickPolicy:
         self.info["approach_opening"] = self._opening
         self.info.setdefault("plan_history", []).append(
             [prim, round(float(self._opening), 4), round(float(yaw), 3), bool(near_stub)])
-        queue += self._grasp_phases(segments, yaw, h, lift=prim == "push_down")
+        queue += self._grasp_phases(segments, yaw, h, lift=prim == "push_down", scene=scene)
         self._queue = queue
         self._phase = "execute"
         self.info["phase"] = "transit"
@@ -1029,9 +1033,10 @@ class PerceivePlanPickPolicy:
                                  stop_at_waypoints=False, segment_min_time=seg_t)
 
     def _grasp_phases(self, segments: list[tuple[str, np.ndarray, float]], yaw: float,
-                      h: np.ndarray, lift: bool = False) -> list[_Phase]:
+                      h: np.ndarray, lift: bool = False, scene: SceneEstimate | None = None) -> list[_Phase]:
         """Approach segments, close, pull (back and down; up and back with ``lift``: the stems a
-        push-down pressed below the jaws stay below the held fruit), retreat."""
+        push-down pressed below the jaws stay below the held fruit), withdraw out of the plant
+        (:meth:`_withdraw_line`; the straight retreat without a ``scene``)."""
         cfg = self.config
         phases = [_Phase(name, self._line_plan(seg, cfg.approach_speed, g, name)) for name, seg, g in segments]
         line = segments[-1][1]
@@ -1048,15 +1053,57 @@ class PerceivePlanPickPolicy:
             pull = cartesian_line(self.kin, q_grasp, pull_end, yaw, step=0.005)
             speed = float(np.linalg.norm(pull_end - p_grasp)) / cfg.pull_time
             phases.append(_Phase("pull", self._line_plan(pull, speed, 0.0, "pull")))
-            retreat_end = pull_end - cfg.retreat_distance * h
-            retreat = cartesian_line(self.kin, pull[-1], retreat_end, yaw, step=0.005)
-            phases.append(_Phase("retreat", self._line_plan(retreat, cfg.retreat_distance / cfg.retreat_time, 0.0,
-                                                            "retreat")))
+            retreat = self._withdraw_line(pull[-1], pull_end, yaw, h, scene, lift=lift)
+            length = float(np.linalg.norm(self.kin.fk(retreat[-1], check_limits=False)[:3] - pull_end))
+            speed = max(cfg.retreat_distance / cfg.retreat_time, length / (2 * cfg.retreat_time))
+            phases.append(_Phase("retreat", self._line_plan(retreat, speed, 0.0, "retreat")))
         except PlanningError:
             # Pull straight back along the heading only, within reach.
             back = cartesian_line(self.kin, q_grasp, p_grasp - cfg.pull_distance * h, yaw, step=0.005)
             phases.append(_Phase("pull", self._line_plan(back, cfg.pull_distance / cfg.pull_time, 0.0, "pull")))
         return phases
+
+    def _withdraw_line(self, q_from: np.ndarray, p_from: np.ndarray, yaw: float, h: np.ndarray,
+                       scene: SceneEstimate | None, lift: bool = False) -> np.ndarray:
+        """Joints of the withdrawal from the pull's end, out of the plant.
+
+        Without ``lift``: the straight retreat along the heading when the perceived scene (the target left
+        out, other stubs in) keeps ``withdraw_clearance`` along its second half and at its end (the start
+        lies among the stems the pull left the arm in, so it does not count), else the candidate move
+        (back, back-down, down, back-sideways at 6/9/12 cm) whose second half and end are clearest. After
+        a push-down (``lift``) 6 cm up-and-back comes first: the stems the push pressed ride on the jaws,
+        which the scene perceived before the pick cannot show (development episodes of State 3: 13 of 14
+        retention successes withdrawn that way, none with the straight retreat). Raises PlanningError if
+        the straight retreat is unreachable.
+        """
+        cfg = self.config
+        straight = cartesian_line(self.kin, q_from, p_from - cfg.retreat_distance * h, yaw, step=0.005)
+        if scene is None or scene.target_berry is None:
+            return straight
+        up, side = np.array([0.0, 0.0, 1.0]), np.array([-h[1], h[0], 0.0])
+        # After a push-down the pressed stems lie under the jaws: up and back first, over them.
+        dirs = [(-h + up) / math.sqrt(2), -h, up] if lift else [-h, (-h - up) / math.sqrt(2), -up]
+        dirs += [(-h + side) / math.sqrt(2), (-h - side) / math.sqrt(2)]
+        lines = [] if lift else [straight]
+        for offset in (d * length for length in (0.06, 0.09, 0.12) for d in dirs):
+            try:
+                lines.append(cartesian_line(self.kin, q_from, p_from + offset, yaw, step=0.005))
+            except PlanningError:
+                continue
+        if not lines:
+            return straight
+        exact = self._checker(scene, exclude_target=True, hard_only=False, exact=True, extra=self._stub_spheres(scene))
+        exact.set_gripper(0.0)
+        tails = exact.clearance_lines([ln[len(ln) // 2:] for ln in lines])
+        ends = exact.clearance_lines([ln[-1:] for ln in lines])
+        if min(tails[0], ends[0]) >= cfg.withdraw_clearance:
+            return lines[0]
+        lengths = [float(np.linalg.norm(self.kin.fk(ln[-1], check_limits=False)[:3] - p_from)) for ln in lines]
+        score = (np.minimum(tails, cfg.withdraw_clearance) + 0.3 * np.minimum(ends, 2 * cfg.withdraw_clearance)
+                 - 0.05 * np.asarray(lengths))
+        best = int(np.argmax(score))
+        self.info["withdrawal"] = {"candidate": best, "clearance": round(float(tails[best]), 4)}
+        return lines[best]
 
     # ---- verification at the pre-grasp -----------------------------------------------------------
     def _fragmented(self, scene: SceneEstimate, match: BerryDetection) -> bool:
