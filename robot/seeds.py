@@ -72,6 +72,9 @@ USED_REPORT_BASES: dict[int, str] = {
              "episodes for the paired test; decided before any episode ran",
     410_000: "2026-12-17 (afternoon) the same methods, rule and checkpoints as base 400000 again, unchanged: a second "
              "fresh base (decided after base 400000's results, before any episode of this one ran)",
+    420_000: "2026-12-22 the whole-cycle judge: scripted and classical (with its withdrawal), and the classical "
+             "pipeline with the headline's straight retreat (commit 2cd51ca), 40 trials per state; plan "
+             "docs/results/whole-cycle-2026-12-22/plan.json committed before any episode ran",
 }
 # This round (2026-12-16, the strict judge): every table of docs/RESULTS.md's strict-judge section.
 STRICT_JUDGE_BASE = 300_000
