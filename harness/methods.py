@@ -215,7 +215,7 @@ def check_method_names(names: list[str] | tuple[str, ...], cameras: str | None =
         if n not in ALL_METHODS and not n.startswith(ONNX_PREFIX):
             raise ValueError(f"unknown method {n!r}; choose from {', '.join(ALL_METHODS)} or onnx:FILE")
         if n.startswith(ONNX_PREFIX) and not Path(n[len(ONNX_PREFIX):]).is_file():
-            raise ValueError(f"method {n!r}: no such ONNX file {n[len(ONNX_PREFIX):]!r}")
+            raise ValueError(f"method {n!r}: the ONNX file {n[len(ONNX_PREFIX):]} does not exist")
     check_unique(names, "methods")
     if cameras is not None and cameras not in CAMERA_CHOICES:
         raise ValueError(f"unknown --cameras {cameras!r}; choose from {', '.join(CAMERA_CHOICES)}")

@@ -49,7 +49,7 @@ from tqdm import tqdm
 from learned.epact.frames import network_frame, resize_frame  # noqa: F401  (re-exported)
 from robot.episodes import EpisodeError, list_episodes, read_episode
 from robot.seeds import seed_arg
-from robot.validate import int_range, nonneg_float, nonneg_int, positive_float, positive_int
+from robot.validate import int_range, nonneg_float, nonneg_int, positive_float, positive_int, split_names
 
 log = logging.getLogger(__name__)
 
@@ -482,7 +482,7 @@ def main(argv: list[str] | None = None) -> int:
         elif args.cmd == "export-lerobot":
             from learned.epact.lerobot_io import DEFAULT_TASK, LeRobotExportConfig, export_lerobot
 
-            cams = tuple(c.strip() for c in args.cameras.split(",") if c.strip()) if args.cameras else None
+            cams = split_names(args.cameras, "--cameras") if args.cameras is not None else None
             cfg = LeRobotExportConfig(task=args.task or DEFAULT_TASK, cameras=cams, fps=args.fps, dtype=args.dtype,
                                       crf=args.crf)
             print(json.dumps(export_lerobot(args.dir, args.out, cfg, overwrite=args.overwrite, progress=True),

@@ -21,7 +21,7 @@ import numpy as np
 
 from robot.episodes import Episode, check_control_hz, episode_path, limit_problems, list_episodes, write_episode
 from robot.model import CAMERA_NAMES, DEFAULT_SPEC, JOINT_DIM, JOINT_NAMES, ScaraSpec
-from robot.validate import check_fields
+from robot.validate import check_fields, check_unique, split_names
 
 log = logging.getLogger(__name__)
 
@@ -82,13 +82,12 @@ def parse_camera_map(text: str | None) -> tuple[tuple[str, str], ...]:
     if not text:
         return ()
     pairs = []
-    for item in text.split(","):
-        if not item.strip():
-            continue
+    for item in split_names(text, "--camera-map"):  # an empty item or an entry given twice: refused
         if "=" not in item:
             raise ValueError(f"camera map entries look like SOURCE=OURS, got {item!r}")
         src, ours = (s.strip() for s in item.split("=", 1))
         pairs.append((src, ours))
+    check_unique([src for src, _ in pairs], "--camera-map sources")
     return tuple(pairs)
 
 
