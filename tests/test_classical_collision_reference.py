@@ -23,7 +23,6 @@ import os
 import sys
 from pathlib import Path
 
-
 REFERENCE = Path(__file__).parent / "data" / "classical_planning_reference.json"
 ROOT = Path(__file__).resolve().parents[1]
 STATES, PER_STATE, TIMEOUT_S = (0, 2, 3, 4, 5), 2, 12.0
