@@ -7,12 +7,12 @@ import pytest
 
 from learned.epact.config import preset
 from learned.epact.eval import evaluate
-from robot.stats import wilson_interval
 from learned.epact.policy import EpactPolicy, TemporalEnsembler, draw_end_poses, project_end_poses
 from learned.epact.synthetic import write_synthetic_dataset
 from learned.epact.train import train
 from robot.fake import KinematicRobot
 from robot.interface import Policy
+from robot.stats import wilson_interval
 
 
 @pytest.fixture(scope="module")
@@ -196,12 +196,27 @@ def test_eval_cli_runs_in_the_sim(tmp_path) -> None:
                  "--timeout", "1.0", "--out", str(out), "-q"]) == 0
     import json
 
+    from robot.model import ScaraSpec
+    from sim.config import SimConfig
+    from sim.grasp_diagnostics import CLOSE_BELOW_M
+
     res = json.loads(out.read_text())
-    assert res["states"]["0"]["trials"] == 1 and res["episodes"][0]["category"] in (
-        "success", "misidentified", "multi_pick", "trajectory_error")
-    assert res["episodes"][0]["time_s"] <= 1.0 + 1e-6  # --timeout reached the sim
-    grasp = res["episodes"][0]["grasp"]
-    assert 0.0 <= grasp["min_tcp_to_pick_m"] < 1.0 and grasp["closes"] >= 0
+    # 1 s is too short for any pick (the scripted expert needs over 3 s): a timeout, at exactly 1 s
+    state = res["states"]["0"]
+    assert (state["trials"], state["successes"], state["failures"], state["reasons"]) == (
+        1, 0, {"trajectory_error": 1}, {"timeout": 1})
+    ep = res["episodes"][0]
+    assert ep["category"] == "trajectory_error" and ep["reason"].startswith("timeout"), ep["reason"]
+    assert abs(ep["outcome"]["time_s"] - 1.0) < 1e-6  # --timeout reached the sim
+    assert ep["steps"] == round(1.0 * SimConfig().control_hz)
+    grasp = ep["grasp"]
+    assert 0.0 < grasp["min_tcp_to_pick_m"] < 0.5  # the tool starts some centimetres from the berry
+    assert 0.0 <= grasp["min_grip_cmd_m"] <= ScaraSpec().gripper_max_opening + 1e-9  # applied, so in limits
+    closed = grasp["min_grip_cmd_m"] < CLOSE_BELOW_M
+    assert (grasp["closes"] > 0) == closed == (grasp["first_close"] is not None), grasp
+    if closed:
+        assert grasp["first_close"]["dist_m"] >= grasp["min_tcp_to_pick_m"]
+        assert 0.0 < grasp["first_close"]["time_s"] <= ep["outcome"]["time_s"]
 
 
 def test_grasp_diagnostics_record_where_the_jaws_closed() -> None:
