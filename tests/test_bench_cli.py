@@ -54,7 +54,47 @@ def test_trainer_ab_stock_row_is_torch_and_the_patch_is_undone():
     assert any(isinstance(m, torch.nn.Dropout) for m in stock.model.modules())
     assert type(stock.opt) is torch.optim.AdamW and not isinstance(stock.opt, DenseViewAdamW)
     row = bench.measure("tiny", "fp32", rounds=1, steps=1)
-    assert row["stock"] > 0 and row["ours"] > 0 and row["ratio"] > 0
+    assert row["stock"] > 0 and row["ratio"] == row["ours"] / row["stock"]
+
+
+def test_trainer_ab_row_is_the_median_after_a_warm_up_and_ours_over_stock(monkeypatch):
+    """measure() drops each side's warm-up step and gives medians and ours/stock (timings scripted)."""
+    import torch
+
+    bench = _load("trainer_ab")
+    times = {"stock": iter([9.0, 0.5, 0.1, 0.2]), "ours": iter([9.0, 0.1, 0.05, 0.5])}  # warm-up first
+
+    def scripted_train(self, steps: int) -> list[float]:
+        side = "stock" if type(self.opt) is torch.optim.AdamW else "ours"
+        return [next(times[side]) for _ in range(steps)]
+
+    monkeypatch.setattr(bench.Ours, "train", scripted_train)
+    assert bench.measure("tiny", "fp32", rounds=3, steps=1) == {"stock": 0.2, "ours": 0.1, "ratio": 0.5}
+
+
+def test_trainer_ab_table_has_one_row_per_preset_and_precision_in_order(monkeypatch, capsys):
+    """The printed table matches the run's parameters: its rows, their order, their numbers, the threads."""
+    import torch
+
+    bench = _load("trainer_ab")
+    calls = []
+
+    def fake_measure(name: str, precision: str, rounds: int, steps: int) -> dict[str, float]:
+        calls.append((name, precision, rounds, steps))
+        stock = 0.1 * len(calls)
+        return {"stock": stock, "ours": stock / 2, "ratio": 0.5}
+
+    monkeypatch.setattr(bench, "measure", fake_measure)
+    threads = torch.get_num_threads()  # main sets torch's threads: keep the test process's
+    assert bench.main(["--presets", "tiny,cpu", "--precision", "fp32,bf16", "--rounds", "3", "--steps", "2",
+                       "--threads", str(threads)]) == 0
+    order = [("tiny", "fp32"), ("tiny", "bf16"), ("cpu", "fp32"), ("cpu", "bf16")]
+    assert calls == [(n, p, 3, 2) for n, p in order]
+    lines = capsys.readouterr().out.splitlines()
+    assert f"; {threads} threads;" in lines[0]
+    assert lines[1:3] == ["| preset | precision | stock s/step | ours s/step | ratio |", "|---|---|---|---|---|"]
+    rows = [[cell.strip() for cell in line.strip("|").split("|")] for line in lines[3:]]
+    assert rows == [[n, p, f"{0.1 * i:.3f}", f"{0.05 * i:.3f}", "0.50"] for i, (n, p) in enumerate(order, 1)]
 
 
 def test_trainer_ab_refuses_unknown_presets_and_precisions_before_building_anything():
