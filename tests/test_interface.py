@@ -2,10 +2,15 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
 import numpy as np
 import pytest
 
-from robot.contract import ContractOptions, check_robot_contract
+from robot.contract import ContractOptions, ContractViolation, check_robot_contract
 from robot.fake import KinematicRobot
 from robot.interface import CameraFrame, Observation, Policy, make_action, validate_action
 from robot.model import DEFAULT_SPEC
@@ -55,8 +60,38 @@ def test_contract_catches_a_broken_backend():
             self._apply(a)
             return a
 
-    with pytest.raises(AssertionError, match="limits"):
+    with pytest.raises(ContractViolation, match="limits"):
         check_robot_contract(lambda: NoClamp(image_size=(32, 24)), ContractOptions())
+
+
+def test_contract_checks_hold_under_python_O():
+    """``python -O`` strips ``assert`` statements; the contract's checks are explicit and still raise."""
+    script = textwrap.dedent("""
+        import numpy as np
+        from robot.contract import ContractViolation, check_robot_contract
+        from robot.fake import KinematicRobot
+
+        class NoClamp(KinematicRobot):
+            def act(self, action):
+                a = np.asarray(action, dtype=float)
+                if a.shape != (5,) or not np.all(np.isfinite(a)):
+                    raise ValueError("bad action")
+                self._apply(a)
+                return a
+
+        assert False, "unreachable unless asserts run"  # stripped by -O
+        try:
+            check_robot_contract(lambda: NoClamp(image_size=(32, 24)))
+        except ContractViolation as e:
+            print("violation:", e)
+        else:
+            print("passed")
+    """)
+    root = Path(__file__).resolve().parents[1]
+    done = subprocess.run([sys.executable, "-O", "-c", script], cwd=root, capture_output=True, text=True,
+                          timeout=120, check=False)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "violation: applied action exceeds the limits", done.stdout
 
 
 def test_policy_protocol():
