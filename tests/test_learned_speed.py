@@ -233,7 +233,7 @@ def test_cuda_is_chosen_with_bf16_where_present(monkeypatch) -> None:
     spec = importlib.util.spec_from_file_location("policy_speed_bench", Path(__file__).resolve().parents[1]
                                                   / "bench" / "policy_speed.py")
     bench = importlib.util.module_from_spec(spec)
-    sys.modules["policy_speed_bench"] = bench
+    monkeypatch.setitem(sys.modules, "policy_speed_bench", bench)  # its dataclasses look it up; gone after
     spec.loader.exec_module(bench)
     assert bench.bench_devices("auto") == ["cpu", "cuda"]
     monkeypatch.setattr(train_mod, "native_bf16", lambda device: False)
