@@ -124,6 +124,17 @@ def _quat_matrix(q: np.ndarray) -> np.ndarray:
                      [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
 
 
+def _held_clearance(path: list[tuple[np.ndarray, float]], held: tuple[np.ndarray, float],
+                    caps: list[tuple[np.ndarray, np.ndarray, float]]) -> float:
+    """Smallest gap (m) between the held fruit (offset from the tool point, radius), carried along the
+    tool ``path`` without turning, and the obstacle capsules."""
+    if not caps:
+        return math.inf
+    offset, radius = held
+    centres = np.array([p + offset for p, _ in path])
+    return min(float(_capsule_distance(centres, a, b).min()) - r - radius for a, b, r in caps)
+
+
 @dataclass
 class Segment:
     """One piece of the expert's motion: a tool move (to ``end``, tracking ``track`` or by
@@ -449,8 +460,8 @@ class ScriptedExpert:
         """Tool moves out of the plant from where the tool is, the jaws closed on the berry.
 
         The straight retreat along the heading when the target is still on its plant (the regrasp follows)
-        or when its swept gripper stays ``withdraw_clearance`` clear of the plants (the target's own stem
-        included); else the clearest of back, back-down, down and back-sideways at a few lengths. A "clear"
+        or when its swept gripper and the fruit it holds stay ``withdraw_clearance`` clear of the plants
+        (the target's own stem included); else the clearest of back, back-down, down and back-sideways at a few lengths. A "clear"
         check follows: the arm's true gap to the plants, and another withdrawal from there if short of it.
         """
         cfg = self.config
@@ -460,13 +471,15 @@ class ScriptedExpert:
             return [straight]
         p0 = self._current_tcp()
         caps = self._obstacles(target_stem=True)
+        fruit = self.priv.target()
+        held = (np.asarray(fruit.position, dtype=float) - p0, float(fruit.radius))  # the berry moves with the tool
         best: tuple[float, np.ndarray] | None = None
         for k, off in enumerate(self._withdraw_offsets(h)):
             path = self._line(p0, yaw, p0 + off, yaw, 8)
             if any(self._ik(p, yaw) is None for p, _ in path[1::2]):
                 continue
-            path_clear = self._sweep_clearance(path, 0.0, caps)
-            end_clear = self._sweep_clearance(path[-1:], 0.0, caps)
+            path_clear = min(self._sweep_clearance(path, 0.0, caps), _held_clearance(path, held, caps))
+            end_clear = min(self._sweep_clearance(path[-1:], 0.0, caps), _held_clearance(path[-1:], held, caps))
             if k == 0 and path_clear >= cfg.withdraw_clearance:
                 return [straight, Segment("clear", duration=self.dt, yaw=yaw)]
             score = min(path_clear, cfg.withdraw_clearance) + 0.3 * min(end_clear, 2 * cfg.withdraw_clearance) \
