@@ -191,13 +191,3 @@ class When:
 
     def __call__(self, episode: Episode) -> str | None:
         return self.reason if self.predicate() else None
-
-
-class PolicyTimer(Hook):
-    """Per-step policy latencies (seconds), for deployment statistics."""
-
-    def __init__(self) -> None:
-        self.latencies: list[float] = []
-
-    def on_step(self, episode: Episode, obs: Observation, action: np.ndarray) -> None:
-        self.latencies.append(episode.last_policy_s)

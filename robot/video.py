@@ -12,7 +12,6 @@ from collections.abc import Iterator
 from fractions import Fraction
 from pathlib import Path
 from types import ModuleType, TracebackType
-from typing import Any
 
 import numpy as np
 
@@ -97,17 +96,6 @@ class H264Writer:
         self.close()
 
 
-def write_video(path: Path | str, frames: np.ndarray | list[np.ndarray], fps: float, **kwargs: Any) -> Path:
-    """Write a whole (T, H, W, 3) uint8 sequence as one H.264 mp4."""
-    if len(frames) == 0:
-        raise ValueError("no frames to write")
-    h, w = frames[0].shape[:2]
-    with H264Writer(path, fps, w, h, **kwargs) as writer:
-        for f in frames:
-            writer.write(f)
-    return Path(path)
-
-
 def iter_video_frames(path: Path | str, start_s: float = 0.0, end_s: float | None = None
                       ) -> Iterator[tuple[float, np.ndarray]]:
     """Decoded (presentation time in s, H×W×3 uint8 RGB) pairs with ``start_s <= time < end_s``.
@@ -131,11 +119,3 @@ def iter_video_frames(path: Path | str, start_s: float = 0.0, end_s: float | Non
             if end_s is not None and t >= end_s - half:
                 break
             yield t, frame.to_ndarray(format="rgb24")
-
-
-def read_video(path: Path | str) -> tuple[np.ndarray, np.ndarray]:
-    """All frames of a video: (times (T,), frames (T, H, W, 3) uint8)."""
-    pairs = list(iter_video_frames(path))
-    if not pairs:
-        raise ValueError(f"{path}: no video frames")
-    return np.array([t for t, _ in pairs]), np.stack([f for _, f in pairs])

@@ -90,16 +90,6 @@ class PrivilegedView:
                           leaflet_length=lb.spec.leaflet_length, physical=lb.spec.physical, role=lb.spec.role)
                 for lb in self._w.bodies.leaves]
 
-    # ---- forces --------------------------------------------------------------------------
-    def contact_force_on_target(self) -> float:
-        """Total normal force (N) of the arm on the target's fruit during the last physics step."""
-        return self._w.last_target_force()
-
-    def joint_forces(self) -> np.ndarray:
-        """Motor torques/forces of J1..J4 (N·m, N·m, N, N·m) applied in the last physics step."""
-        states = self._p.getJointStates(self._w.robot_id, self._w._arm_joints)
-        return np.array([s[3] for s in states])
-
     def stem_points(self, index: int) -> list[np.ndarray]:
         """The peduncle's current polyline, from the fixed anchor to the berry's stub top (or its free end)."""
         bb = self._berry(index)

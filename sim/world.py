@@ -15,7 +15,6 @@ the tiny renderer (cached per control step) and never carries privileged data; t
 from __future__ import annotations
 
 import logging
-import math
 from collections.abc import Mapping
 from typing import Any
 
@@ -113,11 +112,6 @@ class StrawberryWorld(Robot):
         if self._privileged is None:
             self._privileged = PrivilegedView(self)
         return self._privileged
-
-    def link_index(self, name: str) -> int:
-        if name not in self._links:
-            raise ValueError(f"unknown robot link {name!r}")
-        return self._links[name]
 
     def outcome(self) -> EpisodeOutcome:
         self._require_episode()
@@ -392,12 +386,5 @@ class StrawberryWorld(Robot):
                 raise ValueError(f"force must be 3 finite numbers, got {force!r}")
             self._forces.append((body, link, arr))
 
-    def clear_external_forces(self) -> None:
-        self._forces = []
-
     def last_target_force(self) -> float:
         return self._last_target_force
-
-
-def wrap(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi

@@ -134,16 +134,6 @@ class SceneEstimate:
     def target_berry(self) -> BerryDetection | None:
         return None if self.target is None else self.berries[self.target]
 
-    def obstacle_points(self, exclude_centre: np.ndarray | None = None, exclude_radius: float = 0.0,
-                        exclude_berry: int | None = None) -> np.ndarray:
-        """Scene points without one berry and without a ball around e.g. the picking point."""
-        keep = np.ones(len(self.points), dtype=bool)
-        if exclude_berry is not None:
-            keep &= self.point_labels != exclude_berry
-        if exclude_centre is not None and exclude_radius > 0:
-            keep &= np.linalg.norm(self.points - np.asarray(exclude_centre), axis=1) > exclude_radius
-        return self.points[keep]
-
 
 # ---- colour segmentation ------------------------------------------------------------------
 def colour_masks(rgb: np.ndarray, config: PerceptionConfig = PerceptionConfig()) -> dict[str, np.ndarray]:
