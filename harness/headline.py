@@ -59,7 +59,7 @@ def method_rows(folder: Path) -> list[dict[str, Any]]:
 
 def headline_table(folders: list[Path], root: Path = Path(".")) -> str:
     """The markdown table of every method in ``folders`` (paths shown relative to ``root``)."""
-    rows = [r for f in folders for r in method_rows(root / f)]
+    rows = [dict(r, folder=f) for f in folders for r in method_rows(root / f)]
     if not rows:
         raise ValueError(f"no methods in {', '.join(map(str, folders))}")
     names = [r["method"] for r in rows]
