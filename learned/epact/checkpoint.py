@@ -80,7 +80,9 @@ def load_checkpoint(path: Path | str, map_location: str | torch.device = "cpu") 
     try:
         ckpt = torch.load(p, map_location=map_location, weights_only=True)
     except Exception as exc:  # torch raises several types for truncated/corrupt files
-        raise ValueError(f"{p}: unreadable checkpoint ({exc})") from None
+        # torch's own message runs over many lines (weights_only advice): its first line is the reason
+        first = next((ln.strip() for ln in str(exc).splitlines() if ln.strip()), type(exc).__name__).split(". ")[0]
+        raise ValueError(f"{p}: unreadable checkpoint ({first[:200]})") from None
     if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
         raise ValueError(f"{p}: not an EPACT checkpoint (format {ckpt.get('format') if isinstance(ckpt, dict) else None!r})")
     for key in ("run", "model", "step", "data"):
