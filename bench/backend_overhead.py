@@ -34,8 +34,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from robot.seeds import DEV_BASE, episode_base_arg  # noqa: E402
-from robot.validate import image_size, positive_float, positive_int  # noqa: E402
+from robot.seeds import DEV_BASE, episode_base_arg, trials_arg  # noqa: E402
+from robot.validate import image_size, positive_int, split_names, split_numbers, timeout_s  # noqa: E402
 
 MODES = ("process", "ray", "ray-cluster")
 BOUND = 1.15  # the issue's bound on Ray's wall-clock over the pool's
@@ -43,13 +43,10 @@ WALL_CLOCK = ("wall_time_s", "timings")
 
 
 def parse_workers(text: str) -> list[int]:
-    try:
-        counts = [int(v) for v in text.split(",") if v.strip()]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"worker counts must be integers like 1,2, got {text!r}") from None
-    if not counts or any(c < 1 for c in counts):
-        raise argparse.ArgumentTypeError(f"worker counts must be positive, got {text!r}")
-    return counts
+    try:  # the list rule: positive integers, no empty item, none twice
+        return list(split_numbers(text, "worker counts", positive_int))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def comparison_args(args: argparse.Namespace, empty: Path) -> list[str]:
@@ -135,9 +132,9 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--methods", default="scripted,classical")
     p.add_argument("--states", default="all")
-    p.add_argument("--trials", type=positive_int, default=5, help="per method and state (default 5: 60 episodes)")
+    p.add_argument("--trials", type=trials_arg, default=5, help="per method and state (default 5: 60 episodes)")
     p.add_argument("--seed", type=episode_base_arg, default=DEV_BASE, help="episode seed base (default: the development one)")
-    p.add_argument("--timeout", type=positive_float, default=12.0, help="episode timeout in sim seconds")
+    p.add_argument("--timeout", type=timeout_s, default=12.0, help="episode timeout in sim seconds")
     p.add_argument("--image-size", type=image_size, default=None, help="WxH (default: the sim's)")
     p.add_argument("--checkpoints", default=None, help="folder of learned checkpoints (default: none)")
     p.add_argument("--workers", type=parse_workers, default=[1, 2], help="worker counts, e.g. 1,2")
@@ -145,6 +142,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-cluster", action="store_true", help="leave out the ray-cluster rows")
     p.add_argument("--out", help="also write the rows as JSON here")
     args = p.parse_args(argv)
+    try:  # the list rule before any run: a method given twice would fail inside the first compare.py run
+        split_names(args.methods, "--methods")
+    except ValueError as exc:
+        p.error(str(exc))
     # A terminated bench still stops its Ray head (the with-blocks' clean-up runs on SystemExit).
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
     try:

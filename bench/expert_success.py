@@ -49,15 +49,12 @@ def parse_overrides(items: list[str]) -> dict[str, Any]:
     import dataclasses
     import json
 
+    from robot.validate import parse_assignments
     from sim.expert import ExpertConfig
 
     known = {f.name for f in dataclasses.fields(ExpertConfig)}
     out: dict[str, Any] = {}
-    for item in items:
-        key, sep, text = item.partition("=")
-        key = key.strip()
-        if not sep or not key:
-            raise ValueError(f"--set wants FIELD=VALUE, got {item!r}")
+    for key, text in parse_assignments(items, "--set").items():  # a field given twice is refused
         if key not in known:
             raise ValueError(f"unknown ExpertConfig field {key!r}")
         try:

@@ -215,7 +215,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--onnx-dir", help="keep the exported ONNX files here (default: a temporary folder)")
     ap.add_argument("--json", help="write the rows here")
     args = ap.parse_args(argv)
-    runtimes = [r.strip() for r in args.runtimes.split(",") if r.strip()]
+    from robot.files import check_output_file
+    from robot.validate import split_names
+
+    try:  # the list rule (no empty item, none twice) and the --json file, before any model is built
+        runtimes = list(split_names(args.runtimes, "--runtimes"))
+        args.presets = ",".join(split_names(args.presets, "--presets"))
+        args.variants = ",".join(split_names(args.variants, "--variants"))
+        args.devices = ",".join(split_names(args.devices, "--devices"))
+        if args.json:
+            check_output_file(args.json, "--json")
+    except ValueError as exc:
+        ap.error(str(exc))
     if not runtimes or set(runtimes) - {"torch", "onnx"}:
         ap.error(f"--runtimes takes torch, onnx or both, got {args.runtimes!r}")
     if "onnx" in runtimes:

@@ -97,7 +97,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rounds", type=positive_int, default=5)
     ap.add_argument("--steps", type=positive_int, default=2, help="training steps per row and round")
     args = ap.parse_args(argv)
-    presets, precisions = args.presets.split(","), args.precision.split(",")
+    from robot.validate import split_names
+
+    try:  # the list rule: no empty item, none twice (a row measured twice)
+        presets, precisions = split_names(args.presets, "--presets"), split_names(args.precision, "--precision")
+    except ValueError as exc:
+        ap.error(str(exc))
     for given, allowed, flag in ((presets, ("cpu", "paper", "issue", "tiny"), "--presets"),
                                  (precisions, ("fp32", "bf16"), "--precision")):
         if set(given) - set(allowed):

@@ -13,6 +13,8 @@ from dataclasses import MISSING, asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
+from robot.episodes import MAX_CONTROL_HZ
+from robot.files import loads_json
 from robot.model import CAMERA_NAMES, JOINT_NAMES
 from robot.validate import check_fields
 
@@ -173,8 +175,8 @@ class HardwareConfig:
 
     def __post_init__(self) -> None:
         check_fields(self)
-        if self.control_hz <= 0:
-            raise ValueError("control_hz must be positive")
+        if not 0 < self.control_hz <= MAX_CONTROL_HZ:
+            raise ValueError(f"control_hz must lie in (0, {MAX_CONTROL_HZ:g}] Hz, got {self.control_hz!r}")
         names = [c.name for c in self.cameras]
         if len(set(names)) != len(names):
             raise ValueError(f"camera names must be unique, got {names}")
@@ -246,9 +248,7 @@ class HardwareConfig:
         if not path.is_file():
             raise ValueError(f"no hardware config file {path}")
         try:
-            data = json.loads(path.read_text())
-        except json.JSONDecodeError as exc:
-            raise ValueError(f"{path}: not valid JSON ({exc})") from None
+            data = loads_json(path.read_text(), path)  # a key given twice is refused, not resolved to the last
         except OSError as exc:
             raise ValueError(f"cannot read the hardware config {path}: {exc.strerror or exc}") from None
         try:

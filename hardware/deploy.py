@@ -58,7 +58,7 @@ from robot.interface import Observation, Policy
 from robot.model import DEFAULT_SPEC, ScaraSpec
 from robot.rollout import Hook, MaxSteps, SkipStep, When, WhenPolicyDone, rollout
 from robot.seeds import seed_arg
-from robot.validate import fraction, positive_float
+from robot.validate import duration_s, fraction
 
 log = logging.getLogger(__name__)
 
@@ -316,7 +316,7 @@ def _main(argv: list[str] | None = None) -> int:
     p.add_argument("--compile", action="store_true",
                    help="a torch checkpoint's network compiled once with torch.compile before the run (about 0.7x "
                         "the per-step latency on a CPU; tens of seconds of compiling; falls back to eager)")
-    p.add_argument("--seconds", type=positive_float, default=30.0)
+    p.add_argument("--seconds", type=duration_s, default=30.0)
     p.add_argument("--out", default="", help="folder for stats.json and the resolved config")
     p.add_argument("--stop-file", default="", help="creating this file stops the run (e-stop hook)")
     p.add_argument("--virtual-time", action="store_true", help="simulated devices only: run without waiting")

@@ -43,7 +43,7 @@ from robot.files import writable_dir
 from robot.interface import Observation, make_action
 from robot.model import DEFAULT_SPEC, ScaraSpec
 from robot.rollout import Hook, MaxSteps, When, rollout
-from robot.validate import positive_float, positive_int
+from robot.validate import duration_s, positive_int
 
 log = logging.getLogger(__name__)
 
@@ -243,7 +243,7 @@ def _main(argv: list[str] | None = None) -> int:
     p.add_argument("--config", required=True, help="hardware config JSON (with a leader bus)")
     p.add_argument("--out", required=True, help="episode folder (continues after existing episodes)")
     p.add_argument("--episodes", type=positive_int, default=1)
-    p.add_argument("--seconds", type=positive_float, default=20.0, help="length of each episode")
+    p.add_argument("--seconds", type=duration_s, default=20.0, help="length of each episode")
     p.add_argument("--state", type=int, default=-1, choices=range(-1, 6), metavar="{-1..5}",
                    help="occlusion state of the scene (0-5), -1 if none")
     p.add_argument("--no-prompt", action="store_true", help="do not wait for Enter between episodes")

@@ -12,8 +12,8 @@ import logging
 import sys
 
 from robot.parallel import add_backend_arguments
-from robot.seeds import STRICT_JUDGE_BASE, episode_base_arg
-from robot.validate import fraction, image_size, positive_float, positive_int, split_names
+from robot.seeds import STRICT_JUDGE_BASE, episode_base_arg, trials_arg
+from robot.validate import fraction, image_size, positive_int, split_names, timeout_s
 
 DEFAULT_CHECKPOINTS = "checkpoints"
 
@@ -24,7 +24,7 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--methods", default=None,
                    help="comma-separated subset of scripted,classical,act,epact-l,epact-ee,hybrid,hybrid-epact-l,hybrid-act (default: all "
                         "available), and onnx:FILE for an ONNX export of learned.epact.export")
-    p.add_argument("--trials", type=positive_int, default=10, help="trials per method and state (default 10, as in the paper)")
+    p.add_argument("--trials", type=trials_arg, default=10, help="trials per method and state (default 10, as in the paper)")
     p.add_argument("--seed", type=episode_base_arg, default=STRICT_JUDGE_BASE,
                    help="base of the episode seeds base + 1000*state + trial (default: the current round's "
                         "reported base, robot.seeds.STRICT_JUDGE_BASE; develop on another)")
@@ -36,7 +36,7 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
     add_backend_arguments(p)
     p.add_argument("--out", default="results/compare", help="output folder (resumed if it exists)")
     p.add_argument("--image-size", type=image_size, default=None, help="camera resolution WxH (default: the sim's)")
-    p.add_argument("--timeout", type=positive_float, default=None, help="episode timeout in sim seconds (default: the sim's 20 s)")
+    p.add_argument("--timeout", type=timeout_s, default=None, help="episode timeout in sim seconds (default: the sim's 20 s)")
     p.add_argument("--hybrid-threshold", type=fraction, default=None, help="occlusion score above which hybrid uses EPACT")
     p.add_argument("--hybrid-rule", default=None, metavar="FILE",
                    help="the hybrid's dispatch rule, a JSON file of policies.hybrid.HybridConfig fields "

@@ -23,7 +23,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from robot.seeds import DEV_BASE
+from robot.seeds import DEV_BASE, trials_arg
 from robot.validate import check_fields, positive_int
 
 log = logging.getLogger(__name__)
@@ -95,7 +95,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m harness.quickstart", description=__doc__.split("\n")[0])
     p.add_argument("--demos", type=positive_int, default=QuickstartConfig.demos)
     p.add_argument("--train-steps", type=positive_int, default=QuickstartConfig.train_steps)
-    p.add_argument("--trials", type=positive_int, default=QuickstartConfig.trials)
+    p.add_argument("--trials", type=trials_arg, default=QuickstartConfig.trials)
     p.add_argument("--root", default=".", help="folder under which data/, checkpoints/ and results/ go")
     args = p.parse_args(argv)
     root = Path(args.root)

@@ -30,6 +30,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import sys
 from collections import defaultdict
 from pathlib import Path
 from typing import Any
@@ -260,7 +261,17 @@ def main(argv: list[str] | None = None) -> int:
                     help="methods that ran once for all training seeds (comma list)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    write_pool(args.run, args.out, tuple(m for m in args.seed_independent.split(",") if m))
+    from robot.files import check_output_dir
+    from robot.validate import check_unique, split_names
+
+    try:  # the list rule (one folder pooled twice would count its episodes twice) and --out, before any reading
+        check_unique([folder for _, folder in args.run], "--run folders", key=lambda f: Path(f).resolve())
+        seed_independent = split_names(args.seed_independent, "--seed-independent")
+        check_output_dir(args.out, "--out folder")
+        write_pool(args.run, args.out, seed_independent)
+    except (ValueError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     print((args.out / "report.md").read_text())
     return 0
 

@@ -74,6 +74,43 @@ def writable_file(path: Path | str, what: str = "output file") -> Path:
     return p
 
 
+def _no_duplicate_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    """``json`` object hook: a key given twice in one object is refused (``json`` keeps the last silently)."""
+    out: dict[str, Any] = {}
+    for key, value in pairs:
+        if key in out:
+            raise ValueError(f"the key {key!r} is given twice in one object (every list refuses duplicates)")
+        out[key] = value
+    return out
+
+
+def loads_json(text: str, path: Path | str) -> Any:
+    """``text`` (the contents of ``path``) as JSON, or one ``ValueError`` naming the file: not JSON, or
+    an object holding one key twice (which ``json`` would resolve silently to the last)."""
+    try:
+        return json.loads(text, object_pairs_hook=_no_duplicate_keys)
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path}: not valid JSON ({exc})") from None
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from None
+
+
+def check_output_file(path: Path | str, what: str = "--out") -> Path:
+    """Refuse an output *file* that cannot be written, before any work: a folder at the path, or a
+    parent that is a file or a device (``/dev/full/x.png``). Writes nothing; creates no folder."""
+    p = Path(path)
+    if p.is_dir():
+        raise ValueError(f"{what} file {p} is a folder")
+    for parent in p.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise ValueError(f"cannot write the {what} file {p}: {parent} is not a folder")
+            if not os.access(parent, os.W_OK):
+                raise ValueError(f"cannot write the {what} file {p}: {parent} is not writable")
+            break
+    return p
+
+
 def read_json_object(path: Path | str, what: str = "file") -> dict[str, Any]:
     """The JSON object in ``path``; ``ValueError`` naming the file if it is unreadable, not JSON or
     not an object."""
@@ -82,10 +119,7 @@ def read_json_object(path: Path | str, what: str = "file") -> dict[str, Any]:
         text = p.read_text()
     except OSError as exc:
         raise ValueError(f"cannot read the {what} {p}: {exc.strerror or exc}") from None
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{p}: not valid JSON ({exc})") from None
+    data = loads_json(text, p)
     if not isinstance(data, dict):
         raise ValueError(f"{p}: expected a JSON object, found a {type(data).__name__}")
     return data

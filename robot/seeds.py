@@ -166,3 +166,24 @@ episode_base_arg = _arg_type(check_episode_base, "seed base")  # base + 1000*sta
 def is_reported_base(base: int) -> bool:
     """Whether ``base`` is in the reported range (at or above the collection limit)."""
     return int(base) >= COLLECTION_LIMIT
+
+
+def _trial_count(lo: int) -> object:
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
+        if not lo <= value <= TRIALS_PER_BASE:
+            raise argparse.ArgumentTypeError(f"must lie in [{lo}, {TRIALS_PER_BASE}] (a seed base holds "
+                                             f"{TRIALS_PER_BASE} trials per state), got {value}")
+        return value
+
+    parse.__name__ = "trial count"
+    return parse
+
+
+# --trials of every episode-running command: one seed base holds TRIALS_PER_BASE trials per state,
+# so a count above it is refused by the parser (naming the option), not after loading.
+trials_arg = _trial_count(1)
+trials_or_zero_arg = _trial_count(0)  # dagger --eval-trials: 0 skips the evaluation

@@ -177,6 +177,24 @@ def int_range(lo: int, hi: int) -> Callable[[str], int]:
     return _number_type(int, f"an integer in [{lo}, {hi}]", lambda v: lo <= v <= hi)
 
 
+MAX_TIMEOUT_S = 3600.0  # the longest episode timeout (sim seconds) any command accepts
+MAX_DURATION_S = 86_400.0  # the longest run of the arm (hardware.deploy/teleop --seconds): one day
+
+timeout_s = _number_type(float, f"a number of seconds in (0, {MAX_TIMEOUT_S:g}]", lambda v: 0 < v <= MAX_TIMEOUT_S)
+seconds_or_zero = _number_type(float, f"a number of seconds in [0, {MAX_TIMEOUT_S:g}]",
+                               lambda v: 0 <= v <= MAX_TIMEOUT_S)  # --follow-through
+duration_s = _number_type(float, f"a number of seconds in (0, {MAX_DURATION_S:g}]", lambda v: 0 < v <= MAX_DURATION_S)
+
+
+def check_timeout(value: Any, what: str = "timeout_s") -> float:
+    """An episode timeout given in code as a finite number of seconds in (0, MAX_TIMEOUT_S], or ``ValueError``
+    (``1e30`` would let a stuck episode run for ever)."""
+    v = finite_number(what, value, positive=True)
+    if v > MAX_TIMEOUT_S:
+        raise ValueError(f"{what} must be at most {MAX_TIMEOUT_S:g} s, got {value!r}")
+    return v
+
+
 image_side = _number_type(int, f"an image side in [{IMAGE_SIDE[0]}, {IMAGE_SIDE[1]}] pixels",
                           lambda v: IMAGE_SIDE[0] <= v <= IMAGE_SIDE[1])
 
@@ -255,3 +273,23 @@ def split_numbers(text: Any, what: str, item: Callable[[str], Any]) -> tuple[Any
             raise ValueError(f"{what}: {exc}") from None
     check_unique(values, what)
     return tuple(values)
+
+
+def parse_assignments(items: Iterable[str], what: str = "--set",
+                      value: Callable[[str], Any] | None = None) -> dict[str, Any]:
+    """``["chunk=60", "lr=1e-4"]`` -> ``{"chunk": 60, "lr": 1e-4}`` (``value`` parses each text).
+
+    The list rule for ``FIELD=VALUE`` options: an item without ``=`` or without a field, and a field
+    given twice (``--set lr=1e-3 --set lr=1e-2``, which would keep the last silently), are refused
+    naming the option.
+    """
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, text = str(item).partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise ValueError(f"{what} expects FIELD=VALUE, got {item!r}")
+        if key in out:
+            raise ValueError(f"{what}: the field {key} given twice (every list option refuses duplicates)")
+        out[key] = value(text) if value is not None else text
+    return out

@@ -18,14 +18,14 @@ import numpy as np
 
 def main(argv: list[str] | None = None) -> int:
     from robot.seeds import seed_arg
-    from robot.validate import positive_float, positive_int
+    from robot.validate import positive_int, timeout_s
     from sim.states import state_arg
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--checkpoint", required=True, help="as learned.epact.eval --checkpoint")
     ap.add_argument("--state", type=state_arg, required=True)
     ap.add_argument("--seed", type=seed_arg, required=True)
-    ap.add_argument("--timeout", type=positive_float, default=12.0, help="sim seconds")
+    ap.add_argument("--timeout", type=timeout_s, default=12.0, help="sim seconds")
     ap.add_argument("--every", type=positive_int, default=6, help="print every N control steps")
     ap.add_argument("--threads", type=positive_int, default=1, help="torch threads")
     args = ap.parse_args(argv)

@@ -25,7 +25,16 @@ from typing import Any
 
 from robot.files import read_json_object, writable_dir, write_json_atomic
 from robot.parallel import add_backend_arguments
-from robot.validate import IMAGE_SIDE, check_fields, fraction, image_size, nonneg_float, nonneg_int, positive_int
+from robot.validate import (
+    IMAGE_SIDE,
+    MAX_TIMEOUT_S,
+    check_fields,
+    fraction,
+    image_size,
+    nonneg_int,
+    positive_int,
+    seconds_or_zero,
+)
 
 log = logging.getLogger(__name__)
 
@@ -73,8 +82,11 @@ class CollectConfig:
             raise ValueError("workers must be at least 1")
         if not 0.0 <= self.miss_probability <= 1.0:
             raise ValueError(f"miss_probability must lie in [0, 1], got {self.miss_probability}")
-        if self.follow_through_s < 0:
-            raise ValueError(f"follow_through_s must be >= 0, got {self.follow_through_s}")
+        if not 0 <= self.follow_through_s <= MAX_TIMEOUT_S:
+            raise ValueError(f"follow_through_s must lie in [0, {MAX_TIMEOUT_S:g}] s, got {self.follow_through_s}")
+        if self.episodes > 10_000 * len(self.states):  # robot.seeds.collection_seed: attempts below 10000 per state
+            raise ValueError(f"--episodes {self.episodes} cannot be collected: a state has at most 10000 attempts "
+                             f"(collection seeds), at most {10_000 * len(self.states)} episodes for these states")
         from robot.seeds import check_collection_base
 
         check_collection_base(self.seed_base, self.states)
@@ -367,7 +379,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--miss-probability", type=fraction, default=0.0,
                    help="recovery demonstrations: share of episodes whose first grasp is a deliberate near-miss "
                         "(a trainer learns only the recovery that follows; e.g. 1.0 with --out data/recovery)")
-    p.add_argument("--follow-through", type=nonneg_float, default=CollectConfig.follow_through_s,
+    p.add_argument("--follow-through", type=seconds_or_zero, default=CollectConfig.follow_through_s,
                    help="seconds of the expert's pull and retreat recorded after the pick succeeds (default %(default)s; "
                         "0 ends each record at the success)")
     p.add_argument("-v", "--verbose", action="store_true")

@@ -36,7 +36,7 @@ from gymnasium import spaces
 from robot.interface import Observation
 from robot.model import JOINT_DIM
 from robot.seeds import check_seed
-from robot.validate import check_image_size, check_unique, finite_number, split_names
+from robot.validate import check_image_size, check_timeout, check_unique, split_names
 from sim.config import SimConfig
 from sim.grasp_diagnostics import GraspDiagnostics
 from sim.states import check_state
@@ -69,7 +69,7 @@ def make_sim_config(sim_config: SimConfig | dict[str, Any] | None = None,
     if image_size is not None:
         changes["image_width"], changes["image_height"] = check_image_size(image_size, "image_size")
     if timeout_s is not None:
-        changes["timeout_s"] = finite_number("timeout_s", timeout_s, positive=True)
+        changes["timeout_s"] = check_timeout(timeout_s, "timeout_s")  # 1e30 would never end a stuck episode
     return dataclasses.replace(base, **changes)
 
 

@@ -32,7 +32,7 @@ from robot.files import writable_dir
 from robot.interface import make_action
 from robot.kinematics import ScaraKinematics, wrap_angle
 from robot.seeds import seed_arg
-from robot.validate import check_fields, image_size, nonneg_float
+from robot.validate import check_fields, image_size, seconds_or_zero
 
 log = logging.getLogger(__name__)
 
@@ -170,7 +170,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=seed_arg, default=0)
     p.add_argument("--out", default="data/teleop")
     p.add_argument("--image-size", type=image_size, default=None, help="WxH of the recorded camera images")
-    p.add_argument("--follow-through", type=nonneg_float, default=0.5,
+    p.add_argument("--follow-through", type=seconds_or_zero, default=0.5,
                    help="seconds still recorded after the judge's verdict: your retreat (default 0.5)")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO)

@@ -3,6 +3,7 @@ starts, no finished work lost. Each test drives public commands or APIs with bad
 
 from __future__ import annotations
 
+import argparse
 import io
 import json
 import shutil
@@ -636,7 +637,39 @@ def test_no_silent_aliasing_of_seeds_or_list_items(ckpts, tmp_path, capsys):
         split_checkpoint_paths(f"{ck},{ckpts}/../{ckpts.name}/epact-ee")  # the same folder by another path
     assert eval_main(["--checkpoint", f"{ck},{ck}", "--states", "0", "--trials", "1", "-q"]) == 2
     assert "--checkpoint" in (err := capsys.readouterr().err) and "given twice" in err
-    assert not (tmp_path / "cmp").exists()  # nothing was written by any refusal
+    # the third probe (2026-12-22): a run folder and its best.pt, --set twice, a trailing empty --data item,
+    # a folder exported twice, one comparison pooled as two training seeds, a JSON key given twice, bench lists
+    from bench.backend_overhead import parse_workers
+    from harness.training_seeds import main as pool_main
+    from learned.epact.dataset import main as dataset_main
+    from learned.epact.train import main as train_main
+    from robot.files import read_json_object
+    from robot.validate import parse_assignments
+
+    with pytest.raises(ValueError, match="given twice"):
+        split_checkpoint_paths(f"{ck},{ck}/best.pt")
+    with pytest.raises(ValueError, match="lr given twice"):
+        parse_assignments(["lr=1e-3", "lr=1e-2"])
+    demos = Path(ck).parent.parent / "demos"
+    _argparse_refuses(train_main, ["--variant", "epact-ee", "--data", str(demos), "--preset", "tiny", "--out",
+                                   str(tmp_path / "t"), "--set", "lr=1e-3", "--set", "lr=1e-2"], capsys,
+                      "--set: the field lr given twice")
+    assert train_main(["--variant", "epact-ee", "--data", f"{demos},", "--preset", "tiny", "--out",
+                       str(tmp_path / "t")]) == 2
+    assert "--data: an empty item" in capsys.readouterr().err
+    assert dataset_main(["export-lerobot", f"{demos},{demos}", "--out", str(tmp_path / "l")]) == 2
+    assert "given twice" in capsys.readouterr().err
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "results.jsonl").write_text("")
+    assert pool_main(["--run", f"0={run}", "--run", f"1={run}", "--out", str(tmp_path / "pool")]) == 2
+    assert "--run folders" in (err := capsys.readouterr().err) and "given twice" in err
+    (tmp_path / "rule.json").write_text('{"threshold": 0.3, "threshold": 0.4}')
+    with pytest.raises(ValueError, match="rule.json: the key 'threshold' is given twice"):
+        read_json_object(tmp_path / "rule.json")
+    with pytest.raises(argparse.ArgumentTypeError, match="given twice"):
+        parse_workers("1,1")
+    assert not (tmp_path / "cmp").exists() and not (tmp_path / "t").exists()  # nothing written by any refusal
 
 
 def test_every_number_is_range_checked_at_every_entry(demos, tmp_path, capsys):
@@ -689,6 +722,25 @@ def test_every_number_is_range_checked_at_every_entry(demos, tmp_path, capsys):
     # a chunk far beyond every episode's length is refused, with a word
     assert train_main(_train_cli(demos, tmp_path / "run", "--steps", "2", "--set", "chunk=100000")) == 2
     assert "longer than the longest episode" in capsys.readouterr().err
+    # the third probe: trial counts beyond a seed base, timeouts and durations of 1e30, a control rate and a
+    # follow-through of 1e30, more episodes than a collection's seeds hold
+    from hardware.config import HardwareConfig
+    from harness.cli import main as compare_main
+    from learned.epact.eval import main as eval_main
+    from sim.collect import main as collect_main
+
+    for argv, word in ((["--trials", "1001"], "--trials"), (["--timeout", "1e30"], "--timeout")):
+        _argparse_refuses(compare_main, argv, capsys, word)
+    _argparse_refuses(eval_main, ["--checkpoint", "x", "--trials", "2000"], capsys, "--trials")
+    _argparse_refuses(collect_main, ["--follow-through", "1e30"], capsys, "--follow-through")
+    assert collect_main(["--states", "0", "--episodes", "100000", "--out", str(tmp_path / "c")]) == 2
+    assert "--episodes 100000" in capsys.readouterr().err and not (tmp_path / "c").exists()
+    with pytest.raises(ValueError, match="timeout_s"):
+        StrawberryPickEnv(timeout_s=1e30)
+    cfg = json.loads((Path(__file__).parents[1] / "hardware/configs/dry_run.json").read_text())
+    (tmp_path / "hw.json").write_text(json.dumps({**cfg, "control_hz": 1e30}))
+    with pytest.raises(ValueError, match="hw.json: config: control_hz must lie in"):
+        HardwareConfig.load(tmp_path / "hw.json")
 
 
 def test_expected_errors_are_one_line_naming_the_option_or_file(ckpts, demos, tmp_path, capsys, caplog):
@@ -749,6 +801,24 @@ def test_expected_errors_are_one_line_naming_the_option_or_file(ckpts, demos, tm
     (reported / "config.json").write_text(json.dumps({"fixed": {}}))
     assert tuning_main(["--run", f"0={reported}"]) == 2
     assert "not a comparison config" in capsys.readouterr().err
+    # the third probe: a checkpoint or backbone file that is no torch file, an --out under a file, a --data file
+    garbage = tmp_path / "garbage.pt"
+    garbage.write_bytes(b"garbage")
+    assert eval_main(["--checkpoint", str(garbage), "--trials", "1", "-q"]) == 2
+    assert (err := capsys.readouterr().err).startswith(f"error: {garbage}: unreadable") and err.count("\n") == 1
+    assert train_main(_train_cli(demos, tmp_path / "run", "--steps", "2", "--pretrained-backbone", str(garbage))) == 2
+    assert (err := capsys.readouterr().err).startswith("error: pretrained backbone") and err.count("\n") == 1
+    a_file = tmp_path / "a_file"
+    a_file.write_text("x")
+    for argv in (["export", str(demos), "--episode", "0", "--out", str(a_file / "x.png")],
+                 ["import", str(demos / "episode_0.hdf5"), "--out", str(a_file)],
+                 ["info", str(a_file)]):
+        assert dataset_main(argv) == 2, argv
+        assert (err := capsys.readouterr().err).startswith("error: ") and str(a_file) in err and err.count("\n") == 1
+    from harness.training_seeds import main as pool_main
+
+    assert pool_main(["--run", f"0={empty}", "--out", str(a_file)]) == 2
+    assert (err := capsys.readouterr().err).startswith("error: --out") and err.count("\n") == 1
 
 
 def test_a_full_disk_is_one_line_and_keeps_finished_work(tmp_path, monkeypatch, capsys):
@@ -842,3 +912,17 @@ def test_cheap_checks_come_before_any_loading(ckpts, tmp_path, monkeypatch, caps
         assert word in capsys.readouterr().err, extra
         assert time.perf_counter() - t0 < 10, extra
     assert not (tmp_path / "o").exists() and not (ckpts / "cmp").exists()
+    # the third probe: counts the parser can judge are refused there, before any checkpoint or episode
+    from baselines.perceive_plan_pick.evaluate import main as classical_main
+    from learned.epact.dagger import main as dagger_main
+    from learned.epact.eval import main as eval_main
+
+    t0 = time.perf_counter()
+    _argparse_refuses(eval_main, ["--checkpoint", str(ckpts / "epact-ee"), "--trials", "2000"], capsys, "--trials")
+    _argparse_refuses(classical_main, ["--trials", "5000"], capsys, "--trials")
+    _argparse_refuses(dagger_main, ["--checkpoint", str(ckpts / "epact-ee"), "--out", str(tmp_path / "d"),
+                                    "--eval-trials", "5000"], capsys, "--eval-trials")
+    assert dagger_main(["--checkpoint", str(ckpts / "epact-ee"), "--out", str(tmp_path / "d"), "--set", "lr=1",
+                        "--set", "lr=2"]) == 2
+    assert "--set: the field lr given twice" in capsys.readouterr().err
+    assert time.perf_counter() - t0 < 5 and not (tmp_path / "d").exists()

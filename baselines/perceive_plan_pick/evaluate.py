@@ -24,9 +24,9 @@ from pathlib import Path
 from typing import Any
 
 from robot.files import read_json_object, writable_dir
-from robot.seeds import check_episode_base, episode_base_arg, episode_seed
+from robot.seeds import check_episode_base, episode_base_arg, episode_seed, trials_arg
 from robot.stats import summarize_by_state
-from robot.validate import check_fields, check_unique, positive_float, positive_int
+from robot.validate import check_fields, check_unique, positive_int, timeout_s
 
 log = logging.getLogger(__name__)
 
@@ -147,10 +147,10 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m baselines.perceive_plan_pick.evaluate",
                                      description="Evaluate the classical perceive-plan-pick baseline in the sim.")
     parser.add_argument("--states", default="all")
-    parser.add_argument("--trials", type=positive_int, default=20)
+    parser.add_argument("--trials", type=trials_arg, default=20)
     parser.add_argument("--seed-base", type=episode_base_arg, default=0, help="episode seeds base + 1000*state + trial "
                         "(default 0: development seeds; report on a fresh base, robot.seeds)")
-    parser.add_argument("--timeout", type=positive_float, default=EvalConfig.timeout_s, help="episode timeout, sim seconds")
+    parser.add_argument("--timeout", type=timeout_s, default=EvalConfig.timeout_s, help="episode timeout, sim seconds")
     parser.add_argument("--out", type=Path, default=Path("results/classical"))
     parser.add_argument("--workers", type=positive_int, default=1)
     args = parser.parse_args(argv)

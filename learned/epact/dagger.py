@@ -52,7 +52,16 @@ from typing import Any
 import numpy as np
 
 from robot.files import writable_dir, write_json_atomic
-from robot.validate import check_fields, nonneg_float, nonneg_int, positive_float, positive_int
+from robot.seeds import trials_or_zero_arg
+from robot.validate import (
+    check_fields,
+    nonneg_float,
+    nonneg_int,
+    parse_assignments,
+    positive_float,
+    positive_int,
+    timeout_s,
+)
 
 log = logging.getLogger(__name__)
 
@@ -97,6 +106,7 @@ class DaggerConfig:
         check_collection_base(self.seed_base, self.states)
         if self.rounds * self.rollouts > 10_000:
             raise ValueError("rounds * rollouts must stay below 10000 (attempts of one collection base)")
+        parse_assignments(self.overrides, "--set")  # FIELD=VALUE form and no field twice, before any roll-in
         lo, hi = self.switch_s
         if not 0.0 <= lo <= hi:
             raise ValueError(f"switch_s must be a range 0 <= lo <= hi, got {self.switch_s}")
@@ -495,9 +505,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="continue the initial checkpoint's (round 1) or the previous round's training for --steps more")
     ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="retraining config override")
     ap.add_argument("--eval-states", default="all")
-    ap.add_argument("--eval-trials", type=nonneg_int, default=5, help="development trials per state and round")
+    ap.add_argument("--eval-trials", type=trials_or_zero_arg, default=5, help="development trials per state and round")
     ap.add_argument("--eval-seed", type=nonneg_int, default=50_000, help="development seed base (never a reported one)")
-    ap.add_argument("--timeout", type=positive_float, help="episode timeout in sim seconds (default: the sim's)")
+    ap.add_argument("--timeout", type=timeout_s, help="episode timeout in sim seconds (default: the sim's)")
     ap.add_argument("--device")
     ap.add_argument("--threads", type=positive_int, help="torch CPU threads")
     ap.add_argument("-q", "--quiet", action="store_true")

@@ -48,6 +48,7 @@ from tqdm import tqdm
 
 from learned.epact.frames import network_frame, resize_frame  # noqa: F401  (re-exported)
 from robot.episodes import EpisodeError, list_episodes, read_episode
+from robot.files import check_output_dir, check_output_file
 from robot.seeds import seed_arg
 from robot.validate import int_range, nonneg_float, nonneg_int, positive_float, positive_int, split_names
 
@@ -92,6 +93,17 @@ class EpisodeRecord:
         return min(max(0, int(self.attrs.get("train_start", 0))), self.length - 1)
 
 
+def data_folders(root: Path | str | list[Path | str] | tuple[Path | str, ...]) -> list[Path]:
+    """The folders of a ``--data`` value: a folder, a list of them, or one comma-separated string
+    under the one list rule (:func:`robot.validate.split_names`: an empty item, ``a,`` or ``a,,b``,
+    is refused, not dropped)."""
+    if isinstance(root, (list, tuple)):
+        return [Path(r) for r in root]
+    if isinstance(root, Path):
+        return [root]
+    return [Path(r) for r in split_names(str(root), "--data")]
+
+
 @dataclass
 class DatasetIndex:
     """The readable episodes of a folder (unreadable ones are listed in ``skipped``)."""
@@ -108,7 +120,7 @@ class DatasetIndex:
 
         ``root`` is a folder, a comma-separated list of folders, or a list of them.
         """
-        roots = [Path(r) for r in (root if isinstance(root, (list, tuple)) else str(root).split(",")) if str(r)]
+        roots = data_folders(root)
         if len(roots) > 1:
             from learned.epact.dedupe import check_distinct_roots, drop_duplicates
 
@@ -129,7 +141,8 @@ class DatasetIndex:
         try:
             paths = list_episodes(root)
         except FileNotFoundError:
-            raise ValueError(f"dataset folder {root} does not exist") from None
+            raise ValueError(f"dataset folder {root} " + ("is a file, not a folder" if root.exists()
+                                                           else "does not exist")) from None
         if not paths:
             raise ValueError(f"dataset folder {root} holds no episode_*.hdf5 files")
         from robot.torch_fk import TorchFK
@@ -492,8 +505,10 @@ def main(argv: list[str] | None = None) -> int:
 
             cfg = ImportConfig(camera_map=parse_camera_map(args.camera_map), fps=args.fps,
                                gripper_scale=args.gripper_scale, tolerance=args.tolerance)
+            check_output_dir(args.out, "--out folder")  # a file or a path under one: one line, before reading
             print(json.dumps(import_episodes(args.src, args.out, cfg, progress=True), indent=1))
         else:
+            check_output_file(args.out, "--out")  # a folder, or a path under a file or a device: one line
             print(export_episode(args.dir, args.episode, args.out, every=args.every))
     except ImportError as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -29,9 +29,9 @@ from tqdm import tqdm
 from robot.files import writable_file
 from robot.interface import Policy, Robot
 from robot.parallel import add_backend_arguments, backend_config, open_session
-from robot.seeds import DEV_BASE, episode_base_arg, episode_seed
+from robot.seeds import DEV_BASE, episode_base_arg, episode_seed, trials_arg
 from robot.stats import summarize_by_state
-from robot.validate import finite_float, positive_float, positive_int
+from robot.validate import finite_float, positive_int, timeout_s
 
 log = logging.getLogger(__name__)
 
@@ -207,7 +207,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--checkpoint", required=True, help="run folder (best.pt, else last.pt) or a .pt file; several, "
                     "separated by commas (training replicates of one config), make one policy averaging their chunks")
     ap.add_argument("--states", default="all", help='"all", "0,2,5" or "1-5"')
-    ap.add_argument("--trials", type=positive_int, default=10)
+    ap.add_argument("--trials", type=trials_arg, default=10)
     ap.add_argument("--seed", type=episode_base_arg, default=DEFAULT_SEED)
     ap.add_argument("--variant", help="refuse a checkpoint of another variant")
     ap.add_argument("--cameras", help="refuse a checkpoint trained on other cameras")
@@ -217,7 +217,7 @@ def main(argv: list[str] | None = None) -> int:
                          "negative: the newest weighs most)")
     ap.add_argument("--raw-weights", action="store_true", help="a run that kept a weight average: evaluate its "
                     "optimiser's weights (raw_model) instead of the average it serves")
-    ap.add_argument("--timeout", type=positive_float, help="episode timeout in sim seconds (default: the sim's)")
+    ap.add_argument("--timeout", type=timeout_s, help="episode timeout in sim seconds (default: the sim's)")
     ap.add_argument("--device")
     ap.add_argument("--workers", type=positive_int, default=1, help="episodes in parallel workers: processes, or Ray "
                     "actors (one torch thread each)")

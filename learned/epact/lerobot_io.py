@@ -149,13 +149,18 @@ def _fps_of(attrs: dict[str, Any], configured: float | None) -> int:
 
 
 def _episode_paths(src: Path | str | list[Path | str]) -> list[Path]:
-    roots = [Path(r) for r in (src if isinstance(src, (list, tuple)) else str(src).split(",")) if str(r)]
+    from learned.epact.dataset import data_folders
+    from learned.epact.dedupe import check_distinct_roots
+
+    roots = data_folders(src)
+    check_distinct_roots(roots)  # a folder given twice would export its episodes twice
     paths: list[Path] = []
     for r in roots:
         try:
             paths += list_episodes(r)
         except FileNotFoundError:
-            raise ValueError(f"dataset folder {r} does not exist") from None
+            raise ValueError(f"dataset folder {r} " + ("is a file, not a folder" if r.exists()
+                                                        else "does not exist")) from None
     if not paths:
         raise ValueError(f"no episode_*.hdf5 files in {', '.join(map(str, roots))}")
     return paths

@@ -78,7 +78,13 @@ class ImageBackbone(nn.Module):
             path = Path(pretrained)
             if not path.is_file():
                 raise ValueError(f"pretrained backbone weights file {path} does not exist")
-            state = torch.load(path, map_location="cpu", weights_only=True)
+            try:
+                state = torch.load(path, map_location="cpu", weights_only=True)
+            except Exception as exc:  # noqa: BLE001 (torch raises several types for a corrupt or foreign file)
+                first = next((ln.strip() for ln in str(exc).splitlines() if ln.strip()), type(exc).__name__).split(". ")[0]
+                raise ValueError(f"pretrained backbone weights file {path} is unreadable ({first[:200]})") from None
+            if not isinstance(state, dict):
+                raise ValueError(f"{path} is not a torchvision resnet18 state_dict (found a {type(state).__name__})")
             state = {k: v for k, v in state.items() if not k.startswith("fc.")}
             missing, unexpected = net.load_state_dict(state, strict=False)
             if [k for k in missing if not k.startswith("fc.")] or unexpected:

@@ -200,9 +200,21 @@ def split_checkpoint_paths(path: Path | str | Sequence[Path | str]) -> list[Path
         paths.extend(replicate_members(item) or [item])
     if not paths:
         raise ValueError("no checkpoint given")
-    # the same checkpoint twice would be averaged with itself as a "replicate"
-    check_unique(paths, "--checkpoint", key=lambda p: p.resolve())
+    # the same checkpoint twice would be averaged with itself as a "replicate": compared by the file
+    # each item loads (a run folder and its best.pt are one checkpoint), under any spelling
+    check_unique(paths, "--checkpoint", key=_loaded_file)
     return paths
+
+
+def _loaded_file(path: Path) -> Path:
+    """The checkpoint file ``path`` loads (a folder's best.pt, else last.pt), resolved; the path itself
+    when it loads nothing (refused later, with its reason)."""
+    from learned.epact.checkpoint import resolve_checkpoint
+
+    try:
+        return resolve_checkpoint(path).resolve()
+    except ValueError:
+        return path.resolve()
 
 
 def project_end_poses(end_poses: np.ndarray, K: np.ndarray, camera_pose: np.ndarray) -> np.ndarray:

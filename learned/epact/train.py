@@ -56,7 +56,7 @@ from learned.epact.fused_adamw import DenseViewAdamW
 from learned.epact.model import EpactModel, count_parameters
 from robot.files import writable_dir
 from robot.seeds import seed_arg
-from robot.validate import nonneg_int, positive_float, positive_int
+from robot.validate import nonneg_int, parse_assignments, positive_float, positive_int
 
 log = logging.getLogger(__name__)
 
@@ -492,15 +492,9 @@ def parse_set_value(text: str) -> Any:
 def parse_set_items(items: list[str]) -> dict[str, Any]:
     """``["chunk=60", "image_hw=[96,128]"]`` -> ``{"chunk": 60, "image_hw": [96, 128]}``.
 
-    Raises ``ValueError`` for an item without ``=``; field names are checked by :func:`preset`.
+    Raises ``ValueError`` for an item without ``=`` or a field given twice; field names are checked by :func:`preset`.
     """
-    overrides: dict[str, Any] = {}
-    for item in items:
-        key, sep, text = item.partition("=")
-        if not sep or not key.strip():
-            raise ValueError(f"--set expects FIELD=VALUE, got {item!r}")
-        overrides[key.strip()] = parse_set_value(text)
-    return overrides
+    return parse_assignments(items, "--set", parse_set_value)  # a field given twice is refused
 
 
 def main(argv: list[str] | None = None) -> int:
