@@ -118,7 +118,7 @@ def read_checkpoint_info(path: Path) -> CheckpointInfo:
     interrupted ``--no-resume`` restart of another variant): a folder is never taken for a method
     its weights are not.
     """
-    from learned.epact.checkpoint import BEST, LAST, load_checkpoint, resolve_checkpoint
+    from learned.epact.checkpoint import BEST, LAST, PUBLISHED_WEIGHTS, load_checkpoint, resolve_checkpoint
     from learned.epact.config import RunConfig
     from learned.epact.replicates import replicate_members
     from robot.files import read_json_object
@@ -139,6 +139,8 @@ def read_checkpoint_info(path: Path) -> CheckpointInfo:
         run = RunConfig.from_dict(read_json_object(cfg_path, "training config"))
     except (KeyError, TypeError) as exc:
         raise ValueError(f"{cfg_path}: not a training run config ({type(exc).__name__}: {exc})") from None
+    if resolve_checkpoint(folder).name == PUBLISHED_WEIGHTS:
+        load_checkpoint(folder)  # a published folder: its files checked against their sha256 here
     for name in (BEST, LAST):  # the file a policy loads (best.pt first) and the one training resumes
         if not (folder / name).is_file():
             continue

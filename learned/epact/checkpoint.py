@@ -22,6 +22,7 @@ from learned.epact.normalizer import KEYS
 
 FORMAT = "epact-checkpoint/1"
 LAST, BEST = "last.pt", "best.pt"
+PUBLISHED_WEIGHTS = "model.safetensors"  # learned.epact.publish.WEIGHTS
 
 
 def resolve_device(device: torch.device | str | None, what: str = "--device") -> torch.device:
@@ -62,8 +63,11 @@ def save_checkpoint(path: Path | str, payload: dict[str, Any]) -> Path:
 
 
 def resolve_checkpoint(path: Path | str) -> Path:
-    """A checkpoint file, or a run folder (its ``best.pt``, else ``last.pt``)."""
+    """A checkpoint file, a run folder (its ``best.pt``, else ``last.pt``) or a published folder (its
+    ``model.safetensors``)."""
     p = Path(path)
+    if p.is_dir() and (p / PUBLISHED_WEIGHTS).is_file():  # a published folder (learned.epact.publish)
+        return p / PUBLISHED_WEIGHTS
     if p.is_dir():
         for name in (BEST, LAST):
             if (p / name).is_file():
@@ -77,12 +81,17 @@ def resolve_checkpoint(path: Path | str) -> Path:
 def load_checkpoint(path: Path | str, map_location: str | torch.device = "cpu") -> dict[str, Any]:
     """Load and check a checkpoint's layout; raise ``ValueError`` naming what is wrong."""
     p = resolve_checkpoint(path)
-    try:
-        ckpt = torch.load(p, map_location=map_location, weights_only=True)
-    except Exception as exc:  # torch raises several types for truncated/corrupt files
-        # torch's own message runs over many lines (weights_only advice): its first line is the reason
-        first = next((ln.strip() for ln in str(exc).splitlines() if ln.strip()), type(exc).__name__).split(". ")[0]
-        raise ValueError(f"{p}: unreadable checkpoint ({first[:200]})") from None
+    if p.name == PUBLISHED_WEIGHTS:
+        from learned.epact.publish import load_published
+
+        ckpt = load_published(p.parent)  # hashes checked, weights read without unpickling
+    else:
+        try:
+            ckpt = torch.load(p, map_location=map_location, weights_only=True)
+        except Exception as exc:  # torch raises several types for truncated/corrupt files
+            # torch's own message runs over many lines (weights_only advice): its first line is the reason
+            first = next((ln.strip() for ln in str(exc).splitlines() if ln.strip()), type(exc).__name__).split(". ")[0]
+            raise ValueError(f"{p}: unreadable checkpoint ({first[:200]})") from None
     if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
         raise ValueError(f"{p}: not an EPACT checkpoint (format {ckpt.get('format') if isinstance(ckpt, dict) else None!r})")
     for key in ("run", "model", "step", "data"):
