@@ -339,8 +339,8 @@ class Pipeline:
             done = " (done)" if self._marker(st).is_file() else ""
             lines.append(f"| {st.id}{done} | {st.title} | {len(st.jobs)} | {_duration(st.estimate_s)} |")
             total += 0.0 if done else st.estimate_s
-        lines += ["", f"estimate of what is left: {_duration(total)} on a 2-core CPU like the project's (the "
-                      "per-step and per-episode costs of docs/RESULTS.md; a slower machine takes longer)"]
+        lines += ["", (f"estimate of what is left: {_duration(total)} on a 2-core CPU like the project's (the "
+                       "per-step and per-episode costs of docs/RESULTS.md; a slower machine takes longer)")]
         return "\n".join(lines)
 
     def _marker(self, stage: Stage) -> Path:

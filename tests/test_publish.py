@@ -45,7 +45,7 @@ def test_published_folder_gives_the_checkpoints_actions_and_opens_with_safetenso
     assert main(["--checkpoint", str(ckpt), "--out", str(out), "--command", "tiny test training"]) == 0
     assert sorted(p.name for p in out.iterdir()) == ["config.json", "manifest.json", "model.safetensors"]
     with safe_open(str(out / "model.safetensors"), framework="numpy") as f:  # no torch, no pickle
-        assert any(k.startswith("normalizer.") for k in f.keys())
+        assert any(k.startswith("normalizer.") for k in f.keys())  # noqa: SIM118 (safe_open has no __iter__)
     config = json.loads((out / "config.json").read_text())
     assert config["model"]["variant"] == "epact-ee" and config["checkpoint"]["data"]["frame_hw"]
     manifest = json.loads((out / "manifest.json").read_text())

@@ -19,10 +19,11 @@ import torch
 from learned.epact.config import RunConfig, parse_cameras
 from learned.epact.model import EpactModel
 from learned.epact.normalizer import KEYS
+from learned.epact.published import WEIGHTS, load_published
 
 FORMAT = "epact-checkpoint/1"
 LAST, BEST = "last.pt", "best.pt"
-PUBLISHED_WEIGHTS = "model.safetensors"  # learned.epact.publish.WEIGHTS
+PUBLISHED_WEIGHTS = WEIGHTS
 
 
 def resolve_device(device: torch.device | str | None, what: str = "--device") -> torch.device:
@@ -82,9 +83,7 @@ def load_checkpoint(path: Path | str, map_location: str | torch.device = "cpu") 
     """Load and check a checkpoint's layout; raise ``ValueError`` naming what is wrong."""
     p = resolve_checkpoint(path)
     if p.name == PUBLISHED_WEIGHTS:
-        from learned.epact.publish import load_published
-
-        ckpt = load_published(p.parent)  # hashes checked, weights read without unpickling
+        ckpt = {"format": FORMAT, **load_published(p.parent)}  # hashes checked, weights read without unpickling
     else:
         try:
             ckpt = torch.load(p, map_location=map_location, weights_only=True)

@@ -14,7 +14,7 @@ A published folder, as LeRobot's pretrained policies are (``config.json`` + ``mo
 * ``manifest.json``: sha256 and size of both files, the dtype, and where the weights came from (the
   checkpoint, its step, the commit, the command, the data and the training seed).
 
-Loading (:func:`load_published`, used by :func:`learned.epact.checkpoint.load_checkpoint`, so by every
+Loading (:func:`learned.epact.published.load_published`, used by :func:`learned.epact.checkpoint.load_checkpoint`, so by every
 loader: the harness, ``EpactPolicy``, the ONNX export, ``hardware.deploy``) refuses a folder whose files
 do not match their sha256, and reads the weights with safetensors: nothing is unpickled.
 """
@@ -22,33 +22,17 @@ do not match their sha256, and reads the weights with safetensors: nothing is un
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import shutil
 import subprocess
 import sys
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch
 
-from robot.files import read_json_object, write_json_atomic
-
-FORMAT = "epact-published/1"
-WEIGHTS, CONFIG, MANIFEST = "model.safetensors", "config.json", "manifest.json"
-
-
-def sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
-def is_published(folder: Path | str) -> bool:
-    return (Path(folder) / WEIGHTS).is_file()
+from learned.epact.published import CONFIG, FORMAT, MANIFEST, WEIGHTS, sha256
+from robot.files import write_json_atomic
 
 
 def _commit() -> str:
@@ -110,37 +94,6 @@ def _dagger_marker(folder: Path) -> Path | None:
 
     p = folder / DAGGER_MARKER
     return p if p.is_file() else None
-
-
-def load_published(folder: Path | str) -> dict[str, Any]:
-    """The published folder as a checkpoint dict (``run``, ``model``, ``step``, ``data``, ``path``), its
-    files checked against the manifest's sha256 first; ``ValueError`` naming what does not match."""
-    from safetensors import SafetensorError
-    from safetensors.torch import load_file
-
-    from learned.epact.checkpoint import FORMAT as CHECKPOINT_FORMAT
-
-    folder = Path(folder)
-    manifest = read_json_object(folder / MANIFEST, "published policy's manifest")
-    if manifest.get("format") != FORMAT:
-        raise ValueError(f"{folder / MANIFEST}: not a published policy (format {manifest.get('format')!r})")
-    for name in (WEIGHTS, CONFIG):
-        want = (manifest.get("files") or {}).get(name, {}).get("sha256")
-        if not (folder / name).is_file():
-            raise ValueError(f"{folder}: {name} is missing")
-        if want is None or sha256(folder / name) != want:
-            raise ValueError(f"{folder / name}: its sha256 does not match {MANIFEST} (a changed or corrupt file); "
-                             "publish it again from its checkpoint")
-    config = read_json_object(folder / CONFIG, "published policy's config")
-    try:
-        state = load_file(str(folder / WEIGHTS))
-    except (SafetensorError, OSError) as exc:
-        raise ValueError(f"{folder / WEIGHTS}: unreadable ({exc})") from None
-    state = {k: v.float() if v.is_floating_point() else v for k, v in state.items()}
-    run = {k: config[k] for k in ("model", "train", "preset", "data") if k in config}
-    point = config.get("checkpoint") or {}
-    return {"format": CHECKPOINT_FORMAT, "run": run, "model": state, "step": int(point.get("step", 0)),
-            "data": point.get("data") or {}, "published": manifest}
 
 
 def max_action_difference(checkpoint: Path | str, half_folder: Path | str, data: Path | str, frames: int = 60) -> float:
