@@ -447,3 +447,13 @@ def cartesian_line(kin: ScaraKinematics, q_start: np.ndarray, target_xyz: np.nda
             raise PlanningError("no_ik", "the straight line needs an IK branch switch")
         qs.append(q)
     return np.array(qs)
+
+
+def tool_speed_plan(kin: ScaraKinematics, line: np.ndarray, speed: float, config: PlannerConfig,
+                    gripper: float = 0.0, label: str = "") -> Plan:
+    """Time a dense joint line (a Cartesian line or a primitive's path) so the tool point moves
+    along it at no more than ``speed`` (m/s), without stopping at its waypoints."""
+    p = np.array([kin.fk(q, check_limits=False)[:3] for q in line])
+    seg_t = np.linalg.norm(np.diff(p, axis=0), axis=1) / speed
+    return time_parameterize(line, kin.spec.joint_velocity, config, gripper=gripper, label=label,
+                             stop_at_waypoints=False, segment_min_time=seg_t)
