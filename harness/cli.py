@@ -12,7 +12,7 @@ import logging
 import sys
 
 from robot.parallel import add_backend_arguments
-from robot.seeds import STRICT_JUDGE_BASE, episode_base_arg, trials_arg
+from robot.seeds import DEV_BASE, episode_base_arg, trials_arg
 from robot.validate import fraction, image_size, positive_int, split_names, timeout_s
 
 DEFAULT_CHECKPOINTS = "checkpoints"
@@ -25,9 +25,9 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
                    help="comma-separated subset of scripted,classical,act,epact-l,epact-ee,hybrid,hybrid-epact-l,hybrid-act (default: all "
                         "available), and onnx:FILE for an ONNX export of learned.epact.export")
     p.add_argument("--trials", type=trials_arg, default=10, help="trials per method and state (default 10, as in the paper)")
-    p.add_argument("--seed", type=episode_base_arg, default=STRICT_JUDGE_BASE,
-                   help="base of the episode seeds base + 1000*state + trial (default: the current round's "
-                        "reported base, robot.seeds.STRICT_JUDGE_BASE; develop on another)")
+    p.add_argument("--seed", type=episode_base_arg, default=DEV_BASE,
+                   help="base of the episode seeds base + 1000*state + trial (default: the development base, "
+                        "robot.seeds.DEV_BASE; a reported table takes a fresh base fixed in a committed plan)")
     p.add_argument("--cameras", choices=("wrist_up", "wrist_down", "both"), default=None,
                    help="only learned checkpoints trained on this camera set (default: every checkpoint)")
     p.add_argument("--checkpoints", default=None,

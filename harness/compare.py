@@ -15,7 +15,7 @@ from harness.report import write_reports
 from harness.results import ResultStore, TrialResult, check_or_write_config
 from harness.runner import TrialTask, run_tasks
 from harness.videos import VIDEO_FOLDER
-from robot.seeds import STRICT_JUDGE_BASE, check_episode_base, episode_seed
+from robot.seeds import DEV_BASE, check_episode_base, episode_seed
 from robot.validate import check_fields, check_unique
 
 log = logging.getLogger(__name__)
@@ -28,7 +28,7 @@ class CompareConfig:
     states: tuple[int, ...]
     methods: tuple[str, ...] | None = None  # None: every available method
     trials: int = 10
-    seed: int = STRICT_JUDGE_BASE  # reported seeds of this round (robot.seeds); development uses others
+    seed: int = DEV_BASE  # development episodes by default; a reported table names its own fresh base (robot.seeds)
     cameras: str | None = None  # wrist_up | wrist_down | both | None (every checkpoint)
     checkpoints: str | None = None  # folder of training folders (must exist); None: no learned methods
     workers: int = 2

@@ -75,6 +75,8 @@ USED_REPORT_BASES: dict[int, str] = {
     420_000: "2026-12-22 the whole-cycle judge: scripted and classical (with its withdrawal), and the classical "
              "pipeline with the headline's straight retreat (commit 2cd51ca), 40 trials per state; plan "
              "docs/results/whole-cycle-2026-12-22/plan.json committed before any episode ran",
+    440_000: "reserved (2026-12-22) for plans/headline.json: the whole chain's comparison, not yet run",
+    980_000: "plans/reduced.json: the pipeline's smoke run (one trial per state; never a claim)",
 }
 # This round (2026-12-16, the strict judge): every table of docs/RESULTS.md's strict-judge section.
 STRICT_JUDGE_BASE = 300_000
