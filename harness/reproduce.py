@@ -1,6 +1,7 @@
 """The whole study as one resumable pipeline, from a plan file: ``python -m harness.reproduce``.
 
     python -m harness.reproduce --plan plans/headline.json --out results/reproduce/headline [--dry-run]
+    python -m harness.reproduce --published --seed BASE [--trials 10]     # the published policies only
 
 A plan (JSON, :class:`Plan`) is the recipe of a headline as data: the demonstrations, the learned
 methods and their training seeds, the DAgger rounds, the development episodes the hybrid's rule is
@@ -24,6 +25,10 @@ resumes its own work (collection, training, DAgger and comparisons all do). Each
 to ``OUT/logs/``. A folder of another plan is refused. The plan's development base must not be a
 reported one, and its comparison base must be one (``robot.seeds``). ``backend: "ray"`` runs the
 collection, the trainings' members and the comparisons on a Ray cluster (``ray_address``).
+
+``--published`` skips the chain: it compares the policies published under ``models/`` (with the
+scripted expert and the classical pipeline, and the hybrid under ``models/hybrid-rule.json``) on a base
+the user names, and prints the table beside the committed headline that ``models/headline.json`` names.
 """
 
 from __future__ import annotations
@@ -41,8 +46,8 @@ from pathlib import Path
 from typing import Any
 
 from robot.files import read_json_object, write_json_atomic
-from robot.seeds import check_episode_base, is_reported_base
-from robot.validate import check_fields
+from robot.seeds import check_episode_base, episode_base_arg, is_reported_base, trials_arg
+from robot.validate import check_fields, positive_int
 
 VARIANTS = ("act", "epact-l", "epact-ee")
 SEED_INDEPENDENT = ("scripted", "classical")
@@ -394,6 +399,66 @@ class Pipeline:
             raise RuntimeError(f"stage {st.id}: {len(failed)} command(s) failed; see {logs}; rerun to resume")
 
 
+MODELS = Path("models")
+
+
+def run_published(seed: int, trials: int, models: Path = MODELS, out: Path | None = None,
+                  workers: int = 2) -> Path:
+    """Compare the published policies (and scripted, classical) on base ``seed``; return the run's folder."""
+    from harness.compare import CompareConfig, run_comparison
+    from harness.methods import scan_checkpoints
+    from robot.seeds import USED_REPORT_BASES
+
+    check_episode_base(seed, "--seed")
+    if seed in USED_REPORT_BASES:
+        print(f"note: base {seed} was already reported ({USED_REPORT_BASES[seed]}); a fresh base gives an "
+              "independent check", file=sys.stderr)
+    found, skipped = scan_checkpoints(models) if models.is_dir() else ([], [])
+    if skipped:
+        raise ValueError(f"{models}: unusable published folders: " + "; ".join(f"{s.path}: {s.reason}" for s in skipped))
+    methods: list[str] = ["scripted", "classical"] + sorted({c.variant for c in found})
+    rule = models / "hybrid-rule.json"
+    if found and rule.is_file():
+        methods.append("hybrid")
+    if not found:
+        print(f"note: no policy is published under {models}/ yet: only the scripted and classical rows run",
+              file=sys.stderr)
+    out = out or Path("results") / "reproduce" / f"published-{seed}"
+    cfg = CompareConfig(states=(0, 1, 2, 3, 4, 5), methods=tuple(methods), trials=trials, seed=seed,
+                        checkpoints=str(models) if found else None, workers=workers, out=str(out), timeout_s=12.0,
+                        hybrid_rule=str(rule) if "hybrid" in methods else None, pictures=False)
+    run_comparison(cfg)
+    return out
+
+
+def beside_committed(run: Path, models: Path = MODELS) -> str:
+    """The run's rates beside the committed headline's (``models/headline.json`` names its folders)."""
+    from harness.headline import method_rows
+
+    def rows(folder: Path) -> dict[str, dict[str, Any]]:
+        return {r["method"]: r for r in method_rows(folder)}
+
+    spec = models / "headline.json"
+    committed: dict[str, dict[str, Any]] = {}
+    if spec.is_file():
+        for folder in read_json_object(spec, "headline list").get("folders", []):
+            committed.update(rows(Path(folder)))
+    lines = ["| method | this run (95% CI) | committed (95% CI) | difference | intervals overlap |",
+             "|---|---|---|---|---|"]
+    for name, r in rows(run).items():
+        c = committed.get(name)
+        rate = r["successes"] / r["trials"]
+        mine = f"{100 * rate:.1f}% ({100 * r['ci95'][0]:.1f}–{100 * r['ci95'][1]:.1f}%)"
+        if c is None:
+            lines.append(f"| {name} | {mine} | – | – | – |")
+            continue
+        theirs = c["successes"] / c["trials"]
+        overlap = r["ci95"][0] <= c["ci95"][1] and c["ci95"][0] <= r["ci95"][1]
+        lines.append(f"| {name} | {mine} | {100 * theirs:.1f}% ({100 * c['ci95'][0]:.1f}–{100 * c['ci95'][1]:.1f}%) "
+                     f"| {100 * (rate - theirs):+.1f} points | {'yes' if overlap else 'no'} |")
+    return "\n".join(lines)
+
+
 def _duration(seconds: float) -> str:
     if seconds >= 5400:
         return f"{seconds / 3600:.1f} h"
@@ -402,11 +467,23 @@ def _duration(seconds: float) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m harness.reproduce", description=__doc__.split("\n\n")[0])
-    p.add_argument("--plan", type=Path, required=True, help="a plan file (plans/*.json)")
-    p.add_argument("--out", type=Path, help="output folder (default results/reproduce/<plan name>)")
-    p.add_argument("--dry-run", action="store_true", help="print the plan and its estimate, run nothing")
+    what = p.add_mutually_exclusive_group(required=True)
+    what.add_argument("--plan", type=Path, help="run the whole chain of a plan file (plans/*.json)")
+    what.add_argument("--published", action="store_true", help="compare the published policies under models/")
+    p.add_argument("--out", type=Path, help="output folder (default results/reproduce/<plan name> or published-<base>)")
+    p.add_argument("--dry-run", action="store_true", help="with --plan: print the plan and its estimate, run nothing")
+    p.add_argument("--seed", type=episode_base_arg, help="with --published: the base of the episode seeds (a fresh one)")
+    p.add_argument("--trials", type=trials_arg, default=10, help="with --published: trials per state (default 10)")
+    p.add_argument("--workers", type=positive_int, default=2)
     args = p.parse_args(argv)
     try:
+        if args.published:
+            if args.seed is None:
+                raise ValueError("--published needs --seed BASE (a base of your own, e.g. one nobody reported)")
+            run = run_published(args.seed, args.trials, out=args.out, workers=args.workers)
+            print(beside_committed(run))
+            print(f"\nreport: {run / 'report.md'}")
+            return 0
         plan = load_plan(args.plan)
         pipeline = Pipeline(plan, args.out or Path("results") / "reproduce" / plan.name)
         print(pipeline.describe(), flush=True)

@@ -117,3 +117,41 @@ def test_the_reduced_plan_runs_end_to_end(tmp_path):
     pooled = json.loads((out / "pooled" / "summary.json").read_text())
     assert {"scripted", "classical"} <= set(pooled["methods"]) and any(m.startswith("hybrid") for m in pooled["methods"])
     assert (out / "rule" / "rule.json").is_file() and len(list((out / "stages").glob("*.json"))) == 8
+
+
+def test_published_runs_are_printed_beside_the_committed_rows(tmp_path):
+    from harness.reproduce import beside_committed
+
+    def summary(folder: Path, k: int) -> Path:
+        folder.mkdir(parents=True)
+        (folder / "summary.json").write_text(json.dumps({"config": {"fixed": {"seed": 123000}}, "methods": {
+            "classical": {"states": {"0": {"successes": k, "trials": 40}}, "avg_rate": k / 40},
+            "scripted": {"states": {"0": {"successes": 40, "trials": 40}}, "avg_rate": 1.0}}}))
+        return folder
+
+    committed, run = summary(tmp_path / "committed", 36), summary(tmp_path / "run", 20)
+    models = tmp_path / "models"
+    models.mkdir()
+    (models / "headline.json").write_text(json.dumps({"folders": [str(committed)]}))
+    table = beside_committed(run, models).splitlines()
+    classical = next(line for line in table if line.startswith("| classical"))
+    assert "50.0%" in classical and "90.0%" in classical and "-40.0 points" in classical and classical.endswith("| no |")
+    assert next(line for line in table if line.startswith("| scripted")).endswith("| +0.0 points | yes |")
+
+
+@pytest.mark.slow
+def test_published_mode_runs_a_published_policy_by_name(tmp_path):
+    """A tiny published EPACT-EE under models/: --published compares it with scripted and classical."""
+    from harness.reproduce import run_published
+    from learned.epact.config import preset
+    from learned.epact.publish import publish
+    from learned.epact.synthetic import write_synthetic_dataset
+    from learned.epact.train import train
+
+    data = write_synthetic_dataset(tmp_path / "demos", episodes=3, length=20, hw=(96, 128))
+    train(preset("tiny", variant="epact-ee", val_episodes=1, steps=2, val_every=2, ckpt_every=2), data,
+          tmp_path / "ckpt", progress=False, device="cpu")
+    publish(tmp_path / "ckpt", tmp_path / "models" / "epact-ee")
+    run = run_published(980_000, 1, models=tmp_path / "models", out=tmp_path / "run")
+    methods = set(json.loads((run / "summary.json").read_text())["methods"])
+    assert methods == {"scripted", "classical", "epact-ee"}
