@@ -141,9 +141,7 @@ def format_table(summary: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def main(argv: list[str] | None = None) -> int:
-    from sim.states import parse_states
-
+def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m baselines.perceive_plan_pick.evaluate",
                                      description="Evaluate the classical perceive-plan-pick baseline in the sim.")
     parser.add_argument("--states", default="all")
@@ -153,25 +151,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--timeout", type=timeout_s, default=EvalConfig.timeout_s, help="episode timeout, sim seconds")
     parser.add_argument("--out", type=Path, default=Path("results/classical"))
     parser.add_argument("--workers", type=positive_int, default=1)
-    args = parser.parse_args(argv)
-    try:
-        states = tuple(parse_states(args.states))
-        cfg = EvalConfig(states=states, trials=args.trials, seed_base=args.seed_base, timeout_s=args.timeout)
-    except ValueError as exc:
-        parser.error(str(exc))
-    if args.workers < 1:
-        parser.error("--workers must be >= 1")
-    logging.basicConfig(level=logging.WARNING)
-    try:
-        writable_dir(args.out, "--out folder")
-    except ValueError as exc:
-        parser.error(str(exc))
-    cfg_path = args.out / "config.json"
-    from baselines.perceive_plan_pick.policy import PickConfig
+    return parser
 
-    cfg_d = {**asdict(cfg), "states": list(states)}
-    saved = {**cfg_d, "policy": PickConfig().to_dict()}  # the resolved policy config beside the results
-    episodes = args.out / "episodes.jsonl"
+
+def _claim_folder(parser: argparse.ArgumentParser, out: Path, saved: dict[str, Any]) -> None:
+    """Write the resolved configuration into ``out``, refusing a folder that holds another one's results."""
+    cfg_path = out / "config.json"
     if cfg_path.exists():
         try:
             old = read_json_object(cfg_path, "evaluation config")
@@ -179,8 +164,12 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(str(exc))
         if {k: v for k, v in old.items() if k not in ("states", "trials")} != \
                 json.loads(json.dumps({k: v for k, v in saved.items() if k not in ("states", "trials")})):
-            parser.error(f"{args.out} holds results of a different configuration; use another --out")
+            parser.error(f"{out} holds results of a different configuration; use another --out")
     cfg_path.write_text(json.dumps(saved, indent=2) + "\n")
+
+
+def _recorded(episodes: Path) -> dict[tuple[int, int], dict[str, Any]]:
+    """The episode records already in ``episodes`` by (state, seed); torn lines are skipped."""
     done: dict[tuple[int, int], dict[str, Any]] = {}
     if episodes.exists():
         for line in episodes.read_text().splitlines():
@@ -191,11 +180,17 @@ def main(argv: list[str] | None = None) -> int:
                 continue  # a line torn by a kill mid-write: that episode runs again
             if key is not None:
                 done[key] = r
-    jobs = [job for job in cfg.jobs() if job not in done or done[job]["category"] == ERROR]  # crashes: retried
+    return done
+
+
+def _run_jobs(jobs: list[tuple[int, int]], cfg: EvalConfig, cfg_d: dict[str, Any], workers: int,
+              episodes: Path, done: dict[tuple[int, int], dict[str, Any]]) -> None:
+    """Run ``jobs`` (in-process, or in ``workers`` spawned processes), appending each record to
+    ``episodes`` and ``done`` as it comes."""
     from tqdm import tqdm
 
     with tqdm(total=len(jobs), desc="classical", unit="ep") as bar, episodes.open("a") as fh:
-        if args.workers == 1:
+        if workers == 1:
             runner = _Runner(cfg)
             try:
                 for job in jobs:
@@ -210,19 +205,23 @@ def main(argv: list[str] | None = None) -> int:
             import multiprocessing as mp
 
             chunks = [jobs[i:i + 5] for i in range(0, len(jobs), 5)]
-            with mp.get_context("spawn").Pool(args.workers) as pool:
+            with mp.get_context("spawn").Pool(workers) as pool:
                 for rs in pool.imap_unordered(_chunk_worker, [(c, cfg_d) for c in chunks]):
                     for r in rs:
                         done[(r["state"], r["seed"])] = r
                         fh.write(json.dumps(r) + "\n")
                         fh.flush()
                     bar.update(len(rs))
+
+
+def _report(out: Path, cfg: EvalConfig, saved: dict[str, Any], done: dict[tuple[int, int], dict[str, Any]]) -> int:
+    """summary.json and the table of the configuration's episodes; 1 when some crashed."""
     wanted = set(cfg.jobs())
     records = [r for key, r in done.items() if key in wanted]
-    summary = summarise(records, states)
+    summary = summarise(records, cfg.states)
     errors = [{k: r.get(k) for k in ("state", "seed", "error")} for r in records if r["category"] == ERROR]
-    (args.out / "summary.json").write_text(json.dumps({"config": saved, "states": summary, "errors": errors},
-                                                      indent=2) + "\n")
+    (out / "summary.json").write_text(json.dumps({"config": saved, "states": summary, "errors": errors},
+                                                 indent=2) + "\n")
     print(format_table(summary))
     if errors:
         print(f"error: {len(errors)} episode(s) crashed (left out of the rates; rerun to retry them): "
@@ -230,6 +229,34 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     return 0
 
+
+def main(argv: list[str] | None = None) -> int:
+    from sim.states import parse_states
+
+    parser = _parser()
+    args = parser.parse_args(argv)
+    try:
+        states = tuple(parse_states(args.states))
+        cfg = EvalConfig(states=states, trials=args.trials, seed_base=args.seed_base, timeout_s=args.timeout)
+    except ValueError as exc:
+        parser.error(str(exc))
+    if args.workers < 1:
+        parser.error("--workers must be >= 1")
+    logging.basicConfig(level=logging.WARNING)
+    try:
+        writable_dir(args.out, "--out folder")
+    except ValueError as exc:
+        parser.error(str(exc))
+    from baselines.perceive_plan_pick.policy import PickConfig
+
+    cfg_d = {**asdict(cfg), "states": list(states)}
+    saved = {**cfg_d, "policy": PickConfig().to_dict()}  # the resolved policy config beside the results
+    _claim_folder(parser, args.out, saved)
+    episodes = args.out / "episodes.jsonl"
+    done = _recorded(episodes)
+    jobs = [job for job in cfg.jobs() if job not in done or done[job]["category"] == ERROR]  # crashes: retried
+    _run_jobs(jobs, cfg, cfg_d, args.workers, episodes, done)
+    return _report(args.out, cfg, saved, done)
 
 if __name__ == "__main__":
     sys.exit(main())

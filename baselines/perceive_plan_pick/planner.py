@@ -224,7 +224,6 @@ def plan_joint_motion(start: np.ndarray, goals: Sequence[np.ndarray], is_valid: 
     """
     from ompl import base as ob
     from ompl import geometric as og
-    from ompl import util as ou
 
     t0 = time.perf_counter()
     start = np.asarray(start, dtype=np.float64)
@@ -233,26 +232,13 @@ def plan_joint_motion(start: np.ndarray, goals: Sequence[np.ndarray], is_valid: 
     if segment_valid is None:
         def segment_valid(a: np.ndarray, b: np.ndarray) -> bool:
             return _segment_ok(a, b, is_valid, config.resolution)
-    if not is_valid(start):
-        raise PlanningError("start_invalid", f"start configuration {np.round(start, 4).tolist()} is in collision")
-    valid_goals = [np.asarray(g, dtype=np.float64) for g in goals if is_valid(np.asarray(g, dtype=np.float64))]
-    if not valid_goals:
-        raise PlanningError("no_valid_goal", f"all {len(goals)} goal configurations are in collision")
-    valid_goals.sort(key=lambda g: float(np.linalg.norm(g - start)))
+    valid_goals = _valid_goals(start, goals, is_valid)
     for g in valid_goals:  # the straight joint-space segment, if free, is the best plan
         if segment_valid(start, g):
             return np.array([start, g]), time.perf_counter() - t0
 
-    prev = ou.getLogLevel()
-    ou.setLogLevel(ou.LOG_NONE)  # setSeed logs a spurious error after the first plan
-    ou.RNG.setSeed(int(config.seed if seed is None else seed) + 1)  # OMPL needs a positive seed
-    ou.setLogLevel(ou.LOG_WARN if prev != ou.LOG_NONE else prev)
-    space = ob.RealVectorStateSpace(JOINT_DIM)
-    bounds = ob.RealVectorBounds(JOINT_DIM)
-    for i in range(JOINT_DIM):
-        bounds.setLow(i, float(lower[i]))
-        bounds.setHigh(i, float(upper[i]))
-    space.setBounds(bounds)
+    _seed_ompl(int(config.seed if seed is None else seed) + 1)  # OMPL needs a positive seed
+    space = _joint_space(lower, upper)
     ss = og.SimpleSetup(space)
     buf = np.empty(JOINT_DIM)
 
@@ -284,6 +270,50 @@ def plan_joint_motion(start: np.ndarray, goals: Sequence[np.ndarray], is_valid: 
     ss.solve(config.time_limit_s)
     if not ss.haveExactSolutionPath():
         raise PlanningError("no_plan", f"{config.planner} found no path in {config.time_limit_s:g} s")
+    path = _simplified(ss, config, segment_valid, seed, segments_valid)
+    path[0] = start  # exact endpoints
+    return path, time.perf_counter() - t0
+
+
+def _valid_goals(start: np.ndarray, goals: Sequence[np.ndarray], is_valid: Validity) -> list[np.ndarray]:
+    """The collision-free goals, nearest ``start`` first. Raises :class:`PlanningError`
+    (``start_invalid``, ``no_valid_goal``)."""
+    if not is_valid(start):
+        raise PlanningError("start_invalid", f"start configuration {np.round(start, 4).tolist()} is in collision")
+    valid_goals = [np.asarray(g, dtype=np.float64) for g in goals if is_valid(np.asarray(g, dtype=np.float64))]
+    if not valid_goals:
+        raise PlanningError("no_valid_goal", f"all {len(goals)} goal configurations are in collision")
+    valid_goals.sort(key=lambda g: float(np.linalg.norm(g - start)))
+    return valid_goals
+
+
+def _seed_ompl(seed: int) -> None:
+    """Seed OMPL's RNG (``seed`` > 0) without its log noise."""
+    from ompl import util as ou
+
+    prev = ou.getLogLevel()
+    ou.setLogLevel(ou.LOG_NONE)  # setSeed logs a spurious error after the first plan
+    ou.RNG.setSeed(seed)
+    ou.setLogLevel(ou.LOG_WARN if prev != ou.LOG_NONE else prev)
+
+
+def _joint_space(lower: np.ndarray, upper: np.ndarray) -> object:
+    """OMPL's 4-D real vector space within the joint bounds."""
+    from ompl import base as ob
+
+    space = ob.RealVectorStateSpace(JOINT_DIM)
+    bounds = ob.RealVectorBounds(JOINT_DIM)
+    for i in range(JOINT_DIM):
+        bounds.setLow(i, float(lower[i]))
+        bounds.setHigh(i, float(upper[i]))
+    space.setBounds(bounds)
+    return space
+
+
+def _simplified(ss: object, config: PlannerConfig, segment_valid: Callable[[np.ndarray, np.ndarray], bool],
+                seed: int | None,
+                segments_valid: Callable[[list[tuple[np.ndarray, np.ndarray]]], np.ndarray] | None) -> np.ndarray:
+    """The solved path of ``ss`` (a SimpleSetup with an exact solution), simplified as ``config`` says."""
     raw = _path_array(ss.getSolutionPath())
     path = raw
     if config.simplify and config.simplifier == "ompl":
@@ -299,8 +329,7 @@ def plan_joint_motion(start: np.ndarray, goals: Sequence[np.ndarray], is_valid: 
     elif config.simplify:
         rng = np.random.default_rng(int(config.seed if seed is None else seed))
         path = shortcut_path(raw, segment_valid, config.shortcut_attempts, rng, segments_valid)
-    path[0] = start  # exact endpoints
-    return path, time.perf_counter() - t0
+    return path
 
 
 def _reduce_vertices(path: np.ndarray, segment_valid: Callable[[np.ndarray, np.ndarray], bool],
