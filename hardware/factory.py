@@ -13,7 +13,7 @@ from collections.abc import Callable
 import numpy as np
 
 from hardware.bus import X_SERIES, DynamixelBus, JointBus
-from hardware.calibration import Calibration
+from hardware.calibration_file import Calibration
 from hardware.cameras import CameraRig, make_camera
 from hardware.clock import Clock
 from hardware.config import BusConfig, HardwareConfig

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from hardware.bus import JointBus
-from hardware.calibration import Calibration
+from hardware.calibration_file import Calibration
 from hardware.cameras import CameraRig
 from hardware.clock import Clock, MonotonicClock
 from hardware.config import BusConfig, SafetyConfig

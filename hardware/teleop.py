@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from hardware.bus import JointBus
-from hardware.calibration import Calibration
+from hardware.calibration_file import Calibration
 from hardware.clock import Clock, MonotonicClock, SimClock
 from hardware.config import BusConfig, HardwareConfig
 from hardware.errors import FrameDropped, HardwareError

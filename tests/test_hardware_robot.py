@@ -12,12 +12,8 @@ import numpy as np
 import pytest
 
 from hardware.bus import X_SERIES
-from hardware.calibration import (
-    Calibration,
-    JointCalibration,
-    calibrate,
-    nominal_calibration,
-)
+from hardware.calibration import calibrate
+from hardware.calibration_file import Calibration, JointCalibration, nominal_calibration
 from hardware.clock import MonotonicClock, SimClock
 from hardware.config import HardwareConfig
 from hardware.deploy import HoldPolicy, load_policy, run_policy

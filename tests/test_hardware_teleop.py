@@ -14,7 +14,7 @@ import h5py
 import numpy as np
 import pytest
 
-from hardware.calibration import Calibration
+from hardware.calibration_file import Calibration
 from hardware.clock import SimClock
 from hardware.config import HardwareConfig
 from hardware.errors import BusError, CalibrationError
