@@ -13,7 +13,8 @@ from harness.methods import LEARNED_VARIANTS, MethodSpec, resolve_methods, scan_
 from harness.preflight import check_methods
 from harness.report import write_reports
 from harness.results import ResultStore, TrialResult, check_or_write_config
-from harness.runner import TrialTask, run_tasks
+from harness.runner import run_tasks
+from harness.trial import TrialTask
 from harness.videos import VIDEO_FOLDER
 from robot.seeds import DEV_BASE, check_episode_base, episode_seed
 from robot.validate import check_fields, check_unique

@@ -1,6 +1,6 @@
 """One comparison worker (a pool process or a Ray actor): its world and learned policies built once.
 
-:class:`TrialWorker` runs :func:`harness.runner.run_trial` with a :class:`TrialCache`: one
+:class:`TrialWorker` runs :func:`harness.trial.run_trial` with a :class:`TrialCache`: one
 simulated world per simulator config (reset to each trial's (state, seed), which rebuilds the
 scene) and one loaded policy per learned checkpoint (reset by the episode loop at every start), so
 start-up is paid once per worker, not once per episode. The scripted expert and the classical
@@ -25,6 +25,7 @@ from typing import Any
 
 from harness.methods import MethodSpec, build_policy
 from harness.results import TrialResult
+from harness.trial import run_trial
 
 log = logging.getLogger(__name__)
 
@@ -108,8 +109,6 @@ class TrialWorker:
         self.cache = TrialCache()
 
     def run(self, task: Any) -> TrialOutput:
-        from harness.runner import run_trial
-
         if not (task.picture_dir or task.video_dir):
             return TrialOutput(run_trial(task, cache=self.cache))
         scratch = Path(tempfile.mkdtemp(prefix="trial-"))

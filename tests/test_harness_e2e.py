@@ -168,17 +168,17 @@ def test_dagger_retrained_checkpoint_is_its_own_method(tiny_checkpoints, tmp_pat
 
 
 def test_crashing_episode_is_recorded_as_error(tmp_path, monkeypatch):
-    import harness.runner as runner
+    import harness.trial as trial
 
     def boom(*args, **kwargs):
         raise RuntimeError("policy exploded")
 
-    monkeypatch.setattr(runner, "build_policy", boom)
+    monkeypatch.setattr(trial, "build_policy", boom)
     from harness.methods import MethodSpec
 
-    task = runner.TrialTask(MethodSpec("scripted", "scripted"), 0, 1, 0,
+    task = trial.TrialTask(MethodSpec("scripted", "scripted"), 0, 1, 0,
                             {"image_width": SIZE[0], "image_height": SIZE[1]})
-    result = runner.run_trial(task)
+    result = trial.run_trial(task)
     assert result.outcome == "error" and "policy exploded" in result.error
 
 

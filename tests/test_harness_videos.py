@@ -59,7 +59,7 @@ def test_video_name_is_safe_for_links():
 
 def test_runner_saves_one_video_per_trial(tmp_path):
     from harness.methods import MethodSpec
-    from harness.runner import TrialTask, run_trial
+    from harness.trial import TrialTask, run_trial
 
     task = TrialTask(MethodSpec("scripted", "scripted"), 0, 1, 0,
                      {"image_width": SIZE[0], "image_height": SIZE[1], "timeout_s": 8.0},

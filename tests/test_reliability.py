@@ -185,7 +185,7 @@ def test_comparison_refuses_methods_that_do_not_fit_its_world(ckpts, tmp_path):
 
 
 def test_infrastructure_errors_are_no_failures_are_retried_and_fail_the_command(tmp_path, monkeypatch, capsys):
-    import harness.runner as runner
+    import harness.trial as trial
     from harness.cli import main
     from harness.results import ResultStore, TrialResult
 
@@ -200,7 +200,7 @@ def test_infrastructure_errors_are_no_failures_are_retried_and_fail_the_command(
         return TrialResult(method=task.method.name, state=task.state, seed=task.seed, trial=task.trial,
                            outcome="success", cycle_time_s=3.0)
 
-    monkeypatch.setattr(runner, "_run_trial", crash_first)
+    monkeypatch.setattr(trial, "_run_trial", crash_first)
     assert main(args) == 1  # an infrastructure error remains: not a clean run
     assert "1 trial(s) ended in an infrastructure error" in capsys.readouterr().err
     summary = json.loads((out / "summary.json").read_text())
@@ -215,7 +215,7 @@ def test_infrastructure_errors_are_no_failures_are_retried_and_fail_the_command(
         return TrialResult(method=task.method.name, state=task.state, seed=task.seed, trial=task.trial,
                            outcome="trajectory_error", cycle_time_s=20.0)
 
-    monkeypatch.setattr(runner, "_run_trial", succeed)
+    monkeypatch.setattr(trial, "_run_trial", succeed)
     assert main(args) == 0  # ... so a rerun retries it (and only it)
     summary = json.loads((out / "summary.json").read_text())
     entry = summary["methods"]["scripted"]["states"]["0"]
@@ -857,7 +857,7 @@ def test_a_full_disk_is_one_line_and_keeps_finished_work(tmp_path, monkeypatch, 
     assert len((out / "results.jsonl").read_text().splitlines()) == 1
     monkeypatch.setattr(harness.results.ResultStore, "append", real_append)
     # a worker whose disk is full: the run stops at once (no error record per trial), one line
-    monkeypatch.setattr("harness.runner.run_trial", full)
+    monkeypatch.setattr("harness.trial_worker.run_trial", full)
     assert compare_main([*argv[:5], "3", *argv[6:]]) == 2
     errors = _error_lines(capsys.readouterr().err)
     assert len(errors) == 1 and "a worker's disk is full" in errors[0]

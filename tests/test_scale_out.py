@@ -308,7 +308,7 @@ def test_a_workers_cached_world_and_policies_give_the_records_of_fresh_ones(tmp_
     """The harness worker keeps its world and learned policies between trials: records as if built anew,
     and the pictures it makes come back as bytes for the driver to write where the record says."""
     from harness.methods import MethodSpec
-    from harness.runner import TrialTask, run_trial
+    from harness.trial import TrialTask, run_trial
     from harness.trial_worker import TrialWorker
     from learned.epact.config import preset
     from learned.epact.synthetic import write_synthetic_dataset
