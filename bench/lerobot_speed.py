@@ -39,20 +39,23 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from learned.epact.config import PRESETS, ModelConfig, preset
-from learned.epact.model import EpactModel, count_parameters
-from learned.epact.policy import EpactPolicy
 from learned.epact.train import batch_to_device, make_optimizer, native_bf16, parse_set_items, training_step
+from robot.files import check_output_file
 from robot.interface import CameraFrame, Observation
 from robot.model import ACTION_DIM, CAMERA_NAMES, JOINT_DIM
 from robot.validate import positive_int
+
+# torch and the model code take seconds to import: the functions that build and time the models import
+# them, so the command line is parsed and checked first (docs/reliability.md: cheap checks before any loading)
+if TYPE_CHECKING:
+    import torch
 
 WORKER = Path(__file__).resolve().with_name("lerobot_act_worker.py")
 ISSUE_CONFIG: dict[str, Any] = {"image_hw": (96, 128), "backbone": "resnet18", "hidden": 512, "heads": 8,
@@ -70,6 +73,8 @@ DIFFERENCES = (
 
 def machine() -> dict[str, Any]:
     """CPU model, cores, native bf16/AMX, load and date: what a speed table must say."""
+    import torch
+
     model, flags = platform.processor() or platform.machine(), []
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -137,6 +142,8 @@ class LeRobotWorker:
 
 def synthetic_batch(mc: ModelConfig, batch_size: int, seed: int = 0) -> dict[str, torch.Tensor]:
     """A training batch as our loader yields it (uint8 frames, float32 arrays, no padding)."""
+    import torch
+
     g = torch.Generator().manual_seed(seed)
     B, k = batch_size, mc.chunk
     return {"qpos": torch.randn(B, JOINT_DIM, generator=g),
@@ -158,6 +165,11 @@ class Ours:
     """Our model, optimiser, batch and policy for one row (a precision)."""
 
     def __init__(self, mc: ModelConfig, batch_size: int, precision: str, compiled: bool = False) -> None:
+        import torch
+
+        from learned.epact.model import EpactModel, count_parameters
+        from learned.epact.policy import EpactPolicy
+
         torch.manual_seed(0)
         model = EpactModel(mc)
         model.normalizer.fit({k: {"mean": np.zeros(n), "std": np.ones(n)}
@@ -311,8 +323,12 @@ def main(argv: list[str] | None = None) -> int:
     try:
         mc, args.batch_size = bench_config(args.preset, parse_set_items(args.set), args.batch_size)
         lerobot_config(mc, args.batch_size, args.threads)
+        if args.json:
+            check_output_file(args.json, "--json")  # a folder or a path under a file: refused before the bench
     except ValueError as exc:
         ap.error(str(exc))
+    import torch  # the cheap checks have passed: only now torch (seconds)
+
     torch.set_num_threads(args.threads)
     mach = machine()
     result = run_bench(args, mc)

@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import datetime
 import inspect
-import json
 import os
 import platform
 import sys
@@ -143,6 +142,51 @@ def bench_wall(planners: list[str], runs: int, planner_kw: dict, collision_kw: d
         print(f"| {name} | {_stats(times)} | {ok}/{runs} | {dur} |", flush=True)
 
 
+def _check_request(ap: argparse.ArgumentParser, args: argparse.Namespace) -> tuple[dict, dict, list[str], list[int]]:
+    """The configs' JSON, their fields, the planner names and the states, checked before anything is
+    planned: one line naming the option (``ap.error``, exit 2) instead of a traceback."""
+    from dataclasses import replace
+
+    from robot.files import loads_json
+    from robot.validate import split_names
+    from sim.states import parse_states
+
+    configs = []
+    for option, text in (("--planner-config", args.planner_config), ("--collision-config", args.collision_config)):
+        try:
+            fields = loads_json(text, option)  # not JSON, or a key given twice
+        except ValueError as exc:
+            ap.error(str(exc))
+        if not isinstance(fields, dict):
+            ap.error(f"{option}: expected a JSON object of fields, found a {type(fields).__name__}")
+        configs.append(fields)
+    pk, ck = configs
+    from baselines.perceive_plan_pick.collision import CollisionConfig
+    from baselines.perceive_plan_pick.planner import PlannerConfig
+
+    built = []
+    for option, cls, fields in (("--planner-config", PlannerConfig, pk), ("--collision-config", CollisionConfig, ck)):
+        try:
+            built.append(replace(cls(), **fields))
+        except (TypeError, ValueError) as exc:  # an unknown field or a bad value
+            ap.error(f"{option}: {exc}")
+    planner = built[0]
+    try:
+        planners = list(split_names(args.planners, "--planners"))  # empty items, a name twice
+    except ValueError as exc:
+        ap.error(str(exc))
+    for name in planners:
+        try:
+            replace(planner, planner=name)  # PlannerConfig's own check: an unknown planner
+        except ValueError as exc:
+            ap.error(f"--planners: {exc}")
+    try:
+        states = parse_states(args.states) if not args.skip_world else []
+    except ValueError as exc:
+        ap.error(str(exc))
+    return pk, ck, planners, states
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--states", default="all")
@@ -167,7 +211,6 @@ def main() -> int:
     import logging
 
     from robot.seeds import DEV_BASE, STRICT_JUDGE_BASE, TRIALS_PER_BASE, USED_REPORT_BASES, check_episode_base
-    from sim.states import parse_states
 
     base = DEV_BASE if args.seed_base is None else args.seed_base
     try:
@@ -178,13 +221,13 @@ def main() -> int:
         ap.error(f"--seeds must be at most {TRIALS_PER_BASE} (episode seeds base + 1000*state + k)")
     if base in USED_REPORT_BASES or base == STRICT_JUDGE_BASE:
         print(f"note: seed base {base} is a reported base; develop on DEV_BASE ({DEV_BASE})", file=sys.stderr)
+    pk, ck, planners, states = _check_request(ap, args)
     logging.basicConfig(level=logging.ERROR)
     print(f"code: {root}; planner config {args.planner_config}; collision config {args.collision_config}")
-    pk, ck = json.loads(args.planner_config), json.loads(args.collision_config)
     if not args.skip_world:
-        bench_world(parse_states(args.states), args.seeds, base, pk, ck)
+        bench_world(states, args.seeds, base, pk, ck)
     if not args.skip_wall:
-        bench_wall(args.planners.split(","), args.wall_runs, pk, ck)
+        bench_wall(planners, args.wall_runs, pk, ck)
     return 0
 
 

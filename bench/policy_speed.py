@@ -35,25 +35,33 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from learned.epact.config import PRECISIONS, VARIANTS, preset
-from learned.epact.model import EpactModel, count_parameters
-from learned.epact.policy import EpactPolicy
 from learned.epact.train import default_device, parse_set_items, resolve_precision
 from robot.interface import CameraFrame, Observation
 from robot.validate import positive_int
+
+# torch and the model code take seconds to import: the functions that build and time the models import
+# them, so the command line is parsed and checked first (docs/reliability.md: cheap checks before any loading)
+if TYPE_CHECKING:
+    import torch
+
+    from learned.epact.model import EpactModel
 
 CAMERA_SETS = {"up": ("wrist_up",), "down": ("wrist_down",), "both": ("wrist_up", "wrist_down")}
 FRAME_HW = {"paper": (480, 640), "cpu": (96, 128), "tiny": (32, 40)}
 
 
 def _model(preset_name: str, variant: str, cams: tuple[str, ...], overrides: dict | None = None) -> EpactModel:
+    import torch
+
+    from learned.epact.model import EpactModel
+
     torch.manual_seed(0)
     m = EpactModel(preset(preset_name, variant, cams, **(overrides or {})).model)
     m.normalizer.fit({k: {"mean": np.zeros(n), "std": np.ones(n)} for k, n in (("qpos", 4), ("action", 5),
@@ -69,11 +77,15 @@ def _obs(cams: tuple[str, ...], hw: tuple[int, int], rng: np.random.Generator) -
 
 def _sync(device: torch.device) -> None:
     if device.type == "cuda":
+        import torch
+
         torch.cuda.synchronize()
 
 
 def latency(policy: Any, obs: Observation, reps: int, warmup: int) -> tuple[float, float]:
     """Median and p95 milliseconds per ``act`` call (a torch policy's device synchronised)."""
+    import torch
+
     device = getattr(policy, "device", torch.device("cpu"))
     for _ in range(warmup):
         policy.act(obs)
@@ -122,6 +134,8 @@ def train_throughput(model: EpactModel, batch_size: int, device: torch.device, r
     """Training samples per second of the trainer's own step (:func:`learned.epact.train.training_step`:
     forward under ``precision``, backward, gradient clip, the trainer's AdamW) from a loader-like batch
     of uint8 frames, on random data."""
+    import torch
+
     from learned.epact.train import batch_to_device, make_optimizer, training_step
 
     c = model.config
@@ -155,7 +169,10 @@ def _bench_row(args: argparse.Namespace, pname: str, variant: str, cname: str, d
                n: int, obs: Observation, hw: tuple[int, int], runtimes: list[str],
                onnx_file: Path | None) -> dict[str, Any]:
     """One configuration on one device: torch and/or onnxruntime latencies (printed as a table row)."""
+    import torch
+
     from learned.epact.onnx_policy import OnnxPolicy
+    from learned.epact.policy import EpactPolicy
 
     cams = CAMERA_SETS[cname]
     device = torch.device(dev)
@@ -229,16 +246,21 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(str(exc))
     if not runtimes or set(runtimes) - {"torch", "onnx"}:
         ap.error(f"--runtimes takes torch, onnx or both, got {args.runtimes!r}")
+    try:
+        overrides = parse_set_items(args.set)
+    except ValueError as exc:
+        ap.error(str(exc))
     if "onnx" in runtimes:
         try:
             import onnx  # noqa: F401
             import onnxruntime
         except ImportError as exc:
             ap.error(f"--runtimes onnx needs onnx and onnxruntime ({exc}): pip install -e '.[export]'")
-    try:
-        overrides = parse_set_items(args.set)
-    except ValueError as exc:
-        ap.error(str(exc))
+    # the cheap checks have passed: only now torch and the model code (seconds)
+    import torch
+
+    from learned.epact.model import count_parameters
+
     if args.threads:
         torch.set_num_threads(args.threads)
     devices = bench_devices(args.devices)

@@ -64,6 +64,7 @@ def writable_file(path: Path | str, what: str = "output file") -> Path:
     p = Path(path)
     if p.is_dir():
         raise ValueError(f"{what} {p} is a folder")
+    _check_regular(p, what)
     writable_dir(p.parent if str(p.parent) else Path("."), f"folder of the {what}")
     if p.exists():
         try:
@@ -72,6 +73,14 @@ def writable_file(path: Path | str, what: str = "output file") -> Path:
         except OSError as exc:
             raise ValueError(f"cannot write the {what} {p}: {exc.strerror or exc}") from None
     return p
+
+
+def _check_regular(p: Path, what: str) -> None:
+    """Refuse an output file that exists but is no regular file (``/dev/full``, ``/dev/null``, a pipe):
+    outputs are written to a temporary file beside it and renamed over it, which would replace the
+    device, and writes into a device fail (``/dev/full``) or vanish (``/dev/null``)."""
+    if p.exists() and not p.is_file():
+        raise ValueError(f"{what} {p} is no regular file (a device, a pipe or a socket): name a file to write")
 
 
 def _no_duplicate_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
@@ -101,6 +110,7 @@ def check_output_file(path: Path | str, what: str = "--out") -> Path:
     p = Path(path)
     if p.is_dir():
         raise ValueError(f"{what} file {p} is a folder")
+    _check_regular(p, f"{what} file")
     for parent in p.parents:
         if parent.exists():
             if not parent.is_dir():

@@ -821,7 +821,7 @@ def test_expected_errors_are_one_line_naming_the_option_or_file(ckpts, demos, tm
     assert (err := capsys.readouterr().err).startswith("error: --out") and err.count("\n") == 1
 
 
-def test_a_full_disk_is_one_line_and_keeps_finished_work(tmp_path, monkeypatch, capsys):
+def test_a_full_disk_is_one_line_and_keeps_finished_work(ckpts, tmp_path, monkeypatch, capsys):
     """ENOSPC while writing (the driver's record, a worker's files, an attempt's files): one line,
     exit 2, every finished record kept, no temporary file left behind."""
     import errno
@@ -881,9 +881,52 @@ def test_a_full_disk_is_one_line_and_keeps_finished_work(tmp_path, monkeypatch, 
         TrialOutput(None, [(str(picture), b"png-bytes")]).write_files()
     assert list(picture.parent.iterdir()) == []
     assert set(Path(tempfile.gettempdir()).iterdir()) <= before | set()  # nothing new in the temporary folder
+    # the evaluation's final write of --out (after every episode): one line, the journal kept, no temporary file
+    import learned.epact.eval as eval_mod
+
+    monkeypatch.setattr(Path, "write_bytes", real_write)
+    monkeypatch.setattr(eval_mod, "evaluate", lambda *a, **k: {"states": {}, "avg_rate": 0.0, "errors": []})
+    monkeypatch.setattr(Path, "write_text", lambda self, *a, **k: full())
+    out = tmp_path / "eval" / "result.json"
+    assert eval_mod.main(["--checkpoint", str(ckpts / "epact-ee"), "--states", "0", "--trials", "1", "--out",
+                          str(out), "-q"]) == 2
+    errors = [line for line in capsys.readouterr().err.splitlines() if line.startswith("error")]
+    assert len(errors) == 1 and errors[0].startswith("error: cannot write") and "finished episodes" in errors[0]
+    assert sorted(p.name for p in out.parent.iterdir()) == ["result.json.episodes.jsonl"]
 
 
-def test_cheap_checks_come_before_any_loading(ckpts, tmp_path, monkeypatch, capsys):
+# Run as a command with every heavy module unimportable: a refusal that still comes out as one error line
+# naming the option was made before torch (or open3d, pybullet, ompl, h5py, cv2) was imported.
+_NO_HEAVY_IMPORTS = """
+import runpy, sys
+class NoHeavy:
+    def find_spec(self, name, path=None, target=None):
+        if name.split(".")[0] in {"torch", "torchvision", "open3d", "pybullet", "ompl", "h5py", "cv2", "onnxruntime"}:
+            raise ImportError(name + " imported before the cheap checks")
+sys.meta_path.insert(0, NoHeavy())
+target, sys.argv = sys.argv[1], sys.argv[1:]
+if target.endswith(".py"):
+    runpy.run_path(target, run_name="__main__")
+else:
+    runpy.run_module(target, run_name="__main__", alter_sys=True)
+"""
+
+
+def _refused_before_heavy_imports(target: str, args: list[str], *words: str) -> None:
+    import subprocess
+    import sys
+    import time
+
+    t0 = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-c", _NO_HEAVY_IMPORTS, target, *args], cwd=ROOT, capture_output=True,
+                          text=True, timeout=60)
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, (target, args, proc.stderr[-2000:])
+    assert lines and "error: " in lines[-1] and all(w in lines[-1] for w in words), (target, args, proc.stderr)
+    assert time.perf_counter() - t0 < 20, (target, args)  # well under 2 s on an idle machine
+
+
+def test_cheap_checks_come_before_any_loading(ckpts, demos, tmp_path, monkeypatch, capsys):
     """An unknown method, a file or unwritable --out, --out inside --checkpoints and an unreachable
     Ray address are refused before any checkpoint is read (and fast)."""
     import time
@@ -926,3 +969,47 @@ def test_cheap_checks_come_before_any_loading(ckpts, tmp_path, monkeypatch, caps
                         "--set", "lr=2"]) == 2
     assert "--set: the field lr given twice" in capsys.readouterr().err
     assert time.perf_counter() - t0 < 5 and not (tmp_path / "d").exists()
+    # the fourth probe: every command's parsing and cheap checks run before torch or any heavy module is imported
+    ck, demos = str(ckpts / "epact-ee"), str(demos)
+    train = ["--variant", "act", "--preset", "tiny", "--out", str(tmp_path / "t")]
+    for args, words in ((["--data", "/nonexistent"], ("dataset folder /nonexistent does not exist",)),
+                        (["--data", demos, "--seed", "4294967296"], ("--seed",)),
+                        (["--data", f"{demos},{demos}/"], ("given twice",)),
+                        (["--data", f"{demos},"], ("--data", "empty item")),
+                        (["--data", str(a_file)], ("is a file",)),
+                        (["--data", demos, "--set", "chunk=abc"], ("chunk",)),
+                        (["--data", demos, "--out", str(a_file / "sub")], ("--out", "cannot write"))):
+        _refused_before_heavy_imports("learned.epact.train", [*train, *args], *words)
+    assert not (tmp_path / "t").exists()
+    for args, words in ((["--checkpoint", ck, "--states", "1,1-2"], ("state 1 given twice",)),
+                        (["--checkpoint", ck, "--cameras", "wrist_up,wrist_up"], ("wrist_up given twice",)),
+                        (["--checkpoint", ""], ("--checkpoint", "empty list")),
+                        (["--checkpoint", f"{ck},"], ("--checkpoint", "empty item")),
+                        (["--checkpoint", str(tmp_path / "none")], ("does not exist",)),
+                        (["--checkpoint", ck, "--query-every", "0"], ("--query-every",)),
+                        (["--checkpoint", ck, "--query-every", "10001"], ("--query-every",)),
+                        (["--checkpoint", ck, "--variant", "bogus"], ("--variant",)),
+                        (["--checkpoint", ck, "--out", str(a_file / "x.json")], ("--out file", "not a folder"))):
+        _refused_before_heavy_imports("learned.epact.eval", args, *words)
+    bench = ROOT / "bench"
+    for script, args, words in (("policy_speed.py", ["--presets", "tiny", "--reps", "0"], ("--reps",)),
+                                ("policy_speed.py", ["--presets", "tiny,tiny"], ("--presets", "given twice")),
+                                ("policy_speed.py", ["--presets", "tiny", "--set", "chunk"], ("FIELD=VALUE",)),
+                                ("lerobot_speed.py", ["--rounds", "0"], ("--rounds",)),
+                                ("planning_speed.py", ["--planners", "rrt"], ("--planners", "unknown planner 'rrt'")),
+                                ("planning_speed.py", ["--planners", "RRT,RRT"], ("--planners", "given twice")),
+                                ("planning_speed.py", ["--planner-config", "s/nanrule.json"],
+                                 ("--planner-config", "not valid JSON")),
+                                ("planning_speed.py", ["--planner-config", "[1]"], ("--planner-config", "list")),
+                                ("planning_speed.py", ["--collision-config", '{"bogus": 1}'],
+                                 ("--collision-config", "bogus"))):
+        _refused_before_heavy_imports(str(bench / script), args, *words)
+    # --query-every within the parser's range but beyond the checkpoint's chunk: refused once it is read, naming it
+    assert eval_main(["--checkpoint", ck, "--states", "0", "--trials", "1", "--no-ensemble", "--query-every",
+                      "1000", "-q"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: --query-every 1000 is longer than the checkpoint's chunk")
+    # an output that is no regular file (a device: /dev/full would be replaced by the rename) is refused
+    if Path("/dev/full").exists():
+        assert eval_main(["--checkpoint", ck, "--states", "0", "--trials", "1", "--out", "/dev/full", "-q"]) == 2
+        assert "no regular file" in capsys.readouterr().err and Path("/dev/full").is_char_device()

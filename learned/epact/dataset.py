@@ -47,7 +47,7 @@ from torch.utils.data import Dataset
 from tqdm import tqdm
 
 from learned.epact.frames import network_frame, resize_frame  # noqa: F401  (re-exported)
-from robot.episodes import EpisodeError, list_episodes, read_episode
+from robot.episodes import EpisodeError, episode_folder_files, read_episode
 from robot.files import check_output_dir, check_output_file
 from robot.seeds import seed_arg
 from robot.validate import int_range, nonneg_float, nonneg_int, positive_float, positive_int, split_names
@@ -138,13 +138,7 @@ class DatasetIndex:
         import h5py
 
         root = roots[0] if roots else Path(str(root))
-        try:
-            paths = list_episodes(root)
-        except FileNotFoundError:
-            raise ValueError(f"dataset folder {root} " + ("is a file, not a folder" if root.exists()
-                                                           else "does not exist")) from None
-        if not paths:
-            raise ValueError(f"dataset folder {root} holds no episode_*.hdf5 files")
+        paths = episode_folder_files(root)  # missing, a file or empty: one line naming the folder
         from robot.torch_fk import TorchFK
 
         fk = TorchFK()

@@ -26,16 +26,18 @@ from typing import Any
 
 from tqdm import tqdm
 
-from robot.files import writable_file
+from learned.epact.config import VARIANTS, parse_cameras
+from robot.files import writable_file, write_text_atomic
 from robot.interface import Policy, Robot
 from robot.parallel import add_backend_arguments, backend_config, open_session
 from robot.seeds import DEV_BASE, episode_base_arg, episode_seed, trials_arg
 from robot.stats import summarize_by_state
-from robot.validate import finite_float, positive_int, timeout_s
+from robot.validate import finite_float, int_range, positive_int, split_names, timeout_s
 
 log = logging.getLogger(__name__)
 
 DEFAULT_SEED = DEV_BASE
+MAX_QUERY_EVERY = 10_000  # --query-every beyond this is no chunk any checkpoint has (its own chunk bounds it later)
 ERROR = "error"  # the category of an episode that crashed
 
 
@@ -209,10 +211,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--states", default="all", help='"all", "0,2,5" or "1-5"')
     ap.add_argument("--trials", type=trials_arg, default=10)
     ap.add_argument("--seed", type=episode_base_arg, default=DEFAULT_SEED)
-    ap.add_argument("--variant", help="refuse a checkpoint of another variant")
+    ap.add_argument("--variant", choices=VARIANTS, help="refuse a checkpoint of another variant")
     ap.add_argument("--cameras", help="refuse a checkpoint trained on other cameras")
     ap.add_argument("--no-ensemble", action="store_true", help="plain chunk execution instead of temporal ensembling")
-    ap.add_argument("--query-every", type=positive_int, help="with --no-ensemble: steps between queries (default: chunk)")
+    ap.add_argument("--query-every", type=int_range(1, MAX_QUERY_EVERY),
+                    help="with --no-ensemble: steps between queries, at most the checkpoint's chunk (default: chunk)")
     ap.add_argument("--m", type=finite_float, default=0.01, help="temporal-ensemble weight exp(-m*i), i = 0 for the oldest prediction (default 0.01, as ACT; "
                          "negative: the newest weighs most)")
     ap.add_argument("--raw-weights", action="store_true", help="a run that kept a weight average: evaluate its "
@@ -230,20 +233,29 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     session = None
     try:
-        from learned.epact.checkpoint import resolve_device
-        from learned.epact.policy import EpactPolicy, split_checkpoint_paths
-        from sim.config import SimConfig
         from sim.states import parse_states
-        from sim.world import StrawberryWorld
 
+        # the cheap checks (no torch, no checkpoint): states, the --checkpoint list's rule, cameras, --out
         states = parse_states(args.states)
-        split_checkpoint_paths(args.checkpoint)  # an empty item or a checkpoint given twice: refused now
-        resolve_device(args.device)  # --device bogus, or cuda without a GPU: refused before the checkpoint loads
+        checkpoints = split_names(args.checkpoint, "--checkpoint")  # an empty list or item, one spelling twice
+        if args.cameras is not None:
+            parse_cameras(args.cameras)  # an unknown camera or one given twice
         if args.out:  # test-written now: an evaluation is never lost because its JSON cannot be saved
             writable_file(args.out, "--out file")
+        for item in checkpoints:
+            if not Path(item).exists():
+                raise ValueError(f"checkpoint {item} does not exist")
         if args.workers < 1:
             raise ValueError(f"--workers must be at least 1, got {args.workers}")
         backend = backend_config(args, args.workers)
+        # only now torch and the policy code are imported (seconds)
+        from learned.epact.checkpoint import resolve_device
+        from learned.epact.policy import EpactPolicy, split_checkpoint_paths
+        from sim.config import SimConfig
+        from sim.world import StrawberryWorld
+
+        split_checkpoint_paths(args.checkpoint)  # a checkpoint given twice under another path: refused now
+        resolve_device(args.device)  # --device bogus, or cuda without a GPU: refused before the checkpoint loads
         if backend.kind == "ray" or args.workers > 1:  # Ray is reached (or refused) before the policy loads
             session = open_session(backend)
         if args.threads is not None:
@@ -255,7 +267,13 @@ def main(argv: list[str] | None = None) -> int:
         policy_kwargs = dict(path=args.checkpoint, device=args.device, variant=args.variant, cameras=args.cameras,
                              temporal_ensemble=not args.no_ensemble, query_every=args.query_every, m=args.m,
                              raw_weights=args.raw_weights)
-        policy = EpactPolicy.from_checkpoint(**policy_kwargs)  # checks the checkpoint before any episode
+        # checks the checkpoint before any episode; --query-every against its chunk right after it is read
+        policy = EpactPolicy.from_checkpoint(**{**policy_kwargs, "query_every": None})
+        if args.query_every is not None:
+            if args.query_every > policy.chunk:
+                raise ValueError(f"--query-every {args.query_every} is longer than the checkpoint's chunk "
+                                 f"({policy.chunk} steps): give at most {policy.chunk}")
+            policy.query_every = args.query_every
         cfg_kwargs = sim_config_kwargs(policy, args.timeout)
         journal = None
         if args.out:  # every finished episode is kept beside --out: a killed evaluation resumes
@@ -297,9 +315,13 @@ def main(argv: list[str] | None = None) -> int:
                  if "median_close_dist_cm" in v else ""))
     print(f"  average: {100 * result['avg_rate']:.1f}%")
     if args.out:
-        tmp = Path(args.out).with_name(f".{Path(args.out).name}.tmp")
-        tmp.write_text(json.dumps(result, indent=1))
-        tmp.replace(args.out)
+        try:  # through a temporary file of this process, removed if the write fails
+            write_text_atomic(args.out, json.dumps(result, indent=1))
+        except OSError as exc:  # a full disk at the very end: one line, the finished episodes kept
+            from robot.files import write_failure
+
+            print(write_failure(exc, f"the finished episodes are in {journal_path(args.out)}"), file=sys.stderr)
+            return 2
         if not result["errors"] and journal is not None:
             journal.remove()  # everything is in --out now; a crashed episode keeps it for the rerun
     if result["errors"]:

@@ -41,22 +41,26 @@ import threading
 import time
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import torch
-from torch.utils.data import DataLoader, RandomSampler
 from tqdm import tqdm
 
-from learned.epact.checkpoint import BEST, LAST, load_checkpoint, resolve_device, save_checkpoint
 from learned.epact.config import PRESETS, VARIANTS, RunConfig, preset
-from learned.epact.dataset import ChunkDataset, DatasetIndex, images_to_float
-from learned.epact.dedupe import split_by_scene
-from learned.epact.fused_adamw import DenseViewAdamW
-from learned.epact.model import EpactModel, count_parameters
-from robot.files import writable_dir
+from learned.epact.dedupe import check_distinct_roots, split_by_scene
+from robot.episodes import episode_folder_files
+from robot.files import check_output_dir, writable_dir
 from robot.seeds import seed_arg
-from robot.validate import nonneg_int, parse_assignments, positive_float, positive_int
+from robot.validate import nonneg_int, parse_assignments, positive_float, positive_int, split_names
+
+# torch and the model code take seconds to import: the functions that do the work import them, so the
+# command line is parsed and checked first (docs/reliability.md: cheap checks before any loading)
+if TYPE_CHECKING:
+    import torch
+
+    from learned.epact.dataset import ChunkDataset
+    from learned.epact.fused_adamw import DenseViewAdamW
+    from learned.epact.model import EpactModel
 
 log = logging.getLogger(__name__)
 
@@ -72,6 +76,8 @@ class TrainingInterrupted(RuntimeError):
     """Ctrl-C stopped a training; ``resume_step`` is the step ``last.pt`` holds (None: nothing saved)."""
 
     def __init__(self, step: int, resume_step: int | None, out: Path) -> None:
+        from learned.epact.checkpoint import LAST
+
         self.step, self.resume_step, self.out = step, resume_step, out
         where = (f"resumable from step {resume_step} ({out / LAST}): rerun the same command"
                  if resume_step is not None else "no checkpoint was written yet: rerun to start again")
@@ -104,15 +110,21 @@ class _StopRequest:
 
 def _non_finite(state: dict[str, torch.Tensor]) -> list[str]:
     """Names of the floating-point tensors of ``state`` holding NaN or inf."""
+    import torch
+
     return [k for k, v in state.items() if torch.is_tensor(v) and v.is_floating_point() and not bool(torch.isfinite(v).all())]
 
 
 def default_device() -> torch.device:
+    import torch
+
     return torch.device("cuda" if torch.cuda.is_available() else "cpu")
 
 
 def random_shift(images: torch.Tensor, pad: int, gen: torch.Generator) -> torch.Tensor:
     """Shift each (B, ncam, 3, H, W) image by up to ``pad`` pixels (replicate padding)."""
+    import torch
+
     if pad <= 0:
         return images
     B, C = images.shape[:2]
@@ -129,6 +141,8 @@ def native_bf16(device: torch.device) -> bool:
     """Whether ``device`` does bfloat16 arithmetic in hardware (CUDA: torch says; CPU: the
     ``amx_bf16`` or ``avx512_bf16`` flag in ``/proc/cpuinfo``; elsewhere, emulated bf16 is slower)."""
     if device.type == "cuda":
+        import torch
+
         return bool(torch.cuda.is_bf16_supported())
     try:
         flags = Path("/proc/cpuinfo").read_text().split()
@@ -148,18 +162,22 @@ def autocast(device: torch.device, precision: str) -> contextlib.AbstractContext
     """The training forward pass's precision context (``fp32``: none)."""
     if precision == "fp32":
         return contextlib.nullcontext()
+    import torch
+
     return torch.autocast(device_type=device.type, dtype=torch.bfloat16)
 
 
-@torch.no_grad()
 def update_ema(ema: torch.nn.Module, model: torch.nn.Module, decay: float) -> None:
-    """``ema <- decay * ema + (1 - decay) * model`` for parameters; buffers are copied.
+    """``ema <- decay * ema + (1 - decay) * model`` for parameters; buffers are copied (without grad).
 
     One multi-tensor (``foreach``) call for all parameters instead of one small op each.
     """
-    torch._foreach_lerp_(list(ema.parameters()), list(model.parameters()), 1.0 - decay)
-    for e, b in zip(ema.buffers(), model.buffers()):
-        e.copy_(b)
+    import torch
+
+    with torch.no_grad():
+        torch._foreach_lerp_(list(ema.parameters()), list(model.parameters()), 1.0 - decay)
+        for e, b in zip(ema.buffers(), model.buffers()):
+            e.copy_(b)
 
 
 def fused_adamw_supported(device: torch.device) -> bool:
@@ -172,6 +190,8 @@ def make_optimizer(model: torch.nn.Module, lr: float, lr_backbone: float, weight
     """AdamW over two groups (the backbones at ``lr_backbone``, the rest at ``lr``), fused where the
     device has a fused kernel: the same update as the per-tensor loop, in one pass over the weights
     (channels-last weights as flat views, :class:`learned.epact.fused_adamw.DenseViewAdamW`)."""
+    from learned.epact.fused_adamw import DenseViewAdamW
+
     backbone = [p for n, p in model.named_parameters() if n.startswith("backbones.")]
     other = [p for n, p in model.named_parameters() if not n.startswith("backbones.")]
     fused = fused_adamw_supported(device)
@@ -182,6 +202,8 @@ def make_optimizer(model: torch.nn.Module, lr: float, lr_backbone: float, weight
 def load_optimizer_state(opt: torch.optim.Optimizer, state: dict[str, Any]) -> None:
     """``opt.load_state_dict(state)`` keeping ``opt``'s own kernel choice (fused/foreach): a checkpoint
     written by the per-tensor AdamW resumes with the fused one and vice versa (same state tensors)."""
+    import torch
+
     kernels = [{k: g.get(k) for k in ("fused", "foreach")} for g in opt.param_groups]
     opt.load_state_dict(state)
     for group, keep in zip(opt.param_groups, kernels):
@@ -208,6 +230,8 @@ def training_step(model: EpactModel, opt: torch.optim.Optimizer, batch: dict[str
     Raises :class:`NonFiniteStep` before the optimiser touches the weights when the loss or the
     gradient norm is not finite. ``bench/lerobot_speed.py`` times exactly this function.
     """
+    import torch
+
     with autocast(device, precision):
         losses = model.loss(batch)
     opt.zero_grad(set_to_none=True)
@@ -223,6 +247,8 @@ def training_step(model: EpactModel, opt: torch.optim.Optimizer, batch: dict[str
 
 def batch_to_device(batch: dict[str, torch.Tensor], device: torch.device) -> dict[str, torch.Tensor]:
     """A loader batch on ``device`` with its uint8 (B, ncam, H, W, 3) frames as the model's float images."""
+    from learned.epact.dataset import images_to_float
+
     out = {k: v.to(device, non_blocking=True) for k, v in batch.items()}
     out["images"] = images_to_float(out["images"])
     return out
@@ -232,6 +258,9 @@ class _Batches:
     """An endless stream of shuffled batches (seeded; reseeded on resume by the step)."""
 
     def __init__(self, ds: ChunkDataset, batch_size: int, seed: int, workers: int) -> None:
+        import torch
+        from torch.utils.data import DataLoader, RandomSampler
+
         gen = torch.Generator().manual_seed(seed)
         sampler = RandomSampler(ds, replacement=True, num_samples=10**9, generator=gen)
         self.loader = DataLoader(ds, batch_size=batch_size, sampler=sampler, num_workers=workers,
@@ -242,10 +271,19 @@ class _Batches:
         return next(self.it)
 
 
-@torch.no_grad()
 def evaluate_loss(model: EpactModel, ds: ChunkDataset, batch_size: int, batches: int, seed: int,
                   device: torch.device) -> dict[str, float]:
-    """Mean losses over a fixed subset of ``ds`` with fixed CVAE noise (comparable across steps)."""
+    """Mean losses over a fixed subset of ``ds`` with fixed CVAE noise (comparable across steps), without grad."""
+    import torch
+
+    with torch.no_grad():
+        return _evaluate_loss(model, ds, batch_size, batches, seed, device)
+
+
+def _evaluate_loss(model: EpactModel, ds: ChunkDataset, batch_size: int, batches: int, seed: int,
+                   device: torch.device) -> dict[str, float]:
+    import torch
+
     model.eval()
     order = np.random.default_rng(seed).permutation(len(ds))[: batch_size * batches]
     sums: dict[str, float] = {}
@@ -310,6 +348,12 @@ def _write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
 def train(run: RunConfig, data: Path | str, out: Path | str, resume: bool = True,
           device: torch.device | str | None = None, progress: bool = True) -> dict[str, Any]:
     """Train (or resume) a run; returns a summary (step, best validation loss, paths, timing)."""
+    import torch
+
+    from learned.epact.checkpoint import BEST, LAST, load_checkpoint, resolve_device, save_checkpoint
+    from learned.epact.dataset import ChunkDataset, DatasetIndex
+    from learned.epact.model import EpactModel, count_parameters
+
     out = Path(out)
     device = resolve_device(device)
     run = replace(run, train=replace(run.train, precision=resolve_precision(run.train.precision, device)))
@@ -497,7 +541,19 @@ def parse_set_items(items: list[str]) -> dict[str, Any]:
     return parse_assignments(items, "--set", parse_set_value)  # a field given twice is refused
 
 
+def check_data_folders(data: str) -> None:
+    """The cheap check of a ``--data`` value, reading no episode: the list rule (no empty item, no
+    folder twice, by any path) and every folder holding episode files (one line naming the folder)."""
+    roots = [Path(r) for r in split_names(data, "--data")]
+    if len(roots) > 1:
+        check_distinct_roots(roots)
+    for root in roots:
+        episode_folder_files(root)
+
+
 def main(argv: list[str] | None = None) -> int:
+    """The command line: parsed and checked (options, ``--set``, ``--data`` folders, ``--out``) before
+    torch is imported, so a cheap mistake is refused in well under a second."""
     ap = argparse.ArgumentParser(prog="python -m learned.epact.train", description=__doc__.split("\n")[0])
     ap.add_argument("--variant", choices=VARIANTS, required=True)
     ap.add_argument("--cameras", default="wrist_up,wrist_down", help="comma list, or both/up/down")
@@ -528,8 +584,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    if args.threads:
-        torch.set_num_threads(args.threads)
     overrides: dict[str, Any] = {}
     for name, val in (("steps", args.steps), ("batch_size", args.batch_size), ("lr", args.lr),
                       ("val_episodes", args.val_episodes), ("seed", args.seed), ("num_workers", args.num_workers),
@@ -545,7 +599,6 @@ def main(argv: list[str] | None = None) -> int:
     if args.pretrained_backbone:
         overrides.setdefault("backbone_norm", "frozen_bn")
     try:
-        resolve_device(args.device)  # --device bogus, or cuda without a GPU: refused before any data is read
         run = preset(args.preset, args.variant, args.cameras, **overrides)
         if args.replicates < 1:
             raise ValueError(f"--replicates must be at least 1, got {args.replicates}")
@@ -553,7 +606,18 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError("--backend ray trains replicates as Ray tasks: add --replicates N (N >= 2)")
         if args.ray_address is not None and args.backend != "ray":
             raise ValueError("--ray-address needs --backend ray")
+        check_data_folders(args.data)  # missing, a file, empty, given twice: refused before torch is imported
+        check_output_dir(args.out, "--out folder")  # a file, or under one: the same (writes nothing)
+        # the cheap checks have passed: torch and the model code are imported only now (seconds)
+        import torch
+
+        from learned.epact.checkpoint import resolve_device
+
+        if args.threads:
+            torch.set_num_threads(args.threads)
+        resolve_device(args.device)  # --device bogus, or cuda without a GPU: refused before any data is read
         if args.replicates > 1:
+            from learned.epact.dataset import DatasetIndex
             from learned.epact.replicates import train_replicates
 
             DatasetIndex.scan(args.data, cameras=run.model.cameras)  # a bad dataset fails here, before any work
