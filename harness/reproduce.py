@@ -381,8 +381,14 @@ class Pipeline:
                     bar.update(1)
                 else:
                     self._run_jobs(st, bar)
-            write_json_atomic(marker, {"stage": st.id, "commands": st.jobs, "seconds": round(time.time() - t0, 1),
+            write_json_atomic(marker, {"stage": st.id, "commands": [self._portable(j) for j in st.jobs],
+                                       "seconds": round(time.time() - t0, 1),
                                        "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())})
+
+    def _portable(self, cmd: list[str]) -> list[str]:
+        """A command as the record keeps it: ``python`` for this interpreter, ``OUT`` for the output folder."""
+        out = str(self.out)
+        return ["python" if a == self.py else a.replace(out, "OUT") for a in cmd]
 
     def _run_jobs(self, st: Stage, bar: Any) -> None:
         def one(i: int) -> tuple[int, int]:

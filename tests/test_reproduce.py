@@ -106,7 +106,7 @@ def test_a_killed_pipeline_resumes_without_redoing_finished_stages(tmp_path):
     assert runs.count("a") == 1  # finished before the kill: not run again
     assert runs.count("b2") == 2 and runs.count("c") == 1  # the interrupted stage again, then the rest
     assert all((out / "stages" / f"{s}.json").is_file() for s in "abc")
-    assert json.loads((out / "stages" / "b.json").read_text())["commands"][1][0] == sys.executable
+    assert json.loads((out / "stages" / "b.json").read_text())["commands"][1][0] == "python"  # no machine path
 
 
 @pytest.mark.slow
