@@ -12,8 +12,19 @@ import logging
 import socket
 from typing import Any
 
-from robot.parallel import (Backend, BackendConfig, BackendUnavailable, Done, Session, WorkerSetup, WorkerSetupError,
-                            WorkerState, _Job, parse_address, settle)
+from robot.parallel_api import (
+    Backend,
+    BackendConfig,
+    BackendUnavailable,
+    Done,
+    Job,
+    Session,
+    WorkerSetup,
+    WorkerSetupError,
+    WorkerState,
+    parse_address,
+    settle,
+)
 
 log = logging.getLogger(__name__)
 
@@ -46,7 +57,7 @@ def _first_line(exc: BaseException) -> str:
 
 
 class _ActorWorker:
-    """The body of one Ray actor: the worker state of :class:`robot.parallel.WorkerState`."""
+    """The body of one Ray actor: the worker state of :class:`robot.parallel_api.WorkerState`."""
 
     def __init__(self, setup: WorkerSetup) -> None:
         self.state = WorkerState(setup)
@@ -120,7 +131,7 @@ class RayBackend(Backend):
         self._actor_class = ray.remote(num_cpus=cpus_per_worker, max_restarts=0, max_task_retries=0)(_ActorWorker)
         self._actors: list[Any] = []
         self._idle: list[Any] = []
-        self._running: dict[Any, tuple[Any, _Job]] = {}
+        self._running: dict[Any, tuple[Any, Job]] = {}
 
     @property
     def pending(self) -> int:
