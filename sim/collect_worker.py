@@ -1,6 +1,6 @@
 """One collection worker (a pool process or a Ray actor): its world built once, attempts sent back as bytes.
 
-:class:`CollectWorker` runs :func:`sim.collect.record_attempt` in one world of the run's simulator
+:class:`CollectWorker` runs :func:`sim.collect_attempt.record_attempt` in one world of the run's simulator
 config (each attempt resets it to its own seed) and writes the episode into a scratch folder on the
 worker; the files come back with the attempt's summary (:class:`AttemptOutput`) and the driver
 alone writes them under ``.pending/`` and moves them into place, so a worker on another machine
@@ -16,10 +16,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from sim.collect_attempt import record_attempt, sim_config
+from sim.world import StrawberryWorld
+
 
 @dataclass
 class AttemptOutput:
-    """An attempt's summary (:func:`sim.collect.record_attempt`) and its episode and sidecar bytes."""
+    """An attempt's summary (:func:`sim.collect_attempt.record_attempt`) and its episode and sidecar bytes."""
 
     summary: dict[str, Any]
     episode: bytes
@@ -45,15 +48,10 @@ class CollectWorker:
     """Runs attempts ``(state, j)`` of one collection config in one world (a :class:`robot.parallel.Worker`)."""
 
     def __init__(self, cfg: Any) -> None:
-        from sim.collect import _sim_config
-        from sim.world import StrawberryWorld
-
         self.cfg = cfg
-        self.world = StrawberryWorld(_sim_config(cfg))
+        self.world = StrawberryWorld(sim_config(cfg))
 
     def run(self, job: tuple[int, int]) -> AttemptOutput:
-        from sim.collect import record_attempt
-
         state, j = job
         scratch = Path(tempfile.mkdtemp(prefix="attempt-"))
         try:
