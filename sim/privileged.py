@@ -6,17 +6,18 @@ For the scripted expert, the judge and tests only; never reachable through ``obs
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import Any, Protocol
 
 import numpy as np
 import pybullet as pb
 from pybullet_utils import bullet_client
 
+from robot.model import ScaraSpec
 from sim import camera as cam_mod
 from sim import meshes
-
-if TYPE_CHECKING:
-    from sim.world import StrawberryWorld
+from sim.config import SimConfig
+from sim.plant import SceneBodies
+from sim.scene import SceneSpec
 
 
 @dataclass(frozen=True)
@@ -49,10 +50,41 @@ def _matrix(quat: tuple[float, ...]) -> np.ndarray:
     return np.asarray(pb.getMatrixFromQuaternion(quat)).reshape(3, 3)
 
 
+class SimWorld(Protocol):
+    """What the privileged view reads and pushes of its world (:class:`sim.world.StrawberryWorld`,
+    which makes the view: the world is above this file, so the view names only these members)."""
+
+    spec: ScaraSpec
+    config: SimConfig
+
+    @property
+    def client(self) -> bullet_client.BulletClient: ...
+
+    @property
+    def scene(self) -> SceneSpec: ...
+
+    @property
+    def bodies(self) -> SceneBodies: ...
+
+    @property
+    def robot_id(self) -> int: ...
+
+    def is_grasped(self, bb: Any) -> bool: ...
+
+    def tool_clearance(self, limit: float = 0.05) -> float: ...
+
+    def set_external_force(self, body: int, link: int, force: np.ndarray | None) -> None: ...
+
+    def camera_pose(self, name: str) -> np.ndarray: ...
+
+    def render_camera(self, name: str, segmentation: bool = False, noise: bool | None = None,
+                      size: tuple[int, int] | None = None) -> tuple[cam_mod.RenderResult, np.ndarray, np.ndarray]: ...
+
+
 class PrivilegedView:
     """Read access to the world's hidden state (and a few test hooks such as pushes)."""
 
-    def __init__(self, world: StrawberryWorld) -> None:
+    def __init__(self, world: SimWorld) -> None:
         self._w = world
         self._p = world.client
         self._scratch: bullet_client.BulletClient | None = None

@@ -31,6 +31,7 @@ from sim.frames import LazyFrames
 from sim.judge import EpisodeOutcome, Judge, StepFacts
 from sim.layouts import build_scene
 from sim.plant import PlantBuilder, SceneBodies
+from sim.privileged import PrivilegedView
 from sim.scene import STUB_RADIUS, SceneSpec
 from sim.states import STATES
 
@@ -67,7 +68,7 @@ class StrawberryWorld(Robot):
         self._forces: list[tuple[int, int, np.ndarray]] = []  # (body, link, force) applied each substep
         self._over: dict[int, int] = {}  # berry index -> consecutive substeps above its threshold
         self._last_target_force = 0.0
-        self._privileged: Any = None
+        self._privileged: PrivilegedView | None = None
 
     # ---- properties ----------------------------------------------------------------------
     @property
@@ -105,9 +106,7 @@ class StrawberryWorld(Robot):
         return self._judge is not None and self._judge.pending
 
     @property
-    def privileged(self) -> Any:
-        from sim.privileged import PrivilegedView
-
+    def privileged(self) -> PrivilegedView:
         self._require_episode()
         if self._privileged is None:
             self._privileged = PrivilegedView(self)
