@@ -45,19 +45,20 @@ PRECISIONS: tuple[str, ...] = ("fp32", "bf16", "auto")
 END_POSE_FRAMES: tuple[str, ...] = ("base", "tool")
 
 
-def parse_cameras(text: str | tuple[str, ...] | list[str]) -> tuple[str, ...]:
-    """``"wrist_up,wrist_down"`` (or ``both``/``up``/``down``) -> a validated camera tuple."""
+def parse_cameras(text: str | tuple[str, ...] | list[str], what: str = "cameras") -> tuple[str, ...]:
+    """``"wrist_up,wrist_down"`` (or ``both``/``up``/``down``) -> a validated camera tuple; errors name
+    ``what`` (the option, e.g. ``--cameras``)."""
     if isinstance(text, str):
         aliases = {"both": CAMERA_NAMES, "up": ("wrist_up",), "down": ("wrist_down",)}
-        names = aliases.get(text.strip()) or split_names(text, "cameras")
+        names = aliases.get(text.strip()) or split_names(text, what)
     else:
         names = tuple(text)
     if not names:
-        raise ValueError("at least one camera is needed")
+        raise ValueError(f"{what}: at least one camera is needed")
     for n in names:
         if n not in CAMERA_NAMES:
-            raise ValueError(f"unknown camera {n!r}; known: {list(CAMERA_NAMES)}")
-    check_unique(names, "cameras")
+            raise ValueError(f"{what}: unknown camera {n!r}; known: {list(CAMERA_NAMES)}")
+    check_unique(names, what)
     return tuple(names)
 
 

@@ -239,7 +239,7 @@ def main(argv: list[str] | None = None) -> int:
         states = parse_states(args.states)
         checkpoints = split_names(args.checkpoint, "--checkpoint")  # an empty list or item, one spelling twice
         if args.cameras is not None:
-            parse_cameras(args.cameras)  # an unknown camera or one given twice
+            parse_cameras(args.cameras, "--cameras")  # an unknown camera or one given twice
         if args.out:  # test-written now: an evaluation is never lost because its JSON cannot be saved
             writable_file(args.out, "--out file")
         for item in checkpoints:
