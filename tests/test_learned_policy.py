@@ -70,7 +70,7 @@ def test_several_checkpoints_average_their_chunks(runs, tmp_path) -> None:
     assert both.act(obs).shape == (5,)
     with pytest.raises(ValueError, match="share one configuration"):
         EpactPolicy.from_checkpoint([runs["epact-ee"], runs["act"]], device="cpu")
-    with pytest.raises(ValueError, match="no checkpoint"):
+    with pytest.raises(ValueError, match="an empty item"):  # the one list rule (robot.validate.split_names)
         EpactPolicy.from_checkpoint(" , ", device="cpu")
 
 

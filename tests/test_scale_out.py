@@ -172,7 +172,10 @@ def test_ray_not_installed_is_a_one_line_error_before_any_work(tmp_path, monkeyp
     assert not out.exists()
     assert collect_main(["--states", "0", "--episodes", "1", "--out", str(tmp_path / "demos"), "--backend", "ray"]) == 2
     assert "needs Ray" in capsys.readouterr().err and not (tmp_path / "demos").exists()
-    assert eval_main(["--checkpoint", str(tmp_path / "none"), "--backend", "ray", "-q"]) == 2
+    ckpt = tmp_path / "ck"  # a checkpoint folder that exists (a missing one is refused even earlier)
+    ckpt.mkdir()
+    (ckpt / "last.pt").write_bytes(b"")
+    assert eval_main(["--checkpoint", str(ckpt), "--backend", "ray", "-q"]) == 2
     assert "needs Ray" in capsys.readouterr().err
 
 
