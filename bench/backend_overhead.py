@@ -34,8 +34,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from robot.seeds import DEV_BASE, episode_base_arg, trials_arg  # noqa: E402
-from robot.validate import image_size, positive_int, split_names, split_numbers, timeout_s  # noqa: E402
+from robot.seeds import DEV_BASE, episode_base_arg, trials_arg
+from robot.validate import image_size, positive_int, split_names, split_numbers, timeout_s
 
 MODES = ("process", "ray", "ray-cluster")
 BOUND = 1.15  # the bound on Ray's wall-clock over the pool's

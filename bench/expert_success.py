@@ -21,9 +21,9 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from robot.files import writable_dir  # noqa: E402
-from robot.seeds import episode_base_arg  # noqa: E402
-from robot.validate import fraction, nonneg_float, positive_int  # noqa: E402
+from robot.files import writable_dir
+from robot.seeds import episode_base_arg
+from robot.validate import fraction, nonneg_float, positive_int
 
 
 def run_one(args: tuple[int, int, dict]) -> dict[str, Any]:

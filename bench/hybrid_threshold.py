@@ -18,8 +18,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from robot.seeds import TRIALS_PER_BASE, episode_base_arg, episode_seed  # noqa: E402
-from robot.validate import fraction, positive_int, split_numbers  # noqa: E402
+from robot.seeds import TRIALS_PER_BASE, episode_base_arg, episode_seed
+from robot.validate import fraction, positive_int, split_numbers
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -16,8 +16,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from robot.seeds import check_seed  # noqa: E402
-from robot.validate import nonneg_int, positive_int  # noqa: E402
+from robot.seeds import check_seed
+from robot.validate import nonneg_int, positive_int
 
 
 def main(argv: list[str] | None = None) -> int:

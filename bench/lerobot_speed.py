@@ -62,10 +62,10 @@ ISSUE_CONFIG: dict[str, Any] = {"image_hw": (96, 128), "backbone": "resnet18", "
                                 "ff": 3200, "enc_layers": 4, "dec_layers": 1, "cvae_layers": 4, "latent_dim": 32,
                                 "chunk": 100, "dropout": 0.1, "beta": 10.0}
 DIFFERENCES = (
-    "ours: one ResNet18 per camera (LeRobot: one ResNet18 shared by the cameras, run once per camera), hence "
-    "our larger parameter count with two cameras",
-    "ours: GroupNorm in the backbone (from scratch; frozen_bn with a pretrained file) — LeRobot: FrozenBatchNorm "
-    "(here without ImageNet weights, so an identity affine)",
+    ("ours: one ResNet18 per camera (LeRobot: one ResNet18 shared by the cameras, run once per camera), hence "
+     "our larger parameter count with two cameras"),
+    ("ours: GroupNorm in the backbone (from scratch; frozen_bn with a pretrained file) — LeRobot: FrozenBatchNorm "
+     "(here without ImageNet weights, so an identity affine)"),
     "ours: a learned per-camera embedding; no is_pad head; the L1 mean over real steps only",
     "ours: from uint8 frames (conversion and normalisation timed); LeRobot: float tensors, its processors untimed",
 )
@@ -248,18 +248,18 @@ def table(result: dict[str, Any], mc: ModelConfig, args: argparse.Namespace, mac
     t = result["times"]
     ref = "lerobot ACT fp32"
     ref_train, ref_infer = np.median(t[ref]["train_s"]), np.median(t[ref]["infer_ms"])
-    lines = [f"# {mach['date_utc']}: {mach['cpu']}, {mach['cores']} cores, native bf16: "
-             f"{'yes' if mach['native_bf16'] else 'no'}, AMX: {'yes' if mach['amx'] else 'no'}; torch {mach['torch']} "
-             f"(LeRobot {result['lerobot']['lerobot']}, torch {result['lerobot']['torch']}); {args.threads} threads; "
-             f"load average at start {mach['load_avg'][0]:.2f}" if mach["load_avg"] else "",
-             f"# config: {mc.image_hw[0]}x{mc.image_hw[1]} frames, cameras {', '.join(mc.cameras)}, d_model {mc.hidden}, "
-             f"ff {mc.ff}, {mc.heads} heads, {mc.enc_layers} encoder / {mc.dec_layers} decoder / {mc.cvae_layers} CVAE "
-             f"layers, chunk {mc.chunk}, batch {args.batch_size}, backbone {mc.backbone} ({mc.backbone_norm}); "
-             f"{args.rounds} interleaved rounds of {args.train_steps} training steps and {args.infer_calls} inference "
-             "calls per row",
+    lines = [(f"# {mach['date_utc']}: {mach['cpu']}, {mach['cores']} cores, native bf16: "
+              f"{'yes' if mach['native_bf16'] else 'no'}, AMX: {'yes' if mach['amx'] else 'no'}; torch {mach['torch']} "
+              f"(LeRobot {result['lerobot']['lerobot']}, torch {result['lerobot']['torch']}); {args.threads} threads; "
+              f"load average at start {mach['load_avg'][0]:.2f}") if mach["load_avg"] else "",
+             (f"# config: {mc.image_hw[0]}x{mc.image_hw[1]} frames, cameras {', '.join(mc.cameras)}, "
+              f"d_model {mc.hidden}, ff {mc.ff}, {mc.heads} heads, {mc.enc_layers} encoder / {mc.dec_layers} "
+              f"decoder / {mc.cvae_layers} CVAE layers, chunk {mc.chunk}, batch {args.batch_size}, "
+              f"backbone {mc.backbone} ({mc.backbone_norm}); {args.rounds} interleaved rounds of "
+              f"{args.train_steps} training steps and {args.infer_calls} inference calls per row"),
              "",
-             "| row | params | train s/step (median) | p90 | train ratio | inference ms/step (median) | p90 | "
-             "inference ratio |",
+             ("| row | params | train s/step (median) | p90 | train ratio | inference ms/step (median) | p90 | "
+              "inference ratio |"),
              "|---|---|---|---|---|---|---|---|"]
     for name, tt in t.items():
         inf = np.median(tt["infer_ms"])
@@ -275,9 +275,9 @@ def table(result: dict[str, Any], mc: ModelConfig, args: argparse.Namespace, mac
     r_train = np.median(t[ours]["train_s"]) / ref_train
     best_inf = min((np.median(tt["infer_ms"]), n) for n, tt in t.items() if n.startswith("ours") and "fp32" in n)
     r_inf = best_inf[0] / ref_infer
-    lines += ["", f"targets (fp32 vs fp32): training <= 0.80x LeRobot: {r_train:.2f}x "
-                  f"({'met' if r_train <= 0.8 else 'NOT met'}); inference <= 0.70x: {r_inf:.2f}x with {best_inf[1]} "
-                  f"({'met' if r_inf <= 0.7 else 'NOT met'})"]
+    lines += ["", (f"targets (fp32 vs fp32): training <= 0.80x LeRobot: {r_train:.2f}x "
+                   f"({'met' if r_train <= 0.8 else 'NOT met'}); inference <= 0.70x: {r_inf:.2f}x with {best_inf[1]} "
+                   f"({'met' if r_inf <= 0.7 else 'NOT met'})")]
     for name, secs in result.get("compile_s", {}).items():
         lines.append(f"{name}: torch.compile took {secs:.0f} s once per process (in the constructor; not in the times)"
                      if secs is not None else f"{name}: torch.compile FAILED, the row ran eagerly")

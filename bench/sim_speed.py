@@ -24,14 +24,14 @@ from pathlib import Path
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-from robot.rollout import MaxSteps, rollout  # noqa: E402
-from robot.seeds import seed_arg  # noqa: E402
-from robot.validate import positive_int  # noqa: E402
-from sim.config import SimConfig  # noqa: E402
-from sim.states import state_arg  # noqa: E402
-from sim.world import StrawberryWorld  # noqa: E402
+from robot.rollout import MaxSteps, rollout
+from robot.seeds import seed_arg
+from robot.validate import positive_int
+from sim.config import SimConfig
+from sim.states import state_arg
+from sim.world import StrawberryWorld
 
 
 class Sweep:

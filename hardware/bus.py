@@ -48,7 +48,7 @@ class ControlTable:
 
     def velocity_units(self, counts_per_s: float) -> int:
         """Encoder counts per second to velocity register units (rounded, at least 1)."""
-        return max(1, int(round(counts_per_s * 60.0 / (self.velocity_unit_rpm * self.resolution))))
+        return max(1, round(counts_per_s * 60.0 / (self.velocity_unit_rpm * self.resolution)))
 
     def goal_range(self, operating_mode: int) -> tuple[int, int]:
         return self.position_mode_range if operating_mode == 3 else self.multi_turn_range
@@ -204,7 +204,7 @@ class DynamixelBus(JointBus):
     def _close_port(self) -> None:
         try:
             self._port.closePort()
-        except Exception as exc:  # closing must never mask the error that got us here
+        except Exception as exc:  # noqa: BLE001 - closing must never mask the error that got us here
             log.warning("closing %s: %s", self.port_name, exc)
 
     def _check(self, name: str, what: str, result: int, error: int) -> None:
@@ -227,7 +227,7 @@ class DynamixelBus(JointBus):
         self._require_open()
         models, missing = {}, []
         for m in self.motors:
-            model, result, error = self._ph.ping(self._port, m.id)
+            model, result, _error = self._ph.ping(self._port, m.id)
             if result != self._sdk.COMM_SUCCESS:
                 missing.append(f"{m.name} (id {m.id}): {self._ph.getTxRxResult(result)}")
             else:
@@ -249,7 +249,7 @@ class DynamixelBus(JointBus):
             if profile_acceleration and name in profile_acceleration:
                 # Profile acceleration unit: 214.577 rev/min^2.
                 units = profile_acceleration[name] * 3600.0 / (214.577 * self.table.resolution)
-                self._write(name, self.table.profile_acceleration, max(1, int(round(units))),
+                self._write(name, self.table.profile_acceleration, max(1, round(units)),
                             "set profile acceleration")
 
     def set_torque(self, enabled: bool, names: Sequence[str] | None = None) -> None:

@@ -347,7 +347,7 @@ class CameraRig:
         for cam in self.cameras:
             try:
                 cam.close()
-            except Exception as exc:  # closing must never mask the error that got us here
+            except Exception as exc:  # noqa: BLE001 - closing must never mask the error that got us here
                 log.warning("closing camera %s: %s", cam.name, exc)
 
     def capture(self, poses: dict[str, np.ndarray], t0: float = 0.0) -> dict[str, CameraFrame]:

@@ -215,7 +215,8 @@ class HardwareConfig:
             _check_keys(d, BusConfig, role)
             motors_data = d.get("motors")
             if not isinstance(motors_data, list):
-                raise ValueError(f"{role}.motors: missing, or not a list of motor objects")
+                raise ValueError(  # noqa: TRY004 - bad file content: a ValueError naming the field
+                    f"{role}.motors: missing, or not a list of motor objects")
             motors = tuple(_build(MotorConfig, m, f"{role}.motors[{i}]") for i, m in enumerate(motors_data))
             return _build(BusConfig, {**d, "motors": motors, "calibration": path(d.get("calibration", ""))}, role)
 
@@ -225,7 +226,8 @@ class HardwareConfig:
             raise ValueError("config: missing 'follower' bus")
         cams_data = data.get("cameras", [])
         if not isinstance(cams_data, list):
-            raise ValueError("config.cameras must be a list of camera objects")
+            raise ValueError(  # noqa: TRY004 - bad file content: a ValueError naming the field
+                "config.cameras must be a list of camera objects")
         cams = []
         for i, c in enumerate(cams_data):
             c = dict(_object(c, f"cameras[{i}]"))
@@ -269,7 +271,8 @@ def _check_keys(d: dict[str, Any], cls: type, where: str) -> None:
 
 def _object(d: Any, where: str) -> dict[str, Any]:
     if not isinstance(d, dict):
-        raise ValueError(f"{where} must be a JSON object, got {type(d).__name__}: {d!r}")
+        raise ValueError(  # noqa: TRY004 - bad file content: a ValueError naming the field
+            f"{where} must be a JSON object, got {type(d).__name__}: {d!r}")
     return d
 
 

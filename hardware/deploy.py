@@ -351,7 +351,7 @@ def _main(argv: list[str] | None = None) -> int:
         cfg.save(Path(args.out) / "hardware_config.json")
     try:
         with make_robot(cfg, DEFAULT_SPEC, clock) as robot:  # leaving the block turns torque off
-            stats = run_policy(robot, policy, max(1, int(round(args.seconds * cfg.control_hz))), cfg.safety, estop)
+            stats = run_policy(robot, policy, max(1, round(args.seconds * cfg.control_hz)), cfg.safety, estop)
     except (HardwareError, ValueError, FileNotFoundError) as exc:
         print(f"error: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 2

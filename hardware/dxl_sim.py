@@ -20,10 +20,13 @@ import logging
 import os
 import select
 import threading
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from hardware.bus import X_SERIES, ControlTable, le_bytes
 from hardware.servo_sim import ServoModel
+
+if TYPE_CHECKING:
+    from typing_extensions import Self  # typing.Self needs Python 3.11; the package supports 3.10
 
 log = logging.getLogger(__name__)
 
@@ -126,7 +129,7 @@ class DynamixelChainSim:
         put(t.profile_velocity, s.profile_velocity)
         put(t.goal_position, s.goal)
         pos = s.present_position()
-        vel_units = int(round(s.present_velocity() * 60.0 / (t.velocity_unit_rpm * t.resolution)))
+        vel_units = round(s.present_velocity() * 60.0 / (t.velocity_unit_rpm * t.resolution))
         regs[122] = 1 if abs(s.goal - pos) > 1 else 0  # Moving
         put(t.present_velocity, vel_units)
         put(t.present_position, pos)
@@ -332,7 +335,7 @@ class PtyChain:
                 except OSError:
                     pass
 
-    def __enter__(self) -> PtyChain:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -30,7 +30,7 @@ class ServoModel:
         self.table = table
         self.model_number = int(model_number)
         self.position = float(position)
-        self.goal = int(round(position))
+        self.goal = round(self.position)
         self.velocity = 0.0
         self.torque = False
         self.operating_mode = 3
@@ -61,7 +61,7 @@ class ServoModel:
 
     def present_position(self) -> int:
         self.update()
-        return int(round(self.position))
+        return round(self.position)
 
     def present_velocity(self) -> float:
         self.update()

@@ -27,7 +27,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -44,6 +44,9 @@ from robot.interface import Observation, make_action
 from robot.model import DEFAULT_SPEC, ScaraSpec
 from robot.rollout import Hook, MaxSteps, When, rollout
 from robot.validate import duration_s, positive_int
+
+if TYPE_CHECKING:
+    from typing_extensions import Self  # typing.Self needs Python 3.11; the package supports 3.10
 
 log = logging.getLogger(__name__)
 
@@ -76,7 +79,7 @@ class LeaderArm:
         finally:
             self.bus.close()
 
-    def __enter__(self) -> LeaderArm:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -173,7 +176,7 @@ def record_episode(robot: RealScara, leader: LeaderArm, seconds: float, estop: E
                         gripper=float(np.clip(start[4], 0.0, robot.spec.gripper_max_opening)))
     rec = Recording()
     follower = _Follower(robot, first)
-    stop: list[Any] = [MaxSteps(int(round(seconds * robot.control_hz)), reason="completed")]
+    stop: list[Any] = [MaxSteps(round(seconds * robot.control_hz), reason="completed")]
     if estop is not None:
         stop.insert(0, When(lambda: estop.triggered, "e-stop"))
     episode = rollout(follower, _LeaderPolicy(leader), stop, [_RecordHook(rec, follower)])

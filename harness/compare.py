@@ -84,7 +84,6 @@ def _sim_config(cfg: CompareConfig) -> dict[str, Any]:
 
 def _hybrid_config(cfg: CompareConfig) -> dict[str, Any]:
     from policies.hybrid import HybridConfig
-
     from robot.files import read_json_object
 
     hc = HybridConfig()

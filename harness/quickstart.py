@@ -62,7 +62,8 @@ def _train_in_parallel(cfg: QuickstartConfig) -> None:
                "--data", cfg.data, "--preset", "cpu", "--out", str(out), "--steps", str(cfg.train_steps),
                "--threads", "1", "-q"]
         log.info("training %s: %s", variant, " ".join(cmd))
-        procs.append((variant, subprocess.Popen(cmd, stdout=open(log_path, "w"), stderr=subprocess.STDOUT)))
+        with open(log_path, "w") as log_file:  # the child holds its own copy of the descriptor
+            procs.append((variant, subprocess.Popen(cmd, stdout=log_file, stderr=subprocess.STDOUT)))
     failed = [v for v, p in procs if p.wait() != 0]
     if failed:
         raise RuntimeError(f"training failed for {failed}; see {cfg.checkpoints}/<variant>.log")

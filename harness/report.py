@@ -183,8 +183,9 @@ def _video_table(videos: dict[str, Any]) -> list[str]:
         return []
     from urllib.parse import quote
 
-    lines = ["## Episode videos", "", "Both wrist views; the predicted tool path drawn in (blue now, red future) "
-             "where the method predicts one. Links are relative to this report's folder.", "",
+    lines = ["## Episode videos", "",
+             ("Both wrist views; the predicted tool path drawn in (blue now, red future) "
+              "where the method predicts one. Links are relative to this report's folder."), "",
              "| Method | State | episodes |", "|---|---|---|"]
     for method, states in videos.items():
         for state, entries in states.items():
@@ -221,14 +222,14 @@ def _judge_table(methods: dict[str, Any]) -> list[str]:
     if not any("collateral" in e for m in methods.values() for e in m["states"].values()):
         return []
     lines = ["## Collateral damage and the old judge (all states)", "",
-             "| Method | trials | successes | episodes with a neighbour knocked off | old judge's successes "
-             "| of them kept by the strict judge |", "|---|---|---|---|---|---|"]
+             ("| Method | trials | successes | episodes with a neighbour knocked off | old judge's successes "
+              "| of them kept by the strict judge |"), "|---|---|---|---|---|---|"]
     for name, m in methods.items():
         lines.append(f"| {name} | {_totals(m, 'trials')} | {_totals(m, 'successes')} | {_totals(m, 'collateral')} | "
                      f"{_totals(m, 'legacy_successes')} | {_totals(m, 'legacy_successes_kept')} |")
-    return lines + ["", "Strict judge: the jaws closed on the target and it is still held 1 s after it came "
-                        "off, nothing else detached (docs/states.md). The old judge counted a success the "
-                        "moment the target was off and loosely held.", ""]
+    return lines + ["", ("Strict judge: the jaws closed on the target and it is still held 1 s after it came "
+                         "off, nothing else detached (docs/states.md). The old judge counted a success the "
+                         "moment the target was off and loosely held."), ""]
 
 
 def _cycle_table(methods: dict[str, Any], states: list[int]) -> list[str]:
@@ -251,9 +252,9 @@ def _cycle_table(methods: dict[str, Any], states: list[int]) -> list[str]:
             ret, whole, n = ret + e["retention_successes"], whole + e["successes"], n + e["trials"]
         gap = f"{100 * (ret - whole) / n:.1f}" if n else "–"
         lines.append(f"| {name} | " + " | ".join(cells) + f" | {ret} → {whole} | {gap} |")
-    return lines + ["", "Cells: successes when the episode is judged at the end of the retention (the stopping rule "
-                        "before the whole-cycle judge) → successes with the arm withdrawn clear of the plant "
-                        "(docs/states.md). Inflation: the difference over all trials, in points.", ""]
+    return lines + ["", ("Cells: successes when the episode is judged at the end of the retention (the stopping "
+                         "rule before the whole-cycle judge) → successes with the arm withdrawn clear of the plant "
+                         "(docs/states.md). Inflation: the difference over all trials, in points."), ""]
 
 
 def _paired_table(paired: dict[str, Any]) -> list[str]:

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import logging
-from typing import Callable
+from collections.abc import Callable
 
 from harness.results import ResultStore, TrialResult
 from harness.trial import TrialTask

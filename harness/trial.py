@@ -50,7 +50,7 @@ def run_trial(task: TrialTask, cache: Any = None) -> TrialResult:
     t_wall = time.perf_counter()
     try:
         return _run_trial(task, t_wall) if cache is None else _run_trial(task, t_wall, cache)
-    except Exception as exc:  # noqa: BLE001 - a crashing episode is recorded, the run goes on
+    except Exception as exc:  # a crashing episode is recorded, the run goes on
         log.exception("trial %s state %d seed %d crashed", task.method.name, task.state, task.seed)
         return TrialResult(method=task.method.name, state=task.state, seed=task.seed, trial=task.trial,
                            outcome="error", wall_time_s=time.perf_counter() - t_wall,

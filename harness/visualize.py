@@ -31,8 +31,8 @@ def draw_trajectory(frame: CameraFrame, points_base: np.ndarray, scale: int = 2)
             continue
         t = i / max(n - 2, 1)
         color = (int(255 * t), 60, int(255 * (1 - t)))
-        p0 = tuple(int(round(v)) for v in uv[i])
-        p1 = tuple(int(round(v)) for v in uv[i + 1])
+        p0 = tuple(round(v) for v in uv[i])
+        p1 = tuple(round(v) for v in uv[i + 1])
         if max(abs(v) for v in (*p0, *p1)) < 10_000:
             cv2.line(img, p0, p1, color, 1, cv2.LINE_AA)
     return img

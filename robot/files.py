@@ -131,7 +131,8 @@ def read_json_object(path: Path | str, what: str = "file") -> dict[str, Any]:
         raise ValueError(f"cannot read the {what} {p}: {exc.strerror or exc}") from None
     data = loads_json(text, p)
     if not isinstance(data, dict):
-        raise ValueError(f"{p}: expected a JSON object, found a {type(data).__name__}")
+        raise ValueError(  # noqa: TRY004 - bad file content: the docstring's ValueError naming the file
+            f"{p}: expected a JSON object, found a {type(data).__name__}")
     return data
 
 

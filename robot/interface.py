@@ -15,12 +15,15 @@ import logging
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import TracebackType
-from typing import Any, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
 from robot.model import ACTION_DIM, DEFAULT_SPEC, JOINT_DIM, ScaraSpec
 from robot.validate import finite_number, real_array
+
+if TYPE_CHECKING:
+    from typing_extensions import Self  # typing.Self needs Python 3.11; the package supports 3.10
 
 log = logging.getLogger(__name__)
 
@@ -158,7 +161,7 @@ class Robot(abc.ABC):
         if self._closed:
             raise RuntimeError(f"{type(self).__name__} is closed")
 
-    def __enter__(self) -> "Robot":
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,

@@ -22,8 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from robot.model import (DEFAULT_SPEC, FINGER_JOINT_NAMES, JOINT_DIM, JOINT_NAMES, TCP_FRAME,
-                         URDF_PATH, ScaraSpec)
+from robot.model import DEFAULT_SPEC, FINGER_JOINT_NAMES, JOINT_DIM, JOINT_NAMES, TCP_FRAME, URDF_PATH, ScaraSpec
 from robot.validate import finite_float
 
 _LIMIT_TOL = 1e-9

@@ -17,9 +17,12 @@ from abc import ABC, abstractmethod
 from collections import deque
 from collections.abc import Callable, Hashable, Iterable, Iterator
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 from robot.validate import check_fields
+
+if TYPE_CHECKING:
+    from typing_extensions import Self  # typing.Self needs Python 3.11; the package supports 3.10
 
 log = logging.getLogger("robot.parallel")  # the back-ends' one logger, as before this module was split off
 
@@ -129,7 +132,7 @@ class WorkerState:
         self.setup_error: str | None = None
         try:
             self.worker = setup.build()
-        except Exception as exc:  # noqa: BLE001 - the driver says it, once, and stops
+        except Exception as exc:  # the driver says it, once, and stops
             log.exception("worker setup failed")
             self.setup_error = f"{type(exc).__name__}: {exc}"
 
@@ -144,7 +147,7 @@ class WorkerState:
                 return "disk", f"{exc.strerror or exc} ({exc.filename or 'a worker file'})"
             log.exception("job failed")
             return "error", f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=6)}"
-        except Exception as exc:  # noqa: BLE001 - one job's failure is its own
+        except Exception as exc:  # one job's failure is its own
             log.exception("job failed")
             return "error", f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=6)}"
 
@@ -205,7 +208,7 @@ class Backend(ABC):
     def close(self) -> None:
         """Stop the workers (jobs still pending are dropped)."""
 
-    def __enter__(self) -> Backend:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -235,7 +238,7 @@ class Session(ABC):
     def close(self) -> None:
         """Disconnect (a local Ray instance this session started stops)."""
 
-    def __enter__(self) -> Session:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc: object) -> None:

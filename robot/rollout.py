@@ -32,7 +32,7 @@ import numpy as np
 from robot.interface import Observation
 
 
-class SkipStep(Exception):  # noqa: N818 - a signal, not an error
+class SkipStep(Exception):  # a signal, not an error
     """This control step carries no action; the raiser has already made the arm safe (e.g. held it)."""
 
     kind = "skip"

@@ -12,8 +12,12 @@ from collections.abc import Iterator
 from fractions import Fraction
 from pathlib import Path
 from types import ModuleType, TracebackType
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from typing_extensions import Self  # typing.Self needs Python 3.11; the package supports 3.10
 
 log = logging.getLogger(__name__)
 
@@ -88,7 +92,7 @@ class H264Writer:
             self._container.close()
         return self.path
 
-    def __enter__(self) -> H264Writer:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,

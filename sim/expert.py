@@ -24,10 +24,12 @@ the episode's seed, so demonstrations vary as human ones do rather than replayin
 
 from __future__ import annotations
 
+import itertools
 import logging
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -242,7 +244,7 @@ class ScriptedExpert:
         if target_stem:
             t = self.priv.target()
             stem = self._stem_polyline(t.index, np.asarray(t.stub_top, dtype=float), np.asarray(t.stem_top, dtype=float))
-            caps += [(a0, a1, 0.0025) for a0, a1 in zip(stem[:-1], stem[1:])]
+            caps += [(a0, a1, 0.0025) for a0, a1 in itertools.pairwise(stem)]
         for b in self.priv.berries():
             if b.index == self.priv.target_index or not b.attached:
                 continue
@@ -254,7 +256,7 @@ class ScriptedExpert:
             stub_top = np.asarray(b.stub_top, dtype=float)
             caps.append((c + (half + 0.5 * float(b.radius)) * axis, stub_top, 0.004))
             stem = self._stem_polyline(b.index, stub_top, np.asarray(b.stem_top, dtype=float))
-            for a0, a1 in zip(stem[:-1], stem[1:]):
+            for a0, a1 in itertools.pairwise(stem):
                 caps.append((a0, a1, 0.0025))
         return caps
 
@@ -386,7 +388,7 @@ class ScriptedExpert:
         pick = pick + np.array([0.0, 0.0, dz])
         self._grasp_dz = dz
 
-        noise = lambda: self.rng.normal(0.0, cfg.waypoint_noise, 3) * np.array([1, 1, 0.5])  # noqa: E731
+        noise = lambda: self.rng.normal(0.0, cfg.waypoint_noise, 3) * np.array([1, 1, 0.5])
         pre = pick - d_pre * h + noise()
         # Transit: back off along the start heading, swing round behind the pre-grasp point at the
         # pick height, then come forward; choose the detour that stays clearest of the plants.

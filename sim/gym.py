@@ -76,7 +76,7 @@ def make_sim_config(sim_config: SimConfig | dict[str, Any] | None = None,
 class StrawberryPickEnv(gymnasium.Env):
     """One simulated picking episode per ``reset``; see the module docstring."""
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 30}  # noqa: RUF012 - gymnasium.Env's attribute, read only
 
     def __init__(self, state: int = 0, cameras: str | tuple[str, ...] | None = None,
                  image_size: tuple[int, int] | None = None, timeout_s: float | None = None,

@@ -175,7 +175,7 @@ class LegacyJudge:
 class Judge:
     """Stateful strict judge of one episode (rules in the module docstring)."""
 
-    def __init__(self, target: int, config: JudgeConfig = JudgeConfig(),  # noqa: B008 (frozen)
+    def __init__(self, target: int, config: JudgeConfig = JudgeConfig(),  # frozen, so one shared default is safe
                  collision_kinds: tuple[str, ...] = ("gutter", "table")) -> None:
         self.target = target
         self.config = config

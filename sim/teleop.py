@@ -21,9 +21,10 @@ import dataclasses
 import json
 import logging
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -57,7 +58,7 @@ class TeleopConfig:
 class KeyboardTeleop:
     """Turns keyboard events into tool-point targets and then 5-D joint actions (closed-form IK)."""
 
-    BINDINGS = {
+    BINDINGS: ClassVar[dict[int, tuple[int, int]]] = {
         KEY_UP: (0, +1), ord("w"): (0, +1), KEY_DOWN: (0, -1), ord("s"): (0, -1),
         KEY_LEFT: (1, +1), ord("a"): (1, +1), KEY_RIGHT: (1, -1), ord("d"): (1, -1),
         ord("r"): (2, +1), ord("f"): (2, -1), ord("q"): (3, +1), ord("e"): (3, -1),

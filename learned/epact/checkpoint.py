@@ -87,7 +87,7 @@ def load_checkpoint(path: Path | str, map_location: str | torch.device = "cpu") 
     else:
         try:
             ckpt = torch.load(p, map_location=map_location, weights_only=True)
-        except Exception as exc:  # torch raises several types for truncated/corrupt files
+        except Exception as exc:  # noqa: BLE001 - torch raises several types for truncated/corrupt files
             # torch's own message runs over many lines (weights_only advice): its first line is the reason
             first = next((ln.strip() for ln in str(exc).splitlines() if ln.strip()), type(exc).__name__).split(". ")[0]
             raise ValueError(f"{p}: unreadable checkpoint ({first[:200]})") from None

@@ -264,9 +264,9 @@ def main(argv: list[str] | None = None) -> int:
             import torch
 
             torch.set_num_threads(args.threads)
-        policy_kwargs = dict(path=args.checkpoint, device=args.device, variant=args.variant, cameras=args.cameras,
-                             temporal_ensemble=not args.no_ensemble, query_every=args.query_every, m=args.m,
-                             raw_weights=args.raw_weights)
+        policy_kwargs = {"path": args.checkpoint, "device": args.device, "variant": args.variant,
+                         "cameras": args.cameras, "temporal_ensemble": not args.no_ensemble,
+                         "query_every": args.query_every, "m": args.m, "raw_weights": args.raw_weights}
         # checks the checkpoint before any episode; --query-every against its chunk right after it is read
         policy = EpactPolicy.from_checkpoint(**{**policy_kwargs, "query_every": None})
         if args.query_every is not None:

@@ -201,7 +201,7 @@ def source_episodes(src: Path | str, config: ImportConfig) -> tuple[str, Iterato
     return "act-hdf5", iter_act_episodes(src)
 
 
-def import_episodes(src: Path | str, out: Path | str, config: ImportConfig = ImportConfig(),  # noqa: B008
+def import_episodes(src: Path | str, out: Path | str, config: ImportConfig = ImportConfig(),
                     progress: bool = False) -> dict[str, Any]:
     """Convert every episode of ``src`` into ``out`` (``episode_<i>.hdf5`` + sidecar), in order.
 

@@ -85,7 +85,7 @@ class LeRobotExportConfig:
 def _pa() -> Any:
     try:
         import pyarrow
-        import pyarrow.parquet  # noqa: F401
+        import pyarrow.parquet  # loads the parquet submodule onto the returned pyarrow
     except ImportError as exc:  # pragma: no cover - depends on the environment
         raise ImportError("LeRobot export and import need pyarrow: pip install -e '.[interop]'") from exc
     return pyarrow
@@ -198,7 +198,7 @@ def _vector_column(pa: Any, values: np.ndarray, dtype: str) -> Any:
 
 
 def export_lerobot(src: Path | str | list[Path | str], out: Path | str,
-                   config: LeRobotExportConfig = LeRobotExportConfig(),  # noqa: B008 (frozen)
+                   config: LeRobotExportConfig = LeRobotExportConfig(),  # frozen, so one shared default is safe
                    overwrite: bool = False, progress: bool = False) -> dict[str, Any]:
     """Write the episodes of ``src`` (a folder, or folders joined by commas) as a LeRobotDataset v3.
 
@@ -375,7 +375,7 @@ class LeRobotEpisode:
 
     @property
     def length(self) -> int:
-        return int(len(self.timestamps))
+        return len(self.timestamps)
 
 
 def is_lerobot_dataset(path: Path | str) -> bool:
@@ -421,7 +421,7 @@ def iter_lerobot_episodes(root: Path | str, cameras: tuple[str, ...] | None = No
     info = read_info(root)
     fps = float(info["fps"])
     features = info["features"]
-    visual = {k[len(IMAGE_PREFIX):] if k.startswith(IMAGE_PREFIX) else k: k
+    visual = {k.removeprefix(IMAGE_PREFIX): k
               for k, ft in features.items() if ft.get("dtype") in ("video", "image")}
     wanted = visual if cameras is None else {c: visual[c] for c in cameras if c in visual}
     if cameras is not None and len(wanted) != len(cameras):

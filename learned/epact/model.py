@@ -40,7 +40,8 @@ from torch import nn
 
 from learned.epact.attention import attend
 from learned.epact.config import ModelConfig
-from learned.epact.dropout import Dropout, dropout as apply_dropout
+from learned.epact.dropout import Dropout
+from learned.epact.dropout import dropout as apply_dropout
 from learned.epact.normalizer import Normalizer
 from robot.model import ACTION_DIM, END_POSE_DIM, JOINT_DIM
 

@@ -97,7 +97,7 @@ class EpactPolicy(ChunkedPolicy):
             for model, net in zip(self.models, self._compiled):
                 with _freezing(), autocast_for(self.device, self.precision):
                     model.predict(qpos, images, network=net)
-        except Exception as exc:  # no C++ compiler, an unsupported op, ...: the eager network serves
+        except Exception as exc:  # noqa: BLE001 - no C++ compiler, an unsupported op, ...: the eager network serves
             log.warning("torch.compile of the policy failed (%s: %s); running eagerly", type(exc).__name__, exc)
             self._compiled = None
             return
@@ -242,7 +242,7 @@ def draw_end_poses(rgb: np.ndarray, end_poses: np.ndarray, K: np.ndarray, camera
             prev = None
             continue
         colour = (int(255 * (1 - i / max(n - 1, 1))), int(255 * i / max(n - 1, 1)), 255)
-        pt = (int(round(u)), int(round(v)))
+        pt = (round(u), round(v))
         if prev is not None:
             cv2.line(img, prev, pt, colour, 1)
         prev = pt

@@ -57,6 +57,7 @@ from robot.validate import nonneg_int, parse_assignments, positive_float, positi
 # command line is parsed and checked first (docs/reliability.md: cheap checks before any loading)
 if TYPE_CHECKING:
     import torch
+    from typing_extensions import Self  # typing.Self needs Python 3.11; the package supports 3.10
 
     from learned.epact.dataset import ChunkDataset
     from learned.epact.fused_adamw import DenseViewAdamW
@@ -92,7 +93,7 @@ class _StopRequest:
         self.requested = False
         self._previous: Any = None
 
-    def __enter__(self) -> _StopRequest:
+    def __enter__(self) -> Self:
         if threading.current_thread() is threading.main_thread():
             self._previous = signal.signal(signal.SIGINT, self._handler)
         return self
