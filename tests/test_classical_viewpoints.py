@@ -65,7 +65,7 @@ def test_policy_looks_again_and_picks_the_hidden_target():
         rec, _ = run_judged_episode(w, policy, 1, SEED)
         no_look = PerceivePlanPickPolicy(w.spec, PickConfig(control_hz=w.control_hz, seed=SEED,
                                                             active_perception=False))
-        rec_no_look, _ = run_judged_episode(w, no_look, 1, SEED)
+        run_judged_episode(w, no_look, 1, SEED)  # what it saw is in no_look.info, checked below
     assert policy.info["found_after_views"] == 2, policy.info
     assert rec["category"] == "success", rec["reason"]
     assert no_look.info["reason"] == "target_not_visible"

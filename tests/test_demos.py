@@ -150,7 +150,7 @@ def test_collection_killed_and_resumed(tmp_path):
     os.killpg(proc.pid, signal.SIGKILL)  # mid-way: one episode done, the next one in progress
     proc.wait()
     assert 1 <= len(list(out.glob("episode_*.hdf5"))) < 3
-    done = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    done = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300, check=False)
     assert done.returncode == 0, done.stderr
     files = list_episodes(out)
     assert len(files) == 3 and not (out / ".pending").exists()
@@ -162,8 +162,14 @@ def test_collection_killed_and_resumed(tmp_path):
 def test_keyboard_teleop_records_a_readable_episode(tmp_path):
     from robot.kinematics import ScaraKinematics
     from sim.config import SimConfig
-    from sim.teleop import KEY_IS_DOWN, KEY_RETURN, KEY_WAS_TRIGGERED, KeyboardTeleop, run_teleop_episode, \
-        save_teleop_episode
+    from sim.teleop import (
+        KEY_IS_DOWN,
+        KEY_RETURN,
+        KEY_WAS_TRIGGERED,
+        KeyboardTeleop,
+        run_teleop_episode,
+        save_teleop_episode,
+    )
     from sim.world import StrawberryWorld
 
     script = [{ord("w"): KEY_IS_DOWN}] * 10 + [{ord("r"): KEY_IS_DOWN}] * 5 + [{ord("g"): KEY_WAS_TRIGGERED}] \
@@ -176,7 +182,7 @@ def test_keyboard_teleop_records_a_readable_episode(tmp_path):
         def next_events():
             return next(events)
 
-        command, episode, outcome = run_teleop_episode(w, 0, 3, teleop, next_events)
+        command, episode, _ = run_teleop_episode(w, 0, 3, teleop, next_events)
         start_x = episode.end_pose[0, 0]
     assert command == "save" and episode.length == len(script)  # the step that pressed ENTER is kept
     assert episode.end_pose[-1, 0] > start_x + 0.01  # W moved the tool forward

@@ -30,8 +30,9 @@ def tiny_checkpoints(tmp_path_factory) -> Path:
 
 
 def _cfg(out: Path, ckpts: Path, **kw) -> CompareConfig:
-    base = dict(states=(0, 5), methods=("scripted", "classical", "epact-ee", "hybrid"), trials=1, seed=100_000,
-                checkpoints=str(ckpts), workers=1, out=str(out), image_width=SIZE[0], image_height=SIZE[1])
+    base = {"states": (0, 5), "methods": ("scripted", "classical", "epact-ee", "hybrid"), "trials": 1,
+            "seed": 100_000, "checkpoints": str(ckpts), "workers": 1, "out": str(out), "image_width": SIZE[0],
+            "image_height": SIZE[1]}
     base.update(kw)
     return CompareConfig(**base)
 
@@ -168,7 +169,7 @@ def test_dagger_retrained_checkpoint_is_its_own_method(tiny_checkpoints, tmp_pat
 
 
 def test_crashing_episode_is_recorded_as_error(tmp_path, monkeypatch):
-    import harness.trial as trial
+    from harness import trial
 
     def boom(*args, **kwargs):
         raise RuntimeError("policy exploded")

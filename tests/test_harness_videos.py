@@ -9,8 +9,8 @@ import pytest
 
 av = pytest.importorskip("av")
 
-from harness.videos import VideoRecorder, video_name  # noqa: E402
-from robot.rollout import MaxSteps, rollout  # noqa: E402
+from harness.videos import VideoRecorder, video_name
+from robot.rollout import MaxSteps, rollout
 
 SIZE = (32, 24)
 

@@ -11,11 +11,11 @@ pa = pytest.importorskip("pyarrow")
 pytest.importorskip("pyarrow.parquet")
 av = pytest.importorskip("av")
 
-import pyarrow.parquet as pq  # noqa: E402
+import pyarrow.parquet as pq
 
-from learned.epact.importer import ImportConfig, SourceMismatch, import_episodes  # noqa: E402
-from learned.epact.lerobot_io import LeRobotExportConfig, export_lerobot, iter_lerobot_episodes  # noqa: E402
-from robot.episodes import list_episodes, read_episode  # noqa: E402
+from learned.epact.importer import ImportConfig, SourceMismatch, import_episodes
+from learned.epact.lerobot_io import LeRobotExportConfig, export_lerobot, iter_lerobot_episodes
+from robot.episodes import list_episodes, read_episode
 
 # Grey levels: on 32x24 frames with the sim's camera noise (std 3), 4:2:0 chroma alone costs about 4.5
 # (measured with lossless crf 0); crf 18 adds about 1.
@@ -268,7 +268,7 @@ def test_lerobots_own_loader_reads_the_export(demos, tmp_path):
     export_lerobot(demos, tmp_path / "lerobot")
     script = Path(__file__).resolve().parents[1] / "scripts" / "check_lerobot_loader.py"
     proc = subprocess.run([python, str(script), str(tmp_path / "lerobot"), str(demos)], capture_output=True,
-                          text=True, timeout=600, cwd=tmp_path)
+                          text=True, timeout=600, cwd=tmp_path, check=False)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     result = json.loads(proc.stdout.strip().splitlines()[-1])
     assert result["ok"] and result["frames"] == sum(ep.length for ep in _originals(demos)), result

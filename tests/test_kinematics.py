@@ -97,7 +97,8 @@ def test_torch_fk_is_differentiable_and_float32():
 
 
 def _cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "robot.kinematics", *args], capture_output=True, text=True)
+    return subprocess.run([sys.executable, "-m", "robot.kinematics", *args], capture_output=True, text=True,
+                          check=False)
 
 
 def test_cli_fk_ik_round_trip():

@@ -103,7 +103,7 @@ def test_zero_input_self_attention_matches_attention_on_zeros_in_expectation() -
     with torch.no_grad():
         layer.self_attn.in_proj_bias.normal_()
     qp = torch.randn(1, 5, 16).expand(4, -1, -1)
-    full = lambda: layer.self_attn(qp, qp, torch.zeros_like(qp), need_weights=False)[0]  # noqa: E731
+    full = lambda: layer.self_attn(qp, qp, torch.zeros_like(qp), need_weights=False)[0]
     layer.eval()
     assert torch.allclose(layer.zero_input_self_attention(qp), full(), atol=1e-5)
     layer.train()

@@ -97,7 +97,7 @@ def test_ema_update_is_the_weighted_average() -> None:
 
 def test_ema_is_served_and_resumption_continues_both(data_dir, tmp_path) -> None:
     out = tmp_path / "run"
-    kw = dict(val_every=5, ckpt_every=5, batch_size=8, ema_decay=0.9)
+    kw = {"val_every": 5, "ckpt_every": 5, "batch_size": 8, "ema_decay": 0.9}
     train(preset("tiny", "epact-ee", "wrist_up", steps=10, **kw), data_dir, out, progress=False)
     ck = load_checkpoint(out / "last.pt")
     key = "state_proj.weight"

@@ -185,7 +185,7 @@ def test_comparison_refuses_methods_that_do_not_fit_its_world(ckpts, tmp_path):
 
 
 def test_infrastructure_errors_are_no_failures_are_retried_and_fail_the_command(tmp_path, monkeypatch, capsys):
-    import harness.trial as trial
+    from harness import trial
     from harness.cli import main
     from harness.results import ResultStore, TrialResult
 
@@ -579,8 +579,8 @@ def _argparse_refuses(main, argv: list[str], capsys, *words: str) -> None:
 def test_no_silent_aliasing_of_seeds_or_list_items(ckpts, tmp_path, capsys):
     """Seeds the scene generator cannot tell apart (>= 2**32, negative) and duplicate or empty list
     items are refused at every entry, one way: a one-line error naming the option."""
-    import bench.sim_speed as sim_speed
     from baselines.perceive_plan_pick.evaluate import EvalConfig
+    from bench import sim_speed
     from harness.cli import main as compare_main
     from harness.compare import CompareConfig
     from learned.epact.config import parse_cameras
@@ -677,7 +677,7 @@ def test_every_number_is_range_checked_at_every_entry(demos, tmp_path, capsys):
     episode files (the arm's limits) and --set chunk all refuse numbers out of range."""
     import h5py
 
-    import bench.sim_speed as sim_speed
+    from bench import sim_speed
     from learned.epact.dataset import DatasetIndex
     from learned.epact.dataset import main as dataset_main
     from learned.epact.importer import ImportConfig
@@ -919,7 +919,7 @@ def _refused_before_heavy_imports(target: str, args: list[str], *words: str) -> 
 
     t0 = time.perf_counter()
     proc = subprocess.run([sys.executable, "-c", _NO_HEAVY_IMPORTS, target, *args], cwd=ROOT, capture_output=True,
-                          text=True, timeout=60)
+                          text=True, timeout=60, check=False)
     lines = proc.stderr.strip().splitlines()
     assert proc.returncode == 2 and "Traceback" not in proc.stderr, (target, args, proc.stderr[-2000:])
     assert lines and "error: " in lines[-1] and all(w in lines[-1] for w in words), (target, args, proc.stderr)

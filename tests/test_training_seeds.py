@@ -14,9 +14,9 @@ from robot.stats import wilson_interval
 def _write_run(folder: Path, rows: list[tuple[str, int, int, str]]) -> Path:
     folder.mkdir(parents=True)
     with open(folder / "results.jsonl", "w") as f:
-        for trial, (method, state, seed, outcome) in enumerate(rows):
-            f.write(json.dumps({"method": method, "state": state, "seed": seed, "trial": trial % 1000,
-                                "outcome": outcome}) + "\n")
+        f.writelines(json.dumps({"method": method, "state": state, "seed": seed, "trial": trial % 1000,
+                                 "outcome": outcome}) + "\n"
+                     for trial, (method, state, seed, outcome) in enumerate(rows))
     return folder
 
 
