@@ -14,8 +14,8 @@ from learned.epact.dataset import (
     end_pose_labels,
     export_episode,
     main,
-    split_episodes,
 )
+from learned.epact.splits import split_episodes
 from learned.epact.synthetic import write_synthetic_dataset
 from robot.model import CAMERA_NAMES
 

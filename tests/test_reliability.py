@@ -106,8 +106,8 @@ def test_duplicate_data_folders_are_refused_and_duplicate_episodes_dropped(demos
 def test_one_scene_stays_on_one_side_of_the_split():
     from types import SimpleNamespace
 
-    from learned.epact.dataset import split_episodes
     from learned.epact.dedupe import split_by_scene
+    from learned.epact.splits import split_episodes
 
     unique = [SimpleNamespace(attrs={"sim": True, "state": 1, "seed": i}) for i in range(20)]
     assert split_by_scene(unique, 4, seed=3) == split_episodes(20, 4, seed=3)  # no repeated scene: the old split

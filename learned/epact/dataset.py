@@ -46,7 +46,10 @@ import torch
 from torch.utils.data import Dataset
 from tqdm import tqdm
 
+from learned.epact.dedupe import check_distinct_roots, data_folders, drop_duplicates, split_by_scene
 from learned.epact.frames import network_frame, resize_frame  # noqa: F401  (re-exported)
+from learned.epact.importer import ImportConfig, import_episodes, parse_camera_map
+from learned.epact.lerobot_io import DEFAULT_TASK, LeRobotExportConfig, export_lerobot
 from robot.episodes import EpisodeError, episode_folder_files, read_episode
 from robot.files import check_output_dir, check_output_file
 from robot.seeds import seed_arg
@@ -93,17 +96,6 @@ class EpisodeRecord:
         return min(max(0, int(self.attrs.get("train_start", 0))), self.length - 1)
 
 
-def data_folders(root: Path | str | list[Path | str] | tuple[Path | str, ...]) -> list[Path]:
-    """The folders of a ``--data`` value: a folder, a list of them, or one comma-separated string
-    under the one list rule (:func:`robot.validate.split_names`: an empty item, ``a,`` or ``a,,b``,
-    is refused, not dropped)."""
-    if isinstance(root, (list, tuple)):
-        return [Path(r) for r in root]
-    if isinstance(root, Path):
-        return [root]
-    return [Path(r) for r in split_names(str(root), "--data")]
-
-
 @dataclass
 class DatasetIndex:
     """The readable episodes of a folder (unreadable ones are listed in ``skipped``)."""
@@ -122,8 +114,6 @@ class DatasetIndex:
         """
         roots = data_folders(root)
         if len(roots) > 1:
-            from learned.epact.dedupe import check_distinct_roots, drop_duplicates
-
             check_distinct_roots(roots)  # a folder given twice: refused before anything is read
             parts = [cls.scan(r, cameras=cameras, progress=progress) for r in roots]
             labels = [r.name if [x.name for x in roots].count(r.name) == 1 else str(r) for r in roots]
@@ -167,8 +157,6 @@ class DatasetIndex:
         if not records:
             raise ValueError(f"dataset folder {root}: no usable episodes ({len(skipped)} skipped: "
                              f"{skipped[:2]})")
-        from learned.epact.dedupe import drop_duplicates
-
         records, duplicates = drop_duplicates(records)  # a copied or linked episode file: kept once
         index = cls(root=root, records=records, skipped=skipped + duplicates, roots=(root,))
         if cameras is not None:
@@ -199,23 +187,6 @@ class DatasetIndex:
             allv = np.concatenate([getattr(r, key) for r in recs]).astype(np.float64)
             out[key] = {"mean": allv.mean(0), "std": allv.std(0), "min": allv.min(0), "max": allv.max(0)}
         return out
-
-
-def split_episodes(n: int, val_episodes: int, seed: int) -> tuple[list[int], list[int]]:
-    """Train/validation episode indices, fixed by ``seed``.
-
-    Small datasets keep most episodes for training: at most a fifth of them (but one when
-    there are two or more, none for a single episode) go to validation, with a warning.
-    """
-    if n <= 0:
-        raise ValueError("cannot split an empty dataset")
-    if val_episodes < 0:
-        raise ValueError("val_episodes must be non-negative")
-    n_val = min(val_episodes, max(1, n // 5) if n >= 2 else 0)
-    if n_val < val_episodes:
-        log.warning("only %d episode(s): keeping %d for validation instead of %d", n, n_val, val_episodes)
-    perm = np.random.default_rng(seed).permutation(n)
-    return sorted(perm[n_val:].tolist()), sorted(perm[:n_val].tolist())
 
 
 class _FileCache:
@@ -480,23 +451,17 @@ def main(argv: list[str] | None = None) -> int:
             info = dataset_info(args.dir)
             print(json.dumps(info, indent=1) if args.json else _format_info(info))
         elif args.cmd == "split":
-            from learned.epact.dedupe import split_by_scene
-
             index = DatasetIndex.scan(args.dir)
             train, val = split_by_scene(index.records, args.val, args.seed)
             print(json.dumps({"train": [index.records[i].name for i in train],
                               "val": [index.records[i].name for i in val]}, indent=1))
         elif args.cmd == "export-lerobot":
-            from learned.epact.lerobot_io import DEFAULT_TASK, LeRobotExportConfig, export_lerobot
-
             cams = split_names(args.cameras, "--cameras") if args.cameras is not None else None
             cfg = LeRobotExportConfig(task=args.task or DEFAULT_TASK, cameras=cams, fps=args.fps, dtype=args.dtype,
                                       crf=args.crf)
             print(json.dumps(export_lerobot(args.dir, args.out, cfg, overwrite=args.overwrite, progress=True),
                              indent=1))
         elif args.cmd == "import":
-            from learned.epact.importer import ImportConfig, import_episodes, parse_camera_map
-
             cfg = ImportConfig(camera_map=parse_camera_map(args.camera_map), fps=args.fps,
                                gripper_scale=args.gripper_scale, tolerance=args.tolerance)
             check_output_dir(args.out, "--out folder")  # a file or a path under one: one line, before reading

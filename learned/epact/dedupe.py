@@ -1,8 +1,8 @@
 """Duplicate demonstrations: refused or dropped before the train/validation split, never in both.
 
-A dataset read from several folders (``--data a,b``) must not hold one episode twice, or the
-same episode lands in training and validation and the validation loss (which picks ``best.pt``)
-measures memory, not generalisation. Three kinds are handled:
+A dataset read from several folders (``--data a,b``, read by :func:`data_folders`) must not hold
+one episode twice, or the same episode lands in training and validation and the validation loss
+(which picks ``best.pt``) measures memory, not generalisation. Three kinds are handled:
 
 * a folder given twice (``--data a,a``, or two spellings of one folder): refused;
 * the same episode twice: the same file (a hard or symbolic link, the same path) or the same
@@ -24,7 +24,21 @@ from typing import Any
 
 import numpy as np
 
+from learned.epact.splits import split_episodes
+from robot.validate import split_names
+
 log = logging.getLogger(__name__)
+
+
+def data_folders(root: Path | str | list[Path | str] | tuple[Path | str, ...]) -> list[Path]:
+    """The folders of a ``--data`` value: a folder, a list of them, or one comma-separated string
+    under the one list rule (:func:`robot.validate.split_names`: an empty item, ``a,`` or ``a,,b``,
+    is refused, not dropped)."""
+    if isinstance(root, (list, tuple)):
+        return [Path(r) for r in root]
+    if isinstance(root, Path):
+        return [root]
+    return [Path(r) for r in split_names(str(root), "--data")]
 
 
 def check_distinct_roots(roots: Sequence[Path]) -> None:
@@ -93,10 +107,8 @@ def drop_duplicates(records: list[Any]) -> tuple[list[Any], list[str]]:
 
 
 def split_by_scene(records: Sequence[Any], val_episodes: int, seed: int) -> tuple[list[int], list[int]]:
-    """Train/validation indices as :func:`learned.epact.dataset.split_episodes`, with every episode
+    """Train/validation indices as :func:`learned.epact.splits.split_episodes`, with every episode
     of one simulated scene on the same side (identical to it when no scene repeats)."""
-    from learned.epact.dataset import split_episodes
-
     keys: list[Hashable] = [scene_key(getattr(r, "attrs", {}) or {}) or ("episode", i) for i, r in enumerate(records)]
     groups: dict[Hashable, list[int]] = {}
     for i, k in enumerate(keys):

@@ -13,12 +13,15 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from learned.epact.act_import import iter_act_episodes
+from learned.epact.lerobot_io import ACTION, STATE, VELOCITY, is_lerobot_dataset, iter_lerobot_episodes, read_info
+from learned.epact.source_episode import SourceEpisode
 from robot.episodes import Episode, check_control_hz, episode_path, limit_problems, list_episodes, write_episode
 from robot.model import CAMERA_NAMES, DEFAULT_SPEC, JOINT_DIM, JOINT_NAMES, ScaraSpec
 from robot.validate import check_fields, check_unique, split_names
@@ -28,21 +31,6 @@ log = logging.getLogger(__name__)
 
 class SourceMismatch(ValueError):
     """A source episode that is not this SCARA's data (wrong joints, action, cameras or units)."""
-
-
-@dataclass
-class SourceEpisode:
-    """An episode as another tool stored it, before it is checked and converted."""
-
-    name: str
-    qpos: np.ndarray  # (T, n): n = 4 joints, or 4 joints and the gripper
-    action: np.ndarray  # (T, m)
-    images: dict[str, np.ndarray]  # source camera name -> (T, H, W, 3) uint8 RGB
-    qvel: np.ndarray | None = None
-    gripper: np.ndarray | None = None  # (T,) opening, when qpos holds the joints only
-    fps: float | None = None
-    attrs: dict[str, Any] = field(default_factory=dict)
-    sidecar: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -174,8 +162,6 @@ def _map_cameras(src: SourceEpisode, config: ImportConfig, T: int) -> dict[str, 
 def lerobot_source_episodes(root: Path | str, config: ImportConfig) -> Iterator[SourceEpisode]:
     """A LeRobotDataset v3 folder's episodes: ``observation.state`` as qpos, ``action``,
     ``observation.velocity`` as qvel when present, ``observation.images.<cam>`` as cameras."""
-    from learned.epact.lerobot_io import ACTION, STATE, VELOCITY, iter_lerobot_episodes, read_info
-
     info = read_info(root)
     feats = info["features"]
     for key in (STATE, ACTION):
@@ -191,13 +177,9 @@ def lerobot_source_episodes(root: Path | str, config: ImportConfig) -> Iterator[
 
 def source_episodes(src: Path | str, config: ImportConfig) -> tuple[str, Iterator[SourceEpisode]]:
     """(kind, episodes) of ``src``: a LeRobot v3 folder, or ACT HDF5 file(s)."""
-    from learned.epact.lerobot_io import is_lerobot_dataset
-
     src = Path(src)
     if src.is_dir() and is_lerobot_dataset(src):
         return "lerobot", lerobot_source_episodes(src, config)
-    from learned.epact.act_import import iter_act_episodes
-
     return "act-hdf5", iter_act_episodes(src)
 
 

@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from learned.epact.dedupe import check_distinct_roots, data_folders
 from robot.episodes import list_episodes, read_episode
 from robot.model import END_POSE_FIELDS, JOINT_NAMES
 
@@ -149,9 +150,6 @@ def _fps_of(attrs: dict[str, Any], configured: float | None) -> int:
 
 
 def _episode_paths(src: Path | str | list[Path | str]) -> list[Path]:
-    from learned.epact.dataset import data_folders
-    from learned.epact.dedupe import check_distinct_roots
-
     roots = data_folders(src)
     check_distinct_roots(roots)  # a folder given twice would export its episodes twice
     paths: list[Path] = []
