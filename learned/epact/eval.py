@@ -27,6 +27,7 @@ from typing import Any
 from tqdm import tqdm
 
 from learned.epact.config import VARIANTS, parse_cameras
+from learned.epact.eval_worker import ERROR, EvalWorker, episode_record
 from robot.files import writable_file, write_text_atomic
 from robot.interface import Policy, Robot
 from robot.parallel import add_backend_arguments, backend_config, open_session
@@ -38,7 +39,6 @@ log = logging.getLogger(__name__)
 
 DEFAULT_SEED = DEV_BASE
 MAX_QUERY_EVERY = 10_000  # --query-every beyond this is no chunk any checkpoint has (its own chunk bounds it later)
-ERROR = "error"  # the category of an episode that crashed
 
 
 class EpisodeJournal:
@@ -101,24 +101,10 @@ def evaluate(policy: Policy, make_world: Callable[[], Robot], states: list[int],
     if todo:
         with make_world() as world:
             for state, trial in tqdm(todo, desc="eval", disable=not progress):
-                records[(state, trial)] = r = _episode_record(world, policy, seed, state, trial)
+                records[(state, trial)] = r = episode_record(world, policy, seed, state, trial)
                 if journal is not None:
                     journal.append(r)
     return summarize_records([records[p] for p in pairs], states)
-
-
-def _episode_record(world: Robot, policy: Policy, seed: int, state: int, trial: int) -> dict[str, Any]:
-    """One judged episode's record; an exception in it becomes an ``error`` record (an infrastructure
-    error, kept out of the rates by :func:`summarize_records`) and the evaluation goes on."""
-    from sim.episode import run_judged_episode
-
-    s = episode_seed(seed, state, trial)
-    try:
-        record, _ = run_judged_episode(world, policy, state, s)
-    except Exception as exc:  # recorded, reported apart, never counted as a failed pick
-        log.exception("episode state %d seed %d crashed", state, s)
-        return {"trial": trial, "state": state, "seed": s, "category": ERROR, "error": f"{type(exc).__name__}: {exc}"}
-    return {"trial": trial, **record}
 
 
 def summarize_records(records: list[dict[str, Any]], states: list[int]) -> dict[str, Any]:
@@ -146,7 +132,6 @@ def evaluate_parallel(policy_kwargs: dict[str, Any], sim_kwargs: dict[str, Any],
     processes. Records come back as episodes finish and are journaled by this process alone; an episode
     whose worker died is run once more, then recorded as an ``error``.
     """
-    from learned.epact.eval_worker import EvalWorker
     from robot.parallel import BackendConfig, WorkerSetup, open_session
 
     if trials <= 0:
