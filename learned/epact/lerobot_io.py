@@ -26,13 +26,16 @@ import shutil
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from learned.epact.dedupe import check_distinct_roots, data_folders
 from robot.episodes import list_episodes, read_episode
 from robot.model import END_POSE_FIELDS, JOINT_NAMES
+
+if TYPE_CHECKING:
+    from robot.video import H264Writer
 
 log = logging.getLogger(__name__)
 
@@ -195,6 +198,148 @@ def _vector_column(pa: Any, values: np.ndarray, dtype: str) -> Any:
     return pa.FixedSizeListArray.from_arrays(flat, arr.shape[1])
 
 
+def _dataset_fps_and_cameras(first_path: Path, config: LeRobotExportConfig) -> tuple[int, tuple[str, ...]]:
+    """The dataset's frame rate and cameras, from its first episode (every camera asked for must be there)."""
+    first = read_episode(first_path, load_images=False)
+    fps = _fps_of(first.attrs, config.fps)
+    cameras = tuple(config.cameras) if config.cameras else tuple(sorted(first.images))
+    missing = [c for c in cameras if c not in first.images]
+    if missing:
+        raise ValueError(f"{first_path}: no camera(s) {missing} (has {sorted(first.images)})")
+    return fps, cameras
+
+
+class _DatasetWriter:
+    """Writes episodes, one after another, into a v3 folder: the rolling data and video files, and the
+    per-episode rows and the dataset-wide statistics gathered as they go (:meth:`finish` writes meta/)."""
+
+    def __init__(self, pa: Any, root: Path, config: LeRobotExportConfig, fps: int, cameras: tuple[str, ...]) -> None:
+        self.pa, self.root, self.config, self.fps, self.cameras = pa, root, config, fps, cameras
+        self.video_keys = {cam: IMAGE_PREFIX + cam for cam in cameras}
+        self.data_roll, self.video_roll = _Rolling(), {cam: _Rolling() for cam in cameras}
+        self.data_writer: Any = None
+        self.data_bytes = 0
+        self.videos: dict[str, H264Writer] = {}
+        self.frame_hw: dict[str, tuple[int, int]] = {}
+        self.episodes: list[dict[str, Any]] = []
+        self.all_vectors: dict[str, list[np.ndarray]] = {k: [] for k in (STATE, VELOCITY, END_POSE, ACTION)}
+        self.all_index: dict[str, list[np.ndarray]] = {k: [] for k in _INDEX_FEATURES}
+        self.hists = {cam: np.zeros((3, 256), np.int64) for cam in cameras}
+        self.total = 0
+
+    def add_episode(self, e: int, path: Path) -> None:
+        """Episode number ``e`` from ``path``: its frames into the data file, its cameras into the videos,
+        its row (where they went, its statistics, attributes and sidecar) into the episode table."""
+        ep = read_episode(path)
+        ep_fps = _fps_of(ep.attrs, self.config.fps)
+        if ep_fps != self.fps:
+            raise ValueError(f"{path}: recorded at {ep_fps} Hz, the dataset at {self.fps} Hz")
+        T = ep.length
+        vectors = {STATE: np.concatenate([ep.qpos, ep.gripper[:, None]], axis=1), VELOCITY: ep.qvel,
+                   END_POSE: ep.end_pose, ACTION: ep.action}
+        index = {"timestamp": (np.arange(T) / self.fps).astype(np.float32), "frame_index": np.arange(T),
+                 "episode_index": np.full(T, e), "index": self.total + np.arange(T),
+                 "task_index": np.zeros(T, np.int64)}
+        self._write_frames(vectors, index)
+        row: dict[str, Any] = {"episode_index": e, "tasks": [self.config.task], "length": T,
+                               "data/chunk_index": self.data_roll.chunk, "data/file_index": self.data_roll.file,
+                               "dataset_from_index": self.total, "dataset_to_index": self.total + T}
+        for cam in self.cameras:
+            if cam not in ep.images:
+                raise ValueError(f"{path}: no camera {cam!r} (has {sorted(ep.images)})")
+            row.update(self._write_camera(cam, ep.images[cam], path, T))
+        row.update(self._episode_stats(vectors, index))
+        row.update({"meta/episodes/chunk_index": 0, "meta/episodes/file_index": 0,
+                    ATTRS_COLUMN: json.dumps(ep.attrs, default=_json_default),
+                    SIDECAR_COLUMN: json.dumps(ep.sidecar, default=_json_default)})
+        self.episodes.append(row)
+        self.total += T
+
+    def _write_frames(self, vectors: dict[str, np.ndarray], index: dict[str, np.ndarray]) -> None:
+        """One episode's rows into the current data file, starting the next file past the size limit."""
+        pa = self.pa
+        cols = {k: _vector_column(pa, v, self.config.dtype) for k, v in vectors.items()}
+        cols.update({k: pa.array(np.asarray(v, dtype=_INDEX_FEATURES[k])) for k, v in index.items()})
+        table = pa.table(cols)
+        if self.data_writer is not None and self.data_bytes + table.nbytes > self.config.data_file_mb * 2**20:
+            self.data_writer.close()
+            self.data_writer, self.data_bytes = None, 0
+            self.data_roll.advance()
+        if self.data_writer is None:
+            data_path = self.root / DATA_PATH.format(chunk_index=self.data_roll.chunk, file_index=self.data_roll.file)
+            data_path.parent.mkdir(parents=True, exist_ok=True)
+            self.data_writer = pa.parquet.ParquetWriter(data_path, table.schema, compression="snappy")
+        self.data_writer.write_table(table)
+        self.data_bytes += table.nbytes
+
+    def _write_camera(self, cam: str, frames: np.ndarray, path: Path, T: int) -> dict[str, Any]:
+        """One episode's frames of one camera appended to its video (the next file past the size limit);
+        the row's columns for them: where they are and their statistics."""
+        from robot.video import H264Writer
+
+        hw = frames.shape[1:3]
+        if self.frame_hw.setdefault(cam, hw) != hw:
+            raise ValueError(f"{path}: camera {cam} frames are {hw}, earlier episodes' {self.frame_hw[cam]}")
+        roll, key, fps = self.video_roll[cam], self.video_keys[cam], self.fps
+        writer = self.videos.get(cam)
+        if writer is not None and writer.path.stat().st_size > self.config.video_file_mb * 2**20:
+            writer.close()
+            writer = None
+            roll.advance()
+        if writer is None:
+            vpath = self.root / VIDEO_PATH.format(video_key=key, chunk_index=roll.chunk, file_index=roll.file)
+            writer = self.videos[cam] = H264Writer(vpath, fps, hw[1], hw[0], crf=self.config.crf, gop=self.config.gop)
+        start = writer.frames
+        for f in frames:
+            writer.write(f)
+        columns: dict[str, Any] = {f"videos/{key}/chunk_index": roll.chunk, f"videos/{key}/file_index": roll.file,
+                                   f"videos/{key}/from_timestamp": start / fps,
+                                   f"videos/{key}/to_timestamp": writer.frames / fps}
+        h = pixel_histogram(frames)
+        self.hists[cam] += h
+        columns.update(_flat_stats(key, image_stats(h, T)))
+        return columns
+
+    def _episode_stats(self, vectors: dict[str, np.ndarray], index: dict[str, np.ndarray]) -> dict[str, Any]:
+        """The row's statistics columns of one episode's vectors and index; both kept for the dataset's."""
+        dtype = self.config.dtype
+        columns: dict[str, Any] = {}
+        for k, v in vectors.items():
+            self.all_vectors[k].append(np.asarray(v, dtype=dtype))
+            columns.update(_flat_stats(k, vector_stats(np.asarray(v, dtype=dtype))))
+        for k, v in index.items():
+            self.all_index[k].append(np.asarray(v))
+            columns.update(_flat_stats(k, vector_stats(v)))
+        return columns
+
+    def finish(self) -> None:
+        """Close the data and video files; write the episode table, tasks, statistics and info.json."""
+        pa, tmp = self.pa, self.root
+        if self.data_writer is not None:
+            self.data_writer.close()
+        for writer in self.videos.values():
+            writer.close()
+        ep_path = tmp / EPISODES_PATH.format(chunk_index=0, file_index=0)
+        ep_path.parent.mkdir(parents=True, exist_ok=True)
+        pa.parquet.write_table(pa.Table.from_pylist(self.episodes), ep_path)
+        _write_tasks(pa, tmp / TASKS_PATH, [self.config.task])
+        stats = {k: vector_stats(np.concatenate(v)) for k, v in self.all_vectors.items()}
+        stats.update({k: vector_stats(np.concatenate(v)) for k, v in self.all_index.items()})
+        stats.update({self.video_keys[c]: image_stats(self.hists[c], self.total) for c in self.cameras})
+        (tmp / STATS_PATH).write_text(json.dumps(stats, indent=1))
+        info = _info(self.config, self.fps, len(self.episodes), self.total,
+                     {c: self.frame_hw[c] for c in self.cameras}, self.video_keys)
+        (tmp / INFO_PATH).write_text(json.dumps(info, indent=4))
+
+
+def _replace_folder(tmp: Path, out: Path) -> None:
+    """Put the finished folder ``tmp`` in the place of ``out`` (removing an old one)."""
+    if out.exists():
+        shutil.rmtree(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    os.replace(tmp, out)
+
+
 def export_lerobot(src: Path | str | list[Path | str], out: Path | str,
                    config: LeRobotExportConfig = LeRobotExportConfig(),  # frozen, so one shared default is safe
                    overwrite: bool = False, progress: bool = False) -> dict[str, Any]:
@@ -205,118 +350,23 @@ def export_lerobot(src: Path | str | list[Path | str], out: Path | str,
     """
     from tqdm import tqdm
 
-    from robot.video import H264Writer
-
     pa = _pa()
     paths = _episode_paths(src)
     out = Path(out)
-    first = read_episode(paths[0], load_images=False)
-    fps = _fps_of(first.attrs, config.fps)
-    cameras = tuple(config.cameras) if config.cameras else tuple(sorted(first.images))
-    missing = [c for c in cameras if c not in first.images]
-    if missing:
-        raise ValueError(f"{paths[0]}: no camera(s) {missing} (has {sorted(first.images)})")
+    fps, cameras = _dataset_fps_and_cameras(paths[0], config)
     tmp = _prepare_out(out, overwrite)
-    dtype = config.dtype
-    video_keys = {cam: IMAGE_PREFIX + cam for cam in cameras}
     try:
-        data_roll, video_roll = _Rolling(), {cam: _Rolling() for cam in cameras}
-        data_writer: Any = None
-        data_bytes = 0
-        videos: dict[str, H264Writer] = {}
-        frame_hw: dict[str, tuple[int, int]] = {}
-        episodes: list[dict[str, Any]] = []
-        all_vectors: dict[str, list[np.ndarray]] = {k: [] for k in (STATE, VELOCITY, END_POSE, ACTION)}
-        all_index: dict[str, list[np.ndarray]] = {k: [] for k in _INDEX_FEATURES}
-        hists = {cam: np.zeros((3, 256), np.int64) for cam in cameras}
-        total = 0
+        writer = _DatasetWriter(pa, tmp, config, fps, cameras)
         for e, path in enumerate(tqdm(paths, desc="export", disable=not progress, leave=False)):
-            ep = read_episode(path)
-            ep_fps = _fps_of(ep.attrs, config.fps)
-            if ep_fps != fps:
-                raise ValueError(f"{path}: recorded at {ep_fps} Hz, the dataset at {fps} Hz")
-            T = ep.length
-            vectors = {STATE: np.concatenate([ep.qpos, ep.gripper[:, None]], axis=1), VELOCITY: ep.qvel,
-                       END_POSE: ep.end_pose, ACTION: ep.action}
-            index = {"timestamp": (np.arange(T) / fps).astype(np.float32), "frame_index": np.arange(T),
-                     "episode_index": np.full(T, e), "index": total + np.arange(T), "task_index": np.zeros(T, np.int64)}
-            cols = {k: _vector_column(pa, v, dtype) for k, v in vectors.items()}
-            cols.update({k: pa.array(np.asarray(v, dtype=_INDEX_FEATURES[k])) for k, v in index.items()})
-            table = pa.table(cols)
-            if data_writer is not None and data_bytes + table.nbytes > config.data_file_mb * 2**20:
-                data_writer.close()
-                data_writer, data_bytes = None, 0
-                data_roll.advance()
-            if data_writer is None:
-                data_path = tmp / DATA_PATH.format(chunk_index=data_roll.chunk, file_index=data_roll.file)
-                data_path.parent.mkdir(parents=True, exist_ok=True)
-                data_writer = pa.parquet.ParquetWriter(data_path, table.schema, compression="snappy")
-            data_writer.write_table(table)
-            data_bytes += table.nbytes
-            row: dict[str, Any] = {"episode_index": e, "tasks": [config.task], "length": T,
-                                   "data/chunk_index": data_roll.chunk, "data/file_index": data_roll.file,
-                                   "dataset_from_index": total, "dataset_to_index": total + T}
-            for cam in cameras:
-                if cam not in ep.images:
-                    raise ValueError(f"{path}: no camera {cam!r} (has {sorted(ep.images)})")
-                frames = ep.images[cam]
-                hw = frames.shape[1:3]
-                if frame_hw.setdefault(cam, hw) != hw:
-                    raise ValueError(f"{path}: camera {cam} frames are {hw}, earlier episodes' {frame_hw[cam]}")
-                writer = videos.get(cam)
-                if writer is not None and writer.path.stat().st_size > config.video_file_mb * 2**20:
-                    writer.close()
-                    writer = None
-                    video_roll[cam].advance()
-                if writer is None:
-                    vpath = tmp / VIDEO_PATH.format(video_key=video_keys[cam], chunk_index=video_roll[cam].chunk,
-                                                    file_index=video_roll[cam].file)
-                    writer = videos[cam] = H264Writer(vpath, fps, hw[1], hw[0], crf=config.crf, gop=config.gop)
-                start = writer.frames
-                for f in frames:
-                    writer.write(f)
-                key = video_keys[cam]
-                row.update({f"videos/{key}/chunk_index": video_roll[cam].chunk,
-                            f"videos/{key}/file_index": video_roll[cam].file,
-                            f"videos/{key}/from_timestamp": start / fps, f"videos/{key}/to_timestamp": writer.frames / fps})
-                h = pixel_histogram(frames)
-                hists[cam] += h
-                row.update(_flat_stats(key, image_stats(h, T)))
-            for k, v in vectors.items():
-                all_vectors[k].append(np.asarray(v, dtype=dtype))
-                row.update(_flat_stats(k, vector_stats(np.asarray(v, dtype=dtype))))
-            for k, v in index.items():
-                all_index[k].append(np.asarray(v))
-                row.update(_flat_stats(k, vector_stats(v)))
-            row.update({"meta/episodes/chunk_index": 0, "meta/episodes/file_index": 0,
-                        ATTRS_COLUMN: json.dumps(ep.attrs, default=_json_default),
-                        SIDECAR_COLUMN: json.dumps(ep.sidecar, default=_json_default)})
-            episodes.append(row)
-            total += T
-        if data_writer is not None:
-            data_writer.close()
-        for writer in videos.values():
-            writer.close()
-        ep_path = tmp / EPISODES_PATH.format(chunk_index=0, file_index=0)
-        ep_path.parent.mkdir(parents=True, exist_ok=True)
-        pa.parquet.write_table(pa.Table.from_pylist(episodes), ep_path)
-        _write_tasks(pa, tmp / TASKS_PATH, [config.task])
-        stats = {k: vector_stats(np.concatenate(v)) for k, v in all_vectors.items()}
-        stats.update({k: vector_stats(np.concatenate(v)) for k, v in all_index.items()})
-        stats.update({video_keys[c]: image_stats(hists[c], total) for c in cameras})
-        (tmp / STATS_PATH).write_text(json.dumps(stats, indent=1))
-        info = _info(config, fps, len(episodes), total, {c: frame_hw[c] for c in cameras}, video_keys)
-        (tmp / INFO_PATH).write_text(json.dumps(info, indent=4))
-        if out.exists():
-            shutil.rmtree(out)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        os.replace(tmp, out)
+            writer.add_episode(e, path)
+        writer.finish()
+        _replace_folder(tmp, out)
     finally:
         if tmp.exists():
             shutil.rmtree(tmp)
-    log.info("exported %d episodes (%d frames) to %s", len(episodes), total, out)
-    return {"out": str(out), "episodes": len(episodes), "frames": total, "fps": fps, "cameras": list(cameras),
-            "codebase_version": CODEBASE_VERSION}
+    log.info("exported %d episodes (%d frames) to %s", len(writer.episodes), writer.total, out)
+    return {"out": str(out), "episodes": len(writer.episodes), "frames": writer.total, "fps": fps,
+            "cameras": list(cameras), "codebase_version": CODEBASE_VERSION}
 
 
 def _flat_stats(key: str, stats: dict[str, Any]) -> dict[str, Any]:
