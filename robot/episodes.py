@@ -146,16 +146,22 @@ def list_episodes(directory: Path | str) -> list[Path]:
     return [p for _, p in sorted(found)]
 
 
-def episode_folder_files(root: Path | str) -> list[Path]:
-    """The episode files of a dataset folder (:func:`list_episodes`), or a one-line ``ValueError`` when
-    the folder does not exist, is a file or holds none. Reads no episode, so a command checks its
-    ``--data`` with it before any heavy import (``learned.epact.train``); ``DatasetIndex.scan`` uses it too."""
+def folder_episodes(root: Path | str) -> list[Path]:
+    """The episode files of a dataset folder (:func:`list_episodes`; maybe none), or a one-line
+    ``ValueError`` when the folder does not exist or is a file."""
     root = Path(root)
     try:
-        paths = list_episodes(root)
+        return list_episodes(root)
     except FileNotFoundError:
         raise ValueError(f"dataset folder {root} " + ("is a file, not a folder" if root.exists()
                                                        else "does not exist")) from None
+
+
+def episode_folder_files(root: Path | str) -> list[Path]:
+    """The episode files of a dataset folder (:func:`folder_episodes`), or a one-line ``ValueError`` when
+    it holds none. Reads no episode, so a command checks its ``--data`` with it before any heavy import
+    (``learned.epact.train``); ``DatasetIndex.scan`` uses it too."""
+    paths = folder_episodes(root)
     if not paths:
         raise ValueError(f"dataset folder {root} holds no episode_*.hdf5 files")
     return paths

@@ -31,7 +31,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from learned.epact.dedupe import check_distinct_roots, data_folders
-from robot.episodes import list_episodes, read_episode
+from robot.episodes import folder_episodes, read_episode
 from robot.model import END_POSE_FIELDS, JOINT_NAMES
 
 if TYPE_CHECKING:
@@ -155,13 +155,7 @@ def _fps_of(attrs: dict[str, Any], configured: float | None) -> int:
 def _episode_paths(src: Path | str | list[Path | str]) -> list[Path]:
     roots = data_folders(src)
     check_distinct_roots(roots)  # a folder given twice would export its episodes twice
-    paths: list[Path] = []
-    for r in roots:
-        try:
-            paths += list_episodes(r)
-        except FileNotFoundError:
-            raise ValueError(f"dataset folder {r} " + ("is a file, not a folder" if r.exists()
-                                                        else "does not exist")) from None
+    paths = [p for r in roots for p in folder_episodes(r)]
     if not paths:
         raise ValueError(f"no episode_*.hdf5 files in {', '.join(map(str, roots))}")
     return paths
