@@ -213,7 +213,7 @@ def _bench_row(args: argparse.Namespace, pname: str, variant: str, cname: str, d
     return row
 
 
-def main(argv: list[str] | None = None) -> int:
+def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--presets", default="paper,cpu")
     ap.add_argument("--variants", default=",".join(VARIANTS))
@@ -231,7 +231,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--runtimes", default="torch,onnx", help="torch, onnx (onnxruntime) or both (default)")
     ap.add_argument("--onnx-dir", help="keep the exported ONNX files here (default: a temporary folder)")
     ap.add_argument("--json", help="write the rows here")
-    args = ap.parse_args(argv)
+    return ap
+
+
+def _cheap_checks(ap: argparse.ArgumentParser, args: argparse.Namespace) -> tuple[list[str], dict]:
+    """The runtimes and the model overrides, after the checks that need no model (``ap.error`` if one fails):
+    the list rule (no empty item, none twice), the --json file, --set, and onnx/onnxruntime for --runtimes onnx.
+    Normalises ``args.presets``, ``args.variants`` and ``args.devices``."""
     from robot.files import check_output_file
     from robot.validate import split_names
 
@@ -253,23 +259,19 @@ def main(argv: list[str] | None = None) -> int:
     if "onnx" in runtimes:
         try:
             import onnx  # noqa: F401
-            import onnxruntime
+            import onnxruntime  # noqa: F401
         except ImportError as exc:
             ap.error(f"--runtimes onnx needs onnx and onnxruntime ({exc}): pip install -e '.[export]'")
-    # the cheap checks have passed: only now torch and the model code (seconds)
+    return runtimes, overrides
+
+
+def _print_table_head(onnx_cols: bool, train: bool) -> None:
+    """The machine line, then the table's header and rule."""
     import torch
 
-    from learned.epact.model import count_parameters
-
-    if args.threads:
-        torch.set_num_threads(args.threads)
-    devices = bench_devices(args.devices)
-    rng = np.random.default_rng(0)
-    rows = []
-    onnx_cols = "onnx" in runtimes
     header = "| preset | policy | cameras | device | params | latency median (ms) | p95 (ms) |" + \
         (" onnxruntime median (ms) | p95 (ms) | ort/torch | max abs diff |" if onnx_cols else "") + \
-        (" train samples/s |" if args.train else "")
+        (" train samples/s |" if train else "")
     ort_version = ""
     if onnx_cols:
         import onnxruntime
@@ -280,26 +282,52 @@ def main(argv: list[str] | None = None) -> int:
           + ort_version)
     print(header)
     print("|" + "|".join("---" for _ in range(header.count("|") - 1)) + "|")
+
+
+def _bench_configuration(args: argparse.Namespace, pname: str, variant: str, cname: str, overrides: dict,
+                         devices: list[str], runtimes: list[str], rng: np.random.Generator,
+                         onnx_dir: Path) -> list[dict[str, Any]]:
+    """One preset x variant x camera set: its model built (and exported for onnxruntime), a row per device."""
+    from learned.epact.model import count_parameters
+
+    cams = CAMERA_SETS[cname]
+    hw = FRAME_HW[pname]
+    model = _model(pname, variant, cams, overrides)
+    n = count_parameters(model)
+    obs = _obs(cams, hw, rng)
+    onnx_file = export_for_bench(model, hw, onnx_dir, f"{pname}-{variant}-{cname}") \
+        if "onnx" in runtimes else None
+    rows = [_bench_row(args, pname, variant, cname, dev, model, n, obs, hw, runtimes, onnx_file) for dev in devices]
+    model.cpu()
+    del model
+    if onnx_file is not None and not args.onnx_dir:
+        onnx_file.unlink()
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = _parser()
+    args = ap.parse_args(argv)
+    runtimes, overrides = _cheap_checks(ap, args)
+    # the cheap checks have passed: only now torch and the model code (seconds)
+    import torch
+
+    import learned.epact.model  # noqa: F401  (the model code loads before the table's head is printed)
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    devices = bench_devices(args.devices)
+    rng = np.random.default_rng(0)
+    rows = []
+    _print_table_head("onnx" in runtimes, args.train)
     with tempfile.TemporaryDirectory(prefix="policy_speed_") as tmp:
         onnx_dir = Path(args.onnx_dir) if args.onnx_dir else Path(tmp)
         onnx_dir.mkdir(parents=True, exist_ok=True)
         for pname in args.presets.split(","):
             for variant in args.variants.split(","):
                 for cname in args.cameras.split(","):
-                    cams = CAMERA_SETS[cname]
-                    hw = FRAME_HW[pname]
-                    model = _model(pname, variant, cams, overrides)
-                    n = count_parameters(model)
-                    obs = _obs(cams, hw, rng)
-                    onnx_file = export_for_bench(model, hw, onnx_dir, f"{pname}-{variant}-{cname}") \
-                        if onnx_cols else None
-                    for dev in devices:
-                        rows.append(_bench_row(args, pname, variant, cname, dev, model, n, obs, hw, runtimes,
-                                               onnx_file))
-                    model.cpu()
-                    del model
-                    if onnx_file is not None and not args.onnx_dir:
-                        onnx_file.unlink()
+                    rows += _bench_configuration(args, pname, variant, cname, overrides, devices, runtimes, rng,
+                                                 onnx_dir)
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1))
     return 0
