@@ -150,13 +150,8 @@ def collect(cfg: CollectConfig, progress: bool = True) -> dict[str, Any]:
         return _collect(cfg, session, progress)
 
 
-def _collect(cfg: CollectConfig, session: Any, progress: bool) -> dict[str, Any]:
-    from tqdm import tqdm
-
-    from robot.parallel import WorkerSetup
-    from sim.collect_worker import CollectWorker
-
-    out = writable_dir(cfg.out, "collection folder")
+def _check_and_write_config(out: Path, cfg: CollectConfig) -> None:
+    """Refuse a folder collected with other settings (those that change the episodes); then record these."""
     cfg_path = out / "collect_config.json"
     cfg_dict = dataclasses.asdict(cfg)
     if cfg_path.exists():
@@ -173,72 +168,108 @@ def _collect(cfg: CollectConfig, session: Any, progress: bool) -> dict[str, Any]
         if diff:
             raise ValueError(f"{out} was collected with other settings ({', '.join(diff)}); use another --out")
     write_json_atomic(cfg_path, {**cfg_dict, "sim_config": dataclasses.asdict(sim_config(cfg))})
-    _clean(out)
-    ok, bad, n_episodes = _done_attempts(out)
-    free = _free_indices(out)
-    targets = cfg.per_state_targets()
-    used = {s: set(ok.get(s, set())) | bad.get(s, set()) for s in cfg.states}  # attempts done or running
-    successes = {s: len(ok.get(s, set())) for s in cfg.states}
-    failures = {s: len(bad.get(s, set())) for s in cfg.states}
-    in_flight = {s: 0 for s in cfg.states}
-    gave_up: set[int] = set()
-    bar = tqdm(total=sum(targets.values()), initial=min(sum(successes.values()), sum(targets.values())),
-               desc="demos", unit="ep", disable=not progress)
-    t_start = time.perf_counter()
-    n_new = 0
 
-    def _next_task() -> tuple[int, int] | None:
+
+class _Tally:
+    """Where a collection stands: attempts done or running per state, successes, failures, states given
+    up on; which attempt to run next, and where each finished attempt's files go (with a progress bar)."""
+
+    def __init__(self, cfg: CollectConfig, out: Path, progress: bool) -> None:
+        from tqdm import tqdm
+
+        self.cfg, self.out = cfg, out
+        ok, bad, self.n_episodes = _done_attempts(out)
+        self.free = _free_indices(out)
+        self.targets = cfg.per_state_targets()
+        self.used = {s: set(ok.get(s, set())) | bad.get(s, set()) for s in cfg.states}  # attempts done or running
+        self.successes = {s: len(ok.get(s, set())) for s in cfg.states}
+        self.failures = {s: len(bad.get(s, set())) for s in cfg.states}
+        self.in_flight = {s: 0 for s in cfg.states}
+        self.gave_up: set[int] = set()
+        self.bar = tqdm(total=sum(self.targets.values()),
+                        initial=min(sum(self.successes.values()), sum(self.targets.values())),
+                        desc="demos", unit="ep", disable=not progress)
+        self.n_new = 0
+
+    def next_task(self) -> tuple[int, int] | None:
+        """The next (state, attempt) to run: the lowest free attempt of the first state short of its target
+        (a state that used up its attempts is given up on); None when none is."""
+        cfg = self.cfg
         for s in cfg.states:
-            if s in gave_up:
+            if s in self.gave_up:
                 continue
-            if successes[s] + in_flight[s] < targets[s]:
-                if len(used[s]) >= cfg.max_attempts_factor * targets[s] + 5:
-                    gave_up.add(s)
-                    log.warning("state %d: giving up after %d attempts (%d successes)", s, len(used[s]), successes[s])
+            if self.successes[s] + self.in_flight[s] < self.targets[s]:
+                used = self.used[s]
+                if len(used) >= cfg.max_attempts_factor * self.targets[s] + 5:
+                    self.gave_up.add(s)
+                    log.warning("state %d: giving up after %d attempts (%d successes)", s, len(used), self.successes[s])
                     continue
-                j = next(i for i in range(len(used[s]) + 1) if i not in used[s])  # lowest free attempt
-                used[s].add(j)
-                in_flight[s] += 1
+                j = next(i for i in range(len(used) + 1) if i not in used)  # lowest free attempt
+                used.add(j)
+                self.in_flight[s] += 1
                 return s, j
         return None
 
-    def _finish(res: dict[str, Any]) -> None:
-        nonlocal n_episodes, n_new
+    def finish(self, res: dict[str, Any]) -> None:
+        """A finished attempt: a success becomes the next free episode number, a failure goes to failed/."""
         s = res["state"]
-        in_flight[s] -= 1
+        self.in_flight[s] -= 1
         pending = Path(res["pending"])
         if res["success"]:
-            _move_pair(pending, out / f"episode_{next(free)}.hdf5")
-            n_episodes += 1
-            successes[s] += 1
-            n_new += 1
-            bar.update(1)
+            _move_pair(pending, self.out / f"episode_{next(self.free)}.hdf5")
+            self.n_episodes += 1
+            self.successes[s] += 1
+            self.n_new += 1
+            self.bar.update(1)
         else:
-            _move_pair(pending, out / FAILED / pending.name)
-            failures[s] += 1
-        bar.set_postfix_str("failed " + ",".join(f"s{k}:{v}" for k, v in failures.items()))
+            _move_pair(pending, self.out / FAILED / pending.name)
+            self.failures[s] += 1
+        self.bar.set_postfix_str("failed " + ",".join(f"s{k}:{v}" for k, v in self.failures.items()))
 
+    def crashed(self, state: int, j: int, error: Any) -> None:
+        """A crashed attempt (or a worker that died on it twice) counts as failed; a rerun tries it again."""
+        log.error("attempt state %d #%d crashed: %s", state, j, error)
+        self.in_flight[state] -= 1
+        self.failures[state] += 1
+
+    def summary(self, elapsed: float) -> dict[str, Any]:
+        n_new = self.n_new
+        return {"episodes": self.n_episodes, "successes": self.successes, "failures": self.failures,
+                "targets": self.targets, "new_episodes": n_new, "elapsed_s": elapsed,
+                "episodes_per_min": 60.0 * n_new / elapsed if n_new and elapsed > 0 else None,
+                "incomplete_states": sorted(self.gave_up)}
+
+
+def _run_attempts(cfg: CollectConfig, session: Any, tally: _Tally) -> None:
+    """Run attempts on the session's workers until none is left to run; this process writes their files."""
+    from robot.parallel import WorkerSetup
+    from sim.collect_worker import CollectWorker
+
+    out = tally.out
     with session.backend(WorkerSetup(CollectWorker, (cfg,))) as pool:
         while True:
-            while pool.free_slots() and (task := _next_task()) is not None:
+            while pool.free_slots() and (task := tally.next_task()) is not None:
                 pool.submit(task, task)  # attempts are planned as results land: at most one per worker waits
             if not pool.pending:
                 break
             done = pool.next_done()
             state, j = done.key
             if done.ok:
-                _finish(done.result.write(out / PENDING / f"attempt_s{state}_{j}.hdf5"))
-            else:  # a crashed attempt (or a worker that died on it twice) counts as failed; a rerun tries it again
-                log.error("attempt state %d #%d crashed: %s", state, j, done.error)
-                in_flight[state] -= 1
-                failures[state] += 1
-    bar.close()
+                tally.finish(done.result.write(out / PENDING / f"attempt_s{state}_{j}.hdf5"))
+            else:
+                tally.crashed(state, j, done.error)
+
+
+def _collect(cfg: CollectConfig, session: Any, progress: bool) -> dict[str, Any]:
+    out = writable_dir(cfg.out, "collection folder")
+    _check_and_write_config(out, cfg)
+    _clean(out)
+    tally = _Tally(cfg, out, progress)
+    t_start = time.perf_counter()
+    _run_attempts(cfg, session, tally)
+    tally.bar.close()
     shutil.rmtree(out / PENDING, ignore_errors=True)
-    elapsed = time.perf_counter() - t_start
-    summary = {"episodes": n_episodes, "successes": successes, "failures": failures, "targets": targets,
-               "new_episodes": n_new, "elapsed_s": elapsed,
-               "episodes_per_min": 60.0 * n_new / elapsed if n_new and elapsed > 0 else None,
-               "incomplete_states": sorted(gave_up)}
+    summary = tally.summary(time.perf_counter() - t_start)
     (out / "collect_summary.json").write_text(json.dumps(summary, indent=1))
     return summary
 
