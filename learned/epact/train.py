@@ -39,14 +39,14 @@ import signal
 import sys
 import threading
 import time
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NoReturn
 
 import numpy as np
 from tqdm import tqdm
 
-from learned.epact.config import PRESETS, VARIANTS, RunConfig, preset
+from learned.epact.config import PRESETS, VARIANTS, ModelConfig, RunConfig, TrainConfig, preset
 from learned.epact.dedupe import check_distinct_roots, split_by_scene
 from robot.episodes import episode_folder_files
 from robot.files import check_output_dir, writable_dir
@@ -59,7 +59,7 @@ if TYPE_CHECKING:
     import torch
     from typing_extensions import Self  # typing.Self needs Python 3.11; the package supports 3.10
 
-    from learned.epact.dataset import ChunkDataset
+    from learned.epact.dataset import ChunkDataset, DatasetIndex
     from learned.epact.fused_adamw import DenseViewAdamW
     from learned.epact.model import EpactModel
 
@@ -346,35 +346,53 @@ def _write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
     tmp.replace(path)
 
 
-def train(run: RunConfig, data: Path | str, out: Path | str, resume: bool = True,
-          device: torch.device | str | None = None, progress: bool = True) -> dict[str, Any]:
-    """Train (or resume) a run; returns a summary (step, best validation loss, paths, timing)."""
-    import torch
+@dataclass(frozen=True)
+class _Split:
+    """The scanned episodes of a training and their split into training and validation episodes."""
 
-    from learned.epact.checkpoint import BEST, LAST, load_checkpoint, resolve_device, save_checkpoint
-    from learned.epact.dataset import ChunkDataset, DatasetIndex
-    from learned.epact.model import EpactModel, count_parameters
+    index: DatasetIndex
+    frame_hw: dict[str, list[int]]
+    train_idx: list[int]
+    val_idx: list[int]
+    names: list[str]
 
-    out = Path(out)
-    device = resolve_device(device)
-    run = replace(run, train=replace(run.train, precision=resolve_precision(run.train.precision, device)))
-    mc, tc = run.model, run.train
+
+def _resumable_checkpoint(out: Path, mc: ModelConfig, resume: bool) -> dict[str, Any] | None:
+    """``out``'s ``last.pt`` when resuming and it exists (None otherwise); refuses one of another model config."""
+    from learned.epact.checkpoint import LAST, load_checkpoint
+
     last_path = out / LAST
-    ckpt: dict[str, Any] | None = None
-    if resume and last_path.exists():
-        ckpt = load_checkpoint(last_path)
-        prev = RunConfig.from_dict(ckpt["run"])
-        if prev.model != mc:
-            diff = {k: (v, getattr(mc, k)) for k, v in prev.model.to_dict().items()
-                    if mc.to_dict().get(k) != v}
-            raise ValueError(f"{out} holds a run with a different model config (checkpoint vs requested: {diff}); "
-                             "use another --out or --no-resume")
+    if not (resume and last_path.exists()):
+        return None
+    ckpt = load_checkpoint(last_path)
+    prev = RunConfig.from_dict(ckpt["run"])
+    if prev.model != mc:
+        diff = {k: (v, getattr(mc, k)) for k, v in prev.model.to_dict().items()
+                if mc.to_dict().get(k) != v}
+        raise ValueError(f"{out} holds a run with a different model config (checkpoint vs requested: {diff}); "
+                         "use another --out or --no-resume")
+    return ckpt
+
+
+def _stale_files(out: Path, ckpt: dict[str, Any] | None) -> list[Path]:
+    """The old run's checkpoints and loss log in ``out`` (warned about when this run starts afresh)."""
+    from learned.epact.checkpoint import BEST, LAST
+
     stale = [out / name for name in (LAST, BEST, "losses.csv", "losses.png") if (out / name).exists()]
     if ckpt is None and stale:
         # Starting from step 0 over an old run: its files go before this run's config is written, so
         # no folder holds one run's weights (best.pt) under another's config.json.
         log.warning("starting afresh in %s: removing the old run's %s", out, ", ".join(p.name for p in stale))
+    return stale
 
+
+def _scan_and_split(data: Path | str, run: RunConfig, out: Path, ckpt: dict[str, Any] | None,
+                    progress: bool) -> _Split:
+    """Scan the episodes, check them against the chunk and a resumed checkpoint's frames, split them by scene."""
+    from learned.epact.checkpoint import LAST
+    from learned.epact.dataset import DatasetIndex
+
+    mc, tc = run.model, run.train
     index = DatasetIndex.scan(data, cameras=mc.cameras, progress=progress)
     if index.skipped:
         log.warning("%d episode file(s) skipped (unreadable or duplicates, listed above)", len(index.skipped))
@@ -388,12 +406,24 @@ def train(run: RunConfig, data: Path | str, out: Path | str, resume: bool = True
     train_idx, val_idx = split_by_scene(index.records, tc.val_episodes, tc.seed)  # duplicates are gone already
     names = [r.name for r in index.records]
     if ckpt is not None and ckpt["data"].get("val_episodes") != [names[i] for i in val_idx]:
-        log.warning("the dataset changed since %s was written: the validation split differs now", last_path)
+        log.warning("the dataset changed since %s was written: the validation split differs now", out / LAST)
     log.info("%d episodes: %d train, %d validation", len(index.records), len(train_idx), len(val_idx))
+    return _Split(index, frame_hw, train_idx, val_idx, names)
 
+
+def _build_or_resume_model(run: RunConfig, split: _Split, device: torch.device, out: Path,
+                           ckpt: dict[str, Any] | None
+                           ) -> tuple[EpactModel, DenseViewAdamW, EpactModel | None, int, float]:
+    """The model (seeded, its normaliser fitted on the training episodes), its optimiser and weight
+    average, with a resumed checkpoint's state loaded; returns them with the step and best score."""
+    import torch
+
+    from learned.epact.model import EpactModel
+
+    mc, tc = run.model, run.train
     torch.manual_seed(tc.seed)
     model = EpactModel(mc)
-    model.normalizer.fit(index.stats(train_idx))
+    model.normalizer.fit(split.index.stats(split.train_idx))
     model.to(device)
     opt = make_optimizer(model, tc.lr, tc.lr_backbone, tc.weight_decay, device)
     ema = copy.deepcopy(model).requires_grad_(False) if tc.ema_decay > 0 else None
@@ -406,124 +436,209 @@ def train(run: RunConfig, data: Path | str, out: Path | str, resume: bool = True
         load_optimizer_state(opt, ckpt["optimizer"])
         step, best = int(ckpt["step"]), float(ckpt["best"])
         log.info("resuming %s at step %d", out, step)
+    return model, opt, ema, step, best
+
+
+def _prepare_output(out: Path, run: RunConfig, data: Path | str, stale: list[Path],
+                    ckpt: dict[str, Any] | None) -> RunConfig:
+    """Make ``out`` writable, remove the old run's files when starting afresh, write this run's config."""
     writable_dir(out, "training output folder")
     for old in stale if ckpt is None else ():
         old.unlink()
     run = replace(run, data=str(data))
     run.write(out / "config.json")
-    csv_path = out / "losses.csv"
-    rows = _read_csv(csv_path, step)
-    if step >= tc.steps:
-        log.info("%s already at step %d >= %d", out, step, tc.steps)
-        return {"step": step, "best_val": best, "out": str(out), "trained_steps": 0}
+    return run
+
+
+def _make_datasets(split: _Split, mc: ModelConfig, tc: TrainConfig,
+                   progress: bool) -> tuple[ChunkDataset, ChunkDataset | None]:
+    """The training episodes' dataset and the validation one (None without validation episodes), which
+    caches what the training one left of ``cache_mb``."""
+    from learned.epact.dataset import ChunkDataset
 
     cache_mb = tc.cache_mb
-    train_ds = ChunkDataset(index, train_idx, mc.cameras, mc.chunk, mc.image_hw, cache_mb, progress,
+    train_ds = ChunkDataset(split.index, split.train_idx, mc.cameras, mc.chunk, mc.image_hw, cache_mb, progress,
                             fovea_cameras=mc.fovea_cameras)
-    val_ds = (ChunkDataset(index, val_idx, mc.cameras, mc.chunk, mc.image_hw,
+    val_ds = (ChunkDataset(split.index, split.val_idx, mc.cameras, mc.chunk, mc.image_hw,
                            max(0, cache_mb - int(train_ds.frames_mb)),
-                           progress, fovea_cameras=mc.fovea_cameras) if val_idx else None)
-    batches = _Batches(train_ds, tc.batch_size, tc.seed + step, tc.num_workers)
-    aug_gen = torch.Generator().manual_seed(tc.seed + 7 + step)
-    meta = {"root": index.label, "cameras": list(mc.cameras), "frame_hw": frame_hw,
-            "train_episodes": [names[i] for i in train_idx], "val_episodes": [names[i] for i in val_idx],
+                           progress, fovea_cameras=mc.fovea_cameras) if split.val_idx else None)
+    return train_ds, val_ds
+
+
+def _data_meta(split: _Split, mc: ModelConfig) -> dict[str, Any]:
+    """What a checkpoint records of its data (root, cameras, frame sizes, the split, the control rate)."""
+    index, names = split.index, split.names
+    return {"root": index.label, "cameras": list(mc.cameras), "frame_hw": split.frame_hw,
+            "train_episodes": [names[i] for i in split.train_idx], "val_episodes": [names[i] for i in split.val_idx],
             "control_hz": index.records[0].attrs.get("control_hz")}
-    log.info("model: %s, %.2fM parameters, device %s, %s forward pass%s", mc.variant, count_parameters(model) / 1e6,
-             device, tc.precision, f", weight average {tc.ema_decay}" if ema is not None else "")
 
-    served = ema if ema is not None else model
 
-    saved_step: int | None = step if ckpt is not None else None
+class _StepLoop:
+    """The step loop of one training and its state: the step, the best validation score, the step
+    ``last.pt`` holds, the loss log and the losses accumulated since its last row."""
 
-    def checkpoint(path: Path) -> None:
-        nonlocal saved_step
-        payload = {"run": run.to_dict(), "model": served.state_dict(), "optimizer": opt.state_dict(),
-                   "step": step, "best": best, "data": meta}
-        if ema is not None:
-            payload["raw_model"] = model.state_dict()
+    def __init__(self, run: RunConfig, out: Path, device: torch.device, model: EpactModel,
+                 opt: torch.optim.Optimizer, ema: EpactModel | None, step: int, best: float, resumed: bool,
+                 meta: dict[str, Any], rows: list[dict[str, Any]], val_ds: ChunkDataset | None) -> None:
+        from learned.epact.checkpoint import LAST
+
+        self.run, self.mc, self.tc = run, run.model, run.train
+        self.out, self.device, self.meta, self.val_ds = out, device, meta, val_ds
+        self.model, self.opt, self.ema = model, opt, ema
+        self.served = ema if ema is not None else model
+        self.step, self.best = step, best
+        self.saved_step: int | None = step if resumed else None
+        self.last_path, self.csv_path = out / LAST, out / "losses.csv"
+        self.rows = rows
+        self.log_every = max(1, min(self.tc.val_every, 50))
+        self.acc: dict[str, float] = {}
+        self.n_acc = 0
+        self.t_start = time.monotonic()
+        self.t_log = self.t_start
+        self.elapsed0 = float(rows[-1]["elapsed_s"]) if rows and rows[-1].get("elapsed_s") != "" else 0.0
+
+    def checkpoint(self, path: Path) -> None:
+        """Save the run at this step to ``path`` (never non-finite weights: that is a divergence)."""
+        from learned.epact.checkpoint import save_checkpoint
+
+        payload = {"run": self.run.to_dict(), "model": self.served.state_dict(), "optimizer": self.opt.state_dict(),
+                   "step": self.step, "best": self.best, "data": self.meta}
+        if self.ema is not None:
+            payload["raw_model"] = self.model.state_dict()
         bad = _non_finite(payload["model"]) + _non_finite(payload.get("raw_model", {}))
         if bad:
-            diverged(f"non-finite weights ({', '.join(bad[:3])}{', ...' if len(bad) > 3 else ''})", step)
+            self.diverged(f"non-finite weights ({', '.join(bad[:3])}{', ...' if len(bad) > 3 else ''})", self.step)
         save_checkpoint(path, payload)
-        if path == last_path:
-            saved_step = step
+        if path == self.last_path:
+            self.saved_step = self.step
 
-    def diverged(what: str, at: int) -> None:
-        kept = (f"{last_path} still holds step {saved_step}" if saved_step is not None
+    def diverged(self, what: str, at: int) -> NoReturn:
+        """Stop the training at step ``at``: raise :class:`TrainingDiverged` saying what is kept."""
+        tc = self.tc
+        kept = (f"{self.last_path} still holds step {self.saved_step}" if self.saved_step is not None
                 else "no checkpoint was written")
         raise TrainingDiverged(f"training diverged at step {at}: {what}; {kept}. Lower the learning rate "
                                f"(--lr, now {tc.lr:g}) or the gradient clip (--set grad_clip=..., now {tc.grad_clip:g})")
 
-    log_every = max(1, min(tc.val_every, 50))
-    acc: dict[str, float] = {}
-    n_acc = 0
-    t_start = time.monotonic()
-    t_log = t_start
-    elapsed0 = float(rows[-1]["elapsed_s"]) if rows and rows[-1].get("elapsed_s") != "" else 0.0
-    model.train()
-    bar = tqdm(total=tc.steps, initial=step, desc=f"train {mc.variant}", disable=not progress, dynamic_ncols=True)
-    try:
-        with _StopRequest() as stop:
-            while step < tc.steps:
-                batch = batch_to_device(next(batches), device)
-                if tc.augment:
-                    batch["images"] = random_shift(batch["images"], max(1, mc.image_hw[0] // 18), aug_gen)
-                for group, base in zip(opt.param_groups, (tc.lr, tc.lr_backbone)):
-                    group["lr"] = base * tc.lr_factor(step)
-                try:
-                    losses, _ = training_step(model, opt, batch, tc.grad_clip, tc.precision, device)
-                except NonFiniteStep as exc:
-                    diverged(exc.what, step + 1)
-                step += 1
-                if ema is not None:
-                    update_ema(ema, model, tc.ema_factor(step))
-                for k, v in losses.items():
-                    acc[k] = acc.get(k, 0.0) + float(v.detach())
-                n_acc += 1
-                bar.update(1)
-                do_val = step % tc.val_every == 0 or step == tc.steps
-                if step % log_every == 0 or do_val:
-                    now = time.monotonic()
-                    row: dict[str, Any] = {
-                        "step": step, "train_loss": acc["loss"] / n_acc, "train_l1": acc["l1"] / n_acc,
-                        "train_kl": acc["kl"] / n_acc, "train_end_pose": acc.get("end_pose", 0.0) / n_acc,
-                        "samples_per_s": n_acc * tc.batch_size / max(now - t_log, 1e-9),
-                        "elapsed_s": elapsed0 + now - t_start}
-                    acc, n_acc, t_log = {}, 0, now
-                    bar.set_postfix(loss=f"{row['train_loss']:.3f}")
-                    if do_val:
-                        if val_ds is not None:
-                            v = evaluate_loss(served, val_ds, tc.batch_size, tc.val_batches, tc.seed, device)
-                            row.update({"val_loss": v["loss"], "val_l1": v["l1"], "val_kl": v["kl"],
-                                        "val_end_pose": v.get("end_pose", 0.0)})
-                            if ema is not None:
-                                row["val_loss_raw"] = evaluate_loss(model, val_ds, tc.batch_size, tc.val_batches,
-                                                                    tc.seed, device)["loss"]
-                            score = v["loss"]
-                            if not math.isfinite(score):
-                                diverged(f"the validation loss is {score}", step)
-                        else:
-                            score = row["train_loss"]
-                        if score < best:
-                            best = score
-                            checkpoint(out / BEST)
-                        bar.set_postfix(loss=f"{row['train_loss']:.3f}",
-                                        val=f"{row.get('val_loss', float('nan')):.3f}")
-                    rows.append(row)
-                    _write_csv(csv_path, rows)
-                    if do_val:
-                        _write_plot(rows, out / "losses.png")
-                if step % tc.ckpt_every == 0 or step == tc.steps or stop.requested:
-                    checkpoint(last_path)
-                if stop.requested:
-                    raise TrainingInterrupted(step, saved_step, out)
-    except KeyboardInterrupt:
-        raise TrainingInterrupted(step, saved_step, out) from None
-    finally:
-        bar.close()
-    return {"step": step, "best_val": best, "out": str(out), "params": count_parameters(model),
-            "elapsed_s": time.monotonic() - t_start, "train_episodes": len(train_idx), "val_episodes": len(val_idx)}
+    def run_steps(self, batches: _Batches, aug_gen: torch.Generator, progress: bool) -> None:
+        """Train up to ``steps``: log, validate and checkpoint on their schedules; Ctrl-C saves and stops."""
+        tc = self.tc
+        self.model.train()
+        bar = tqdm(total=tc.steps, initial=self.step, desc=f"train {self.mc.variant}", disable=not progress,
+                   dynamic_ncols=True)
+        try:
+            with _StopRequest() as stop:
+                while self.step < tc.steps:
+                    self._one_step(batches, aug_gen)
+                    bar.update(1)
+                    do_val = self.step % tc.val_every == 0 or self.step == tc.steps
+                    if self.step % self.log_every == 0 or do_val:
+                        self._log_row(bar, do_val)
+                    if self.step % tc.ckpt_every == 0 or self.step == tc.steps or stop.requested:
+                        self.checkpoint(self.last_path)
+                    if stop.requested:
+                        raise TrainingInterrupted(self.step, self.saved_step, self.out)
+        except KeyboardInterrupt:
+            raise TrainingInterrupted(self.step, self.saved_step, self.out) from None
+        finally:
+            bar.close()
 
+    def _one_step(self, batches: _Batches, aug_gen: torch.Generator) -> None:
+        """One optimiser step on the next (augmented) batch at the scheduled learning rate, then the
+        weight average and the loss accumulators."""
+        mc, tc = self.mc, self.tc
+        batch = batch_to_device(next(batches), self.device)
+        if tc.augment:
+            batch["images"] = random_shift(batch["images"], max(1, mc.image_hw[0] // 18), aug_gen)
+        for group, base in zip(self.opt.param_groups, (tc.lr, tc.lr_backbone)):
+            group["lr"] = base * tc.lr_factor(self.step)
+        try:
+            losses, _ = training_step(self.model, self.opt, batch, tc.grad_clip, tc.precision, self.device)
+        except NonFiniteStep as exc:
+            self.diverged(exc.what, self.step + 1)
+        self.step += 1
+        if self.ema is not None:
+            update_ema(self.ema, self.model, tc.ema_factor(self.step))
+        for k, v in losses.items():
+            self.acc[k] = self.acc.get(k, 0.0) + float(v.detach())
+        self.n_acc += 1
+
+    def _log_row(self, bar: tqdm, do_val: bool) -> None:
+        """Add a row of the mean training losses since the last one (and the validation on its
+        schedule) to ``losses.csv``; redraw ``losses.png`` after a validation."""
+        now = time.monotonic()
+        acc, n_acc = self.acc, self.n_acc
+        row: dict[str, Any] = {
+            "step": self.step, "train_loss": acc["loss"] / n_acc, "train_l1": acc["l1"] / n_acc,
+            "train_kl": acc["kl"] / n_acc, "train_end_pose": acc.get("end_pose", 0.0) / n_acc,
+            "samples_per_s": n_acc * self.tc.batch_size / max(now - self.t_log, 1e-9),
+            "elapsed_s": self.elapsed0 + now - self.t_start}
+        self.acc, self.n_acc, self.t_log = {}, 0, now
+        bar.set_postfix(loss=f"{row['train_loss']:.3f}")
+        if do_val:
+            self._validate(row)
+            bar.set_postfix(loss=f"{row['train_loss']:.3f}", val=f"{row.get('val_loss', float('nan')):.3f}")
+        self.rows.append(row)
+        _write_csv(self.csv_path, self.rows)
+        if do_val:
+            _write_plot(self.rows, self.out / "losses.png")
+
+    def _validate(self, row: dict[str, Any]) -> None:
+        """Add the validation losses to ``row`` and save ``best.pt`` when the score (the validation loss,
+        else the training loss) is the lowest yet; a non-finite validation loss is a divergence."""
+        from learned.epact.checkpoint import BEST
+
+        tc = self.tc
+        if self.val_ds is not None:
+            v = evaluate_loss(self.served, self.val_ds, tc.batch_size, tc.val_batches, tc.seed, self.device)
+            row.update({"val_loss": v["loss"], "val_l1": v["l1"], "val_kl": v["kl"],
+                        "val_end_pose": v.get("end_pose", 0.0)})
+            if self.ema is not None:
+                row["val_loss_raw"] = evaluate_loss(self.model, self.val_ds, tc.batch_size, tc.val_batches,
+                                                    tc.seed, self.device)["loss"]
+            score = v["loss"]
+            if not math.isfinite(score):
+                self.diverged(f"the validation loss is {score}", self.step)
+        else:
+            score = row["train_loss"]
+        if score < self.best:
+            self.best = score
+            self.checkpoint(self.out / BEST)
+
+
+def train(run: RunConfig, data: Path | str, out: Path | str, resume: bool = True,
+          device: torch.device | str | None = None, progress: bool = True) -> dict[str, Any]:
+    """Train (or resume) a run; returns a summary (step, best validation loss, paths, timing)."""
+    import torch
+
+    from learned.epact.checkpoint import resolve_device
+    from learned.epact.model import count_parameters
+
+    out = Path(out)
+    device = resolve_device(device)
+    run = replace(run, train=replace(run.train, precision=resolve_precision(run.train.precision, device)))
+    mc, tc = run.model, run.train
+    ckpt = _resumable_checkpoint(out, mc, resume)
+    stale = _stale_files(out, ckpt)
+    split = _scan_and_split(data, run, out, ckpt, progress)
+    model, opt, ema, step, best = _build_or_resume_model(run, split, device, out, ckpt)
+    run = _prepare_output(out, run, data, stale, ckpt)
+    rows = _read_csv(out / "losses.csv", step)
+    if step >= tc.steps:
+        log.info("%s already at step %d >= %d", out, step, tc.steps)
+        return {"step": step, "best_val": best, "out": str(out), "trained_steps": 0}
+
+    train_ds, val_ds = _make_datasets(split, mc, tc, progress)
+    batches = _Batches(train_ds, tc.batch_size, tc.seed + step, tc.num_workers)
+    aug_gen = torch.Generator().manual_seed(tc.seed + 7 + step)
+    meta = _data_meta(split, mc)
+    log.info("model: %s, %.2fM parameters, device %s, %s forward pass%s", mc.variant, count_parameters(model) / 1e6,
+             device, tc.precision, f", weight average {tc.ema_decay}" if ema is not None else "")
+    loop = _StepLoop(run, out, device, model, opt, ema, step, best, ckpt is not None, meta, rows, val_ds)
+    loop.run_steps(batches, aug_gen, progress)
+    return {"step": loop.step, "best_val": loop.best, "out": str(out), "params": count_parameters(model),
+            "elapsed_s": time.monotonic() - loop.t_start, "train_episodes": len(split.train_idx),
+            "val_episodes": len(split.val_idx)}
 
 
 def parse_set_value(text: str) -> Any:
@@ -552,9 +667,8 @@ def check_data_folders(data: str) -> None:
         episode_folder_files(root)
 
 
-def main(argv: list[str] | None = None) -> int:
-    """The command line: parsed and checked (options, ``--set``, ``--data`` folders, ``--out``) before
-    torch is imported, so a cheap mistake is refused in well under a second."""
+def _parser() -> argparse.ArgumentParser:
+    """The command line's options."""
     ap = argparse.ArgumentParser(prog="python -m learned.epact.train", description=__doc__.split("\n")[0])
     ap.add_argument("--variant", choices=VARIANTS, required=True)
     ap.add_argument("--cameras", default="wrist_up,wrist_down", help="comma list, or both/up/down")
@@ -583,8 +697,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ray-address", default=None, metavar="auto|HOST:PORT",
                     help="with --backend ray: the cluster to join (default: a local Ray instance)")
     ap.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
-    args = ap.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    return ap
+
+
+def _config_overrides(ap: argparse.ArgumentParser, args: argparse.Namespace) -> dict[str, Any]:
+    """The config fields the options and ``--set`` give (a bad ``--set`` is a usage error)."""
     overrides: dict[str, Any] = {}
     for name, val in (("steps", args.steps), ("batch_size", args.batch_size), ("lr", args.lr),
                       ("val_episodes", args.val_episodes), ("seed", args.seed), ("num_workers", args.num_workers),
@@ -599,33 +716,58 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(str(exc))
     if args.pretrained_backbone:
         overrides.setdefault("backbone_norm", "frozen_bn")
+    return overrides
+
+
+def _cheap_checks(args: argparse.Namespace) -> None:
+    """The checks that import nothing heavy: the replicate options, the ``--data`` folders, ``--out``."""
+    if args.replicates < 1:
+        raise ValueError(f"--replicates must be at least 1, got {args.replicates}")
+    if args.backend == "ray" and args.replicates < 2:
+        raise ValueError("--backend ray trains replicates as Ray tasks: add --replicates N (N >= 2)")
+    if args.ray_address is not None and args.backend != "ray":
+        raise ValueError("--ray-address needs --backend ray")
+    check_data_folders(args.data)  # missing, a file, empty, given twice: refused before torch is imported
+    check_output_dir(args.out, "--out folder")  # a file, or under one: the same (writes nothing)
+
+
+def _set_up_torch(args: argparse.Namespace) -> None:
+    """Import torch (seconds), set its threads, check ``--device``."""
+    import torch
+
+    from learned.epact.checkpoint import resolve_device
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    resolve_device(args.device)  # --device bogus, or cuda without a GPU: refused before any data is read
+
+
+def _run_replicates(args: argparse.Namespace, argv: list[str] | None, run: RunConfig) -> int:
+    """``--replicates N``: check the dataset, then train the members (learned/epact/replicates.py)."""
+    from learned.epact.dataset import DatasetIndex
+    from learned.epact.replicates import train_replicates
+
+    DatasetIndex.scan(args.data, cameras=run.model.cameras)  # a bad dataset fails here, before any work
+    writable_dir(args.out, "--out folder")
+    return train_replicates(sys.argv[1:] if argv is None else list(argv), args.out, args.replicates,
+                            run.train.seed, threads=args.threads, steps=run.train.steps,
+                            progress=not args.quiet, backend=args.backend, ray_address=args.ray_address)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """The command line: parsed and checked (options, ``--set``, ``--data`` folders, ``--out``) before
+    torch is imported, so a cheap mistake is refused in well under a second."""
+    ap = _parser()
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    overrides = _config_overrides(ap, args)
     try:
         run = preset(args.preset, args.variant, args.cameras, **overrides)
-        if args.replicates < 1:
-            raise ValueError(f"--replicates must be at least 1, got {args.replicates}")
-        if args.backend == "ray" and args.replicates < 2:
-            raise ValueError("--backend ray trains replicates as Ray tasks: add --replicates N (N >= 2)")
-        if args.ray_address is not None and args.backend != "ray":
-            raise ValueError("--ray-address needs --backend ray")
-        check_data_folders(args.data)  # missing, a file, empty, given twice: refused before torch is imported
-        check_output_dir(args.out, "--out folder")  # a file, or under one: the same (writes nothing)
+        _cheap_checks(args)
         # the cheap checks have passed: torch and the model code are imported only now (seconds)
-        import torch
-
-        from learned.epact.checkpoint import resolve_device
-
-        if args.threads:
-            torch.set_num_threads(args.threads)
-        resolve_device(args.device)  # --device bogus, or cuda without a GPU: refused before any data is read
+        _set_up_torch(args)
         if args.replicates > 1:
-            from learned.epact.dataset import DatasetIndex
-            from learned.epact.replicates import train_replicates
-
-            DatasetIndex.scan(args.data, cameras=run.model.cameras)  # a bad dataset fails here, before any work
-            writable_dir(args.out, "--out folder")
-            return train_replicates(sys.argv[1:] if argv is None else list(argv), args.out, args.replicates,
-                                    run.train.seed, threads=args.threads, steps=run.train.steps,
-                                    progress=not args.quiet, backend=args.backend, ray_address=args.ray_address)
+            return _run_replicates(args, argv, run)
         summary = train(run, args.data, args.out, resume=not args.no_resume, device=args.device,
                         progress=not args.quiet)
     except (ValueError, TrainingDiverged) as exc:
