@@ -22,7 +22,7 @@ import os
 import sys
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from tqdm import tqdm
 
@@ -34,6 +34,10 @@ from robot.parallel import add_backend_arguments, backend_config, open_session
 from robot.seeds import DEV_BASE, episode_base_arg, episode_seed, trials_arg
 from robot.stats import summarize_by_state
 from robot.validate import finite_float, int_range, positive_int, split_names, timeout_s
+
+if TYPE_CHECKING:  # the policy code imports torch (seconds): imported where it is used
+    from learned.epact.policy import EpactPolicy
+    from robot.parallel import BackendConfig
 
 log = logging.getLogger(__name__)
 
@@ -189,7 +193,8 @@ def sim_config_kwargs(policy: Any, timeout_s: float | None = None) -> dict[str, 
     return kwargs
 
 
-def main(argv: list[str] | None = None) -> int:
+def _parser() -> argparse.ArgumentParser:
+    """The command line's options."""
     ap = argparse.ArgumentParser(prog="python -m learned.epact.eval", description=__doc__.split("\n")[0])
     ap.add_argument("--checkpoint", required=True, help="run folder (best.pt, else last.pt) or a .pt file; several, "
                     "separated by commas (training replicates of one config), make one policy averaging their chunks")
@@ -214,84 +219,98 @@ def main(argv: list[str] | None = None) -> int:
                          "results differ in the last digits between thread counts")
     ap.add_argument("--out", help="write the results JSON here")
     ap.add_argument("-q", "--quiet", action="store_true")
-    args = ap.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    session = None
-    try:
-        from sim.states import parse_states
+    return ap
 
-        # the cheap checks (no torch, no checkpoint): states, the --checkpoint list's rule, cameras, --out
-        states = parse_states(args.states)
-        checkpoints = split_names(args.checkpoint, "--checkpoint")  # an empty list or item, one spelling twice
-        if args.cameras is not None:
-            parse_cameras(args.cameras, "--cameras")  # an unknown camera or one given twice
-        if args.out:  # test-written now: an evaluation is never lost because its JSON cannot be saved
-            writable_file(args.out, "--out file")
-        for item in checkpoints:
-            if not Path(item).exists():
-                raise ValueError(f"checkpoint {item} does not exist")
-        if args.workers < 1:
-            raise ValueError(f"--workers must be at least 1, got {args.workers}")
-        backend = backend_config(args, args.workers)
-        # only now torch and the policy code are imported (seconds)
-        from learned.epact.checkpoint import resolve_device
-        from learned.epact.policy import EpactPolicy, split_checkpoint_paths
-        from sim.config import SimConfig
-        from sim.world import StrawberryWorld
 
-        split_checkpoint_paths(args.checkpoint)  # a checkpoint given twice under another path: refused now
-        resolve_device(args.device)  # --device bogus, or cuda without a GPU: refused before the checkpoint loads
-        if backend.kind == "ray" or args.workers > 1:  # Ray is reached (or refused) before the policy loads
-            session = open_session(backend)
-        if args.threads is not None:
-            if args.threads < 1:
-                raise ValueError(f"--threads must be at least 1, got {args.threads}")
-            import torch
+def _cheap_checks(args: argparse.Namespace) -> tuple[list[int], BackendConfig]:
+    """The checks that load nothing (no torch, no checkpoint): the states, the ``--checkpoint`` list's
+    rule and its files, the cameras, ``--out``, the workers and the back-end; returns the states and back-end."""
+    from sim.states import parse_states
 
-            torch.set_num_threads(args.threads)
-        policy_kwargs = {"path": args.checkpoint, "device": args.device, "variant": args.variant,
-                         "cameras": args.cameras, "temporal_ensemble": not args.no_ensemble,
-                         "query_every": args.query_every, "m": args.m, "raw_weights": args.raw_weights}
-        # checks the checkpoint before any episode; --query-every against its chunk right after it is read
-        policy = EpactPolicy.from_checkpoint(**{**policy_kwargs, "query_every": None})
-        if args.query_every is not None:
-            if args.query_every > policy.chunk:
-                raise ValueError(f"--query-every {args.query_every} is longer than the checkpoint's chunk "
-                                 f"({policy.chunk} steps): give at most {policy.chunk}")
-            policy.query_every = args.query_every
-        cfg_kwargs = sim_config_kwargs(policy, args.timeout)
-        journal = None
-        if args.out:  # every finished episode is kept beside --out: a killed evaluation resumes
-            identity = {"checkpoints": checkpoint_fingerprint(args.checkpoint), "seed": args.seed, "sim": cfg_kwargs,
-                        "policy": {k: v for k, v in policy_kwargs.items() if k not in ("path", "device")}}
-            journal = EpisodeJournal(journal_path(args.out), identity)
-        if session is not None:
-            result = evaluate_parallel(policy_kwargs, cfg_kwargs, states, args.trials, args.seed, args.workers,
-                                       progress=not args.quiet, journal=journal, session=session)
-        else:
-            cfg = SimConfig(**cfg_kwargs)
-            result = evaluate(policy, lambda: StrawberryWorld(cfg), states, args.trials, args.seed,
-                              progress=not args.quiet, journal=journal)
-    except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except OSError as exc:  # a full disk (here or on a worker): one line, the finished episodes kept
-        from robot.files import write_failure
+    states = parse_states(args.states)
+    checkpoints = split_names(args.checkpoint, "--checkpoint")  # an empty list or item, one spelling twice
+    if args.cameras is not None:
+        parse_cameras(args.cameras, "--cameras")  # an unknown camera or one given twice
+    if args.out:  # test-written now: an evaluation is never lost because its JSON cannot be saved
+        writable_file(args.out, "--out file")
+    for item in checkpoints:
+        if not Path(item).exists():
+            raise ValueError(f"checkpoint {item} does not exist")
+    if args.workers < 1:
+        raise ValueError(f"--workers must be at least 1, got {args.workers}")
+    return states, backend_config(args, args.workers)
 
-        print(write_failure(exc, f"the finished episodes are in {journal_path(args.out)}" if args.out
-                            else "nothing is kept without --out"), file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("interrupted" + (f"; the finished episodes are in {journal_path(args.out)}: rerun the same command to "
-                               "resume" if args.out else " (without --out nothing is kept)"), file=sys.stderr)
-        return 130
-    finally:
-        if session is not None:
-            session.close()
-    result["checkpoint"] = str(args.checkpoint)
-    result["variant"] = policy.variant
-    result["cameras"] = list(policy.cameras)
-    print(f"{policy.variant} ({'+'.join(policy.cameras)}), {args.trials} trials per state:")
+
+def _import_and_check_paths(args: argparse.Namespace) -> None:
+    """Import torch, the policy and the sim (seconds), then refuse a checkpoint given twice under another
+    path and a bad ``--device`` before anything loads."""
+    from learned.epact.checkpoint import resolve_device
+    from learned.epact.policy import split_checkpoint_paths
+    from sim.config import SimConfig  # noqa: F401  (the sim loads here with the policy code, as it always did)
+    from sim.world import StrawberryWorld  # noqa: F401
+
+    split_checkpoint_paths(args.checkpoint)  # a checkpoint given twice under another path: refused now
+    resolve_device(args.device)  # --device bogus, or cuda without a GPU: refused before the checkpoint loads
+
+
+def _set_threads(threads: int | None) -> None:
+    """``--threads``: torch's thread count for a one-process run."""
+    if threads is not None:
+        if threads < 1:
+            raise ValueError(f"--threads must be at least 1, got {threads}")
+        import torch
+
+        torch.set_num_threads(threads)
+
+
+def _policy_kwargs(args: argparse.Namespace) -> dict[str, Any]:
+    """:meth:`EpactPolicy.from_checkpoint`'s arguments from the options (what each worker loads)."""
+    return {"path": args.checkpoint, "device": args.device, "variant": args.variant,
+            "cameras": args.cameras, "temporal_ensemble": not args.no_ensemble,
+            "query_every": args.query_every, "m": args.m, "raw_weights": args.raw_weights}
+
+
+def _load_policy(policy_kwargs: dict[str, Any], query_every: int | None) -> EpactPolicy:
+    """Load the policy (checking the checkpoint before any episode), then ``--query-every`` against its chunk."""
+    from learned.epact.policy import EpactPolicy
+
+    policy = EpactPolicy.from_checkpoint(**{**policy_kwargs, "query_every": None})
+    if query_every is not None:
+        if query_every > policy.chunk:
+            raise ValueError(f"--query-every {query_every} is longer than the checkpoint's chunk "
+                             f"({policy.chunk} steps): give at most {policy.chunk}")
+        policy.query_every = query_every
+    return policy
+
+
+def _open_journal(args: argparse.Namespace, policy_kwargs: dict[str, Any],
+                  cfg_kwargs: dict[str, Any]) -> EpisodeJournal | None:
+    """With ``--out``: the journal beside it keeping every finished episode (a killed evaluation resumes)."""
+    if not args.out:
+        return None
+    identity = {"checkpoints": checkpoint_fingerprint(args.checkpoint), "seed": args.seed, "sim": cfg_kwargs,
+                "policy": {k: v for k, v in policy_kwargs.items() if k not in ("path", "device")}}
+    return EpisodeJournal(journal_path(args.out), identity)
+
+
+def _run_episodes(args: argparse.Namespace, policy: EpactPolicy, policy_kwargs: dict[str, Any],
+                  cfg_kwargs: dict[str, Any], states: list[int], journal: EpisodeJournal | None,
+                  session: Any) -> dict[str, Any]:
+    """The episodes: over the open session's workers, else in this process with the loaded policy."""
+    if session is not None:
+        return evaluate_parallel(policy_kwargs, cfg_kwargs, states, args.trials, args.seed, args.workers,
+                                 progress=not args.quiet, journal=journal, session=session)
+    from sim.config import SimConfig
+    from sim.world import StrawberryWorld
+
+    cfg = SimConfig(**cfg_kwargs)
+    return evaluate(policy, lambda: StrawberryWorld(cfg), states, args.trials, args.seed,
+                    progress=not args.quiet, journal=journal)
+
+
+def _print_table(result: dict[str, Any], policy: EpactPolicy, trials: int) -> None:
+    """The per-state successes, intervals, failures and close distances, then the average."""
+    print(f"{policy.variant} ({'+'.join(policy.cameras)}), {trials} trials per state:")
     for s, v in result["states"].items():
         lo, hi = v["ci95"]
         print(f"  state {s}: {v['successes']}/{v['trials']} = {100 * v['rate']:.0f}% "
@@ -299,6 +318,16 @@ def main(argv: list[str] | None = None) -> int:
               + (f"; jaws closed {v['median_close_dist_cm']:.1f} cm from the picking point (median)"
                  if "median_close_dist_cm" in v else ""))
     print(f"  average: {100 * result['avg_rate']:.1f}%")
+
+
+def _report(args: argparse.Namespace, policy: EpactPolicy, result: dict[str, Any],
+            journal: EpisodeJournal | None) -> int:
+    """Print the table, write ``--out`` (removing the journal once complete), say which episodes
+    crashed; returns the exit status."""
+    result["checkpoint"] = str(args.checkpoint)
+    result["variant"] = policy.variant
+    result["cameras"] = list(policy.cameras)
+    _print_table(result, policy, args.trials)
     if args.out:
         try:  # through a temporary file of this process, removed if the write fails
             write_text_atomic(args.out, json.dumps(result, indent=1))
@@ -315,6 +344,43 @@ def main(argv: list[str] | None = None) -> int:
               file=sys.stderr)
         return 1
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    session = None
+    try:
+        # the cheap checks (no torch, no checkpoint): states, the --checkpoint list's rule, cameras, --out
+        states, backend = _cheap_checks(args)
+        # only now torch and the policy code are imported (seconds)
+        _import_and_check_paths(args)
+        if backend.kind == "ray" or args.workers > 1:  # Ray is reached (or refused) before the policy loads
+            session = open_session(backend)
+        _set_threads(args.threads)
+        policy_kwargs = _policy_kwargs(args)
+        # checks the checkpoint before any episode; --query-every against its chunk right after it is read
+        policy = _load_policy(policy_kwargs, args.query_every)
+        cfg_kwargs = sim_config_kwargs(policy, args.timeout)
+        journal = _open_journal(args, policy_kwargs, cfg_kwargs)
+        result = _run_episodes(args, policy, policy_kwargs, cfg_kwargs, states, journal, session)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # a full disk (here or on a worker): one line, the finished episodes kept
+        from robot.files import write_failure
+
+        print(write_failure(exc, f"the finished episodes are in {journal_path(args.out)}" if args.out
+                            else "nothing is kept without --out"), file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted" + (f"; the finished episodes are in {journal_path(args.out)}: rerun the same command to "
+                               "resume" if args.out else " (without --out nothing is kept)"), file=sys.stderr)
+        return 130
+    finally:
+        if session is not None:
+            session.close()
+    return _report(args, policy, result, journal)
 
 
 if __name__ == "__main__":
