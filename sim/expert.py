@@ -338,18 +338,60 @@ class ScriptedExpert:
         return False
 
     def _plan(self, obs: Observation) -> None:
+        """Plan the approach from where the arm is: a heading, jaw gap and grasp height drawn from the
+        clearest candidates, a transit round behind the pre-grasp point, the tracked approach, then the
+        close, pull and retreat. The draws from ``self.rng`` come in a fixed order (recorded episodes
+        depend on it): pre-grasp distance, candidate, pre-grasp noise, back-off, speeds, dwell, close, pull."""
         cfg = self.config
         target = self.priv.berries()[self.priv.target_index]
         pick = np.asarray(target.picking_point, dtype=float)
         start = self.kin.fk(obs.qpos, check_limits=False)
         p0, yaw0 = start[:3], float(start[5])
-        ray = math.atan2(pick[1], pick[0])
         d_pre = float(self.rng.uniform(*cfg.pregrasp_distance))
-        span = math.radians(cfg.heading_span_deg)
         caps = self._obstacles()
+        candidates = self._heading_candidates(pick, d_pre, caps)
+        if not candidates:
+            self.phase = "hold"
+            self.info["reason"] = "no reachable approach heading"
+            log.warning("expert: no reachable approach to the picking point %s", pick.round(3))
+            return
+        k = self._choose_candidate(candidates, yaw0)
+        yaw, opening, dz = candidates[k][0], candidates[k][1], candidates[k][3]
+        h = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+        pick = pick + np.array([0.0, 0.0, dz])
+        self._grasp_dz = dz
+
+        pre = pick - d_pre * h + self._waypoint_noise()
+        waypoints, transit_clearance = self._transit(p0, yaw0, pre, pick, yaw, opening, caps)
+        self.info.update({"heading": yaw, "opening": opening, "grasp_dz": dz, "clearance": float(candidates[k][2]),
+                          "transit_clearance": transit_clearance,
+                          "pregrasp_distance": d_pre, "pushed": bool(candidates[k][2] < 0.0)})
+        speed = float(self.rng.uniform(*cfg.move_speed))
+        approach_speed = float(self.rng.uniform(*cfg.approach_speed))
+        if candidates[k][2] < 0.0:
+            approach_speed *= 0.6  # push gently
+
+        miss = self._miss if self._miss is not None and self._regrasps == 0 else None
+        if miss is not None:
+            self.info["deliberate_miss"] = miss.tolist()
+        track = self._grasp_tracker(h, dz, miss)
+        segs = self._approach_segments(p0, waypoints, yaw, opening, speed, track,
+                                       max(0.5, (d_pre + cfg.approach_overshoot) / approach_speed), miss is not None)
+        self._segments = segs + self._close_pull_retreat(yaw, opening)
+        self.phase = "execute"
+        self._start_segment()
+
+    def _heading_candidates(self, pick: np.ndarray, d_pre: float, caps: list[tuple[np.ndarray, np.ndarray, float]]
+                            ) -> list[tuple[float, float, float, float, float, float]]:
+        """Reachable approaches with no other berry between the jaws, over grasp heights, headings round
+        the base-to-target ray and jaw gaps: (yaw, opening, clearance, grasp height offset, leaf clearance,
+        near-leaf clearance)."""
+        cfg = self.config
+        ray = math.atan2(pick[1], pick[0])
+        span = math.radians(cfg.heading_span_deg)
         leaves = self._leaf_obstacles()
         near_leaves = [c for c in leaves if float(np.linalg.norm(c[0] - pick)) < cfg.leaf_drag_radius]
-        candidates = []  # (yaw, opening, clearance, grasp height offset, leaf clearance, near-leaf clearance)
+        candidates = []
         for dz in cfg.grasp_heights:
             for yaw in ray + np.linspace(-span, span, cfg.heading_samples):
                 for opening in cfg.approach_openings:
@@ -361,11 +403,12 @@ class ScriptedExpert:
                                       if near_leaves else math.inf)
                         candidates.append((float(yaw), float(opening), clear, float(dz), float(leaf_clear),
                                            float(near_clear)))
-        if not candidates:
-            self.phase = "hold"
-            self.info["reason"] = "no reachable approach heading"
-            log.warning("expert: no reachable approach to the picking point %s", pick.round(3))
-            return
+        return candidates
+
+    def _choose_candidate(self, candidates: list[tuple[float, float, float, float, float, float]],
+                          yaw0: float) -> int:
+        """The index of the candidate drawn (one ``self.rng`` draw) from a softmax over their scores."""
+        cfg = self.config
         yaws = np.array([c[0] for c in candidates])
         openings = np.array([c[1] for c in candidates])
         clear = np.array([min(c[2], cfg.clearance) for c in candidates])
@@ -382,16 +425,19 @@ class ScriptedExpert:
                  - cfg.turn_cost * np.abs(wrap_angle(yaws - yaw0)) - 200.0 * np.abs(dzs - cfg.grasp_heights[0]))
         prob = np.exp(score - score.max())
         prob /= prob.sum()
-        k = int(self.rng.choice(len(yaws), p=prob))
-        yaw, opening, dz = float(yaws[k]), float(openings[k]), float(dzs[k])
-        h = np.array([math.cos(yaw), math.sin(yaw), 0.0])
-        pick = pick + np.array([0.0, 0.0, dz])
-        self._grasp_dz = dz
+        return int(self.rng.choice(len(yaws), p=prob))
 
-        noise = lambda: self.rng.normal(0.0, cfg.waypoint_noise, 3) * np.array([1, 1, 0.5])
-        pre = pick - d_pre * h + noise()
-        # Transit: back off along the start heading, swing round behind the pre-grasp point at the
-        # pick height, then come forward; choose the detour that stays clearest of the plants.
+    def _waypoint_noise(self) -> np.ndarray:
+        """A small random offset of a waypoint (half as much vertically); one ``self.rng`` draw."""
+        return self.rng.normal(0.0, self.config.waypoint_noise, 3) * np.array([1, 1, 0.5])
+
+    def _transit(self, p0: np.ndarray, yaw0: float, pre: np.ndarray, pick: np.ndarray, yaw: float, opening: float,
+                 caps: list[tuple[np.ndarray, np.ndarray, float]]) -> tuple[list[np.ndarray], float | None]:
+        """Waypoints to the pre-grasp point and their clearance (None without a reachable detour).
+
+        Back off along the start heading (a ``self.rng`` draw), swing round behind the pre-grasp point
+        at the pick height, then come forward; the detour that stays clearest of the plants."""
+        h = np.array([math.cos(yaw), math.sin(yaw), 0.0])
         h0 = np.array([math.cos(yaw0), math.sin(yaw0), 0.0])
         back = p0 - float(self.rng.uniform(0.02, 0.04)) * h0
         best = None
@@ -405,19 +451,15 @@ class ScriptedExpert:
             c = self._sweep_clearance(path, opening, caps)
             if best is None or c > best[0] + 1e-4:
                 best = (c, via)
-        waypoints = [back, pre] if best is None else [back, best[1], pre]
-        self.info.update({"heading": yaw, "opening": opening, "grasp_dz": dz, "clearance": float(candidates[k][2]),
-                          "transit_clearance": None if best is None else float(best[0]),
-                          "pregrasp_distance": d_pre, "pushed": bool(candidates[k][2] < 0.0)})
-        speed = float(self.rng.uniform(*cfg.move_speed))
-        approach_speed = float(self.rng.uniform(*cfg.approach_speed))
-        if candidates[k][2] < 0.0:
-            approach_speed *= 0.6  # push gently
+        if best is None:
+            return [back, pre], None
+        return [back, best[1], pre], float(best[0])
 
+    def _grasp_tracker(self, h: np.ndarray, dz: float, miss: np.ndarray | None) -> Callable[[], np.ndarray]:
+        """Where the approach aims, asked at every step: the live picking point (pushed past the tool point
+        along ``h``, raised ``dz``, offset by a deliberate ``miss``), held once the jaws are close."""
+        cfg = self.config
         frozen: list[np.ndarray] = []
-        miss = self._miss if self._miss is not None and self._regrasps == 0 else None
-        if miss is not None:
-            self.info["deliberate_miss"] = miss.tolist()
 
         def live_grasp() -> np.ndarray:
             # Track the picking point while approaching (a pushed stem swings), but hold the aim
@@ -432,21 +474,25 @@ class ScriptedExpert:
                 frozen.append(aim)
             return aim
 
+        return live_grasp
+
+    def _approach_segments(self, p0: np.ndarray, waypoints: list[np.ndarray], yaw: float, opening: float,
+                           speed: float, track: Callable[[], np.ndarray], approach_time: float,
+                           deliberate_miss: bool) -> list[Segment]:
+        """Open the jaws, move through the waypoints at ``speed``, approach tracking ``track`` and pause
+        (a ``self.rng`` draw); then the "miss" marker for a deliberate miss, and the "check" marker."""
         segs: list[Segment] = [Segment("grip", grip=opening, duration=0.3)]
         prev = p0
         for end in waypoints:
             dist = float(np.linalg.norm(end - prev))
             segs.append(Segment("move", end=end, yaw=yaw, duration=max(0.35, dist / speed)))
             prev = end
-        segs.append(Segment("move", track=live_grasp, yaw=yaw,
-                            duration=max(0.5, (d_pre + cfg.approach_overshoot) / approach_speed),
+        segs.append(Segment("move", track=track, yaw=yaw, duration=approach_time,
                             dwell=float(self.rng.uniform(0.05, 0.2))))
-        if miss is not None:
+        if deliberate_miss:
             segs.append(Segment("miss", duration=self.dt, yaw=yaw, grip=opening))
         segs.append(Segment("check", duration=self.dt, yaw=yaw))  # is the stub between the jaws? else re-aim
-        self._segments = segs + self._close_pull_retreat(yaw, opening)
-        self.phase = "execute"
-        self._start_segment()
+        return segs
 
     def _close_pull_retreat(self, yaw: float, opening: float) -> list[Segment]:
         """Close the jaws where they are, pull back along ``yaw`` and down, retreat, verify."""
