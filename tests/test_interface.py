@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import subprocess
 import sys
-import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -65,33 +64,14 @@ def test_contract_catches_a_broken_backend():
 
 
 def test_contract_checks_hold_under_python_O():
-    """``python -O`` strips ``assert`` statements; the contract's checks are explicit and still raise."""
-    script = textwrap.dedent("""
-        import numpy as np
-        from robot.contract import ContractViolation, check_robot_contract
-        from robot.fake import KinematicRobot
-
-        class NoClamp(KinematicRobot):
-            def act(self, action):
-                a = np.asarray(action, dtype=float)
-                if a.shape != (5,) or not np.all(np.isfinite(a)):
-                    raise ValueError("bad action")
-                self._apply(a)
-                return a
-
-        assert False, "unreachable unless asserts run"  # stripped by -O
-        try:
-            check_robot_contract(lambda: NoClamp(image_size=(32, 24)))
-        except ContractViolation as e:
-            print("violation:", e)
-        else:
-            print("passed")
-    """)
-    root = Path(__file__).resolve().parents[1]
-    done = subprocess.run([sys.executable, "-O", "-c", script], cwd=root, capture_output=True, text=True,
-                          timeout=120, check=False)
-    assert done.returncode == 0, done.stderr
-    assert done.stdout.strip() == "violation: applied action exceeds the limits", done.stdout
+    """``python -O`` strips ``assert`` statements; the contract's checks are explicit and still raise:
+    the broken-back-end test above, run again in a ``python -O`` process."""
+    test = f"{Path(__file__).name}::test_contract_catches_a_broken_backend"
+    done = subprocess.run([sys.executable, "-O", "-c", "import sys; assert False; sys.exit(3)"], check=False)
+    assert done.returncode == 3  # this interpreter really strips asserts under -O (the exit is reached)
+    done = subprocess.run([sys.executable, "-O", "-m", "pytest", "-q", "-p", "no:cacheprovider", test],
+                          cwd=Path(__file__).parent, capture_output=True, text=True, timeout=300, check=False)
+    assert done.returncode == 0 and "1 passed" in done.stdout, done.stdout[-2000:] + done.stderr[-2000:]
 
 
 def test_policy_protocol():
