@@ -509,17 +509,18 @@ class ScriptedExpert:
 
         The straight retreat along the heading when the target is still on its plant (the regrasp follows)
         or when its swept gripper and the fruit it holds stay ``withdraw_clearance`` clear of the plants
-        (the target's own stem included); else the clearest of back, back-down, down and back-sideways at a few lengths. A "clear"
-        check follows: the arm's true gap to the plants, and another withdrawal from there if short of it.
+        (the target's own stem included); else the clearest of back, back-down, down and back-sideways at a
+        few lengths. A "clear" check follows: the arm's true gap to the plants, and another withdrawal from
+        there if short of it.
         """
         cfg = self.config
         h = np.array([math.cos(yaw), math.sin(yaw), 0.0])
         straight = Segment("move", offset=-cfg.retreat_distance * h, yaw=yaw, duration=0.6)
-        if self.priv.target().attached:
+        fruit = self.priv.target()
+        if fruit.attached:
             return [straight]
         p0 = self._current_tcp()
         caps = self._obstacles(target_stem=True)
-        fruit = self.priv.target()
         held = (np.asarray(fruit.position, dtype=float) - p0, float(fruit.radius))  # the berry moves with the tool
         best: tuple[float, np.ndarray] | None = None
         for k, off in enumerate(self._withdraw_offsets(h)):

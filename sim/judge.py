@@ -194,7 +194,6 @@ class Judge:
         self._last_in_gripper: frozenset[int] = frozenset()
         self._after: list[str] = []
         self.retention: tuple[str, str, float] | None = None  # (category, reason, time) at the retention's end
-        self._withdrawn_time: float | None = None
         self._clearance: float | None = None
 
     @property
@@ -299,7 +298,6 @@ class Judge:
             self._finish("trajectory_error", "dropped on the withdrawal")
         elif facts.tool_clearance_m is not None and facts.tool_clearance_m >= cfg.withdraw_clearance_m - _EPS:
             if self.target in facts.grasped:
-                self._withdrawn_time = self.time
                 self._finish("success", "target picked, held and the arm withdrawn clear of the plant")
             else:
                 self._finish("trajectory_error", "dropped on the withdrawal")
@@ -342,7 +340,8 @@ class Judge:
             retention_category=self.retention[0] if self.retention else "trajectory_error",
             retention_reason=self.retention[1] if self.retention else "",
             retention_time_s=self.retention[2] if self.retention else None,
-            withdrawn_time_s=self._withdrawn_time, clearance_m=self._clearance)
+            withdrawn_time_s=self.done_time if self.category == "success" and self._clearance is not None else None,
+            clearance_m=self._clearance)
 
 
 def _berries(indices: list[int]) -> str:

@@ -49,8 +49,7 @@ def _normalizer(state: dict[str, torch.Tensor]) -> dict[str, list[float]]:
             if k.startswith("normalizer.") and state[k].is_floating_point()}
 
 
-def publish(checkpoint: Path | str, out: Path | str, half: bool = False, command: str = "",
-            max_action_diff: float | None = None) -> Path:
+def publish(checkpoint: Path | str, out: Path | str, half: bool = False, command: str = "") -> Path:
     """Write the published folder of ``checkpoint`` (a training folder or checkpoint file) to ``out``."""
     from safetensors.torch import save_file
 
@@ -78,8 +77,6 @@ def publish(checkpoint: Path | str, out: Path | str, half: bool = False, command
                            "command": command, "data": ckpt["run"].get("data", ""),
                            "training_seed": ckpt["run"].get("train", {}).get("seed"),
                            "dagger_round": _dagger_round(src.parent)}}
-    if max_action_diff is not None:
-        manifest["half_check"] = {"max_action_diff": max_action_diff}
     write_json_atomic(out / MANIFEST, manifest)
     return out
 
@@ -94,6 +91,12 @@ def _dagger_marker(folder: Path) -> Path | None:
 
     p = folder / DAGGER_MARKER
     return p if p.is_file() else None
+
+
+def _record_half_check(out: Path, diff: float) -> None:
+    """Add the measured float16 action difference to the manifest (which hashes the other files only)."""
+    manifest = json.loads((out / MANIFEST).read_text())
+    write_json_atomic(out / MANIFEST, {**manifest, "half_check": {"max_action_diff": diff}})
 
 
 def max_action_difference(checkpoint: Path | str, half_folder: Path | str, data: Path | str, frames: int = 60) -> float:
@@ -139,7 +142,7 @@ def main(argv: list[str] | None = None) -> int:
                 shutil.rmtree(args.out)
                 raise ValueError(f"float16 weights move the actions by up to {diff:.2g} (> --tolerance "
                                  f"{args.tolerance:g}); publish in float32")
-            publish(args.checkpoint, args.out, half=True, command=args.command, max_action_diff=diff)
+            _record_half_check(args.out, diff)
     except (OSError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
